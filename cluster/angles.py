@@ -1,0 +1,34 @@
+"""Angle helpers: wrapping to (-pi, pi] and 2-D rotations, on scalars or arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = ["rot2", "wrap"]
+
+_TWO_PI = 2.0 * np.pi
+
+
+def wrap(angle: ArrayLike) -> NDArray[np.float64]:
+    """Wrap angles to the half-open interval (-pi, pi].
+
+    Parameters
+    ----------
+    angle : array_like
+        Angles in radians, any shape.
+
+    Returns
+    -------
+    ndarray
+        Same shape, each value in (-pi, pi].
+    """
+    a = np.asarray(angle, dtype=np.float64)
+    w = np.pi - np.mod(np.pi - a, _TWO_PI)
+    return np.asarray(w, dtype=np.float64)
+
+
+def rot2(theta: float) -> NDArray[np.float64]:
+    """Rotation matrix of shape (2, 2) for a counter-clockwise angle ``theta`` (rad)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s], [s, c]])
