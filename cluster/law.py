@@ -1,0 +1,222 @@
+"""Formation control laws per definition family, as whole-fleet laws and as one robot's block.
+
+- :class:`CentralizedLaw`: any invertible definition (the centroid triangle, virtual
+  structures, or a lead-follower cluster run centrally): ``rdot = J^-1(c) cdot_cmd``, the whole
+  command scaled to the limits.
+- :class:`LeaderBlock` and :class:`FollowerBlocks`: the distributed lead-follower law. The root
+  tracks the trajectory; each follower regulates its ``(d, psi, phi)`` and maps the command
+  through its local inverse block using its leader's published velocity.
+- :class:`PotentialBlock`: the gradient law of a potential field, for any set of robots.
+
+The simulator uses the fleet forms; a robot agent builds the block of its own index. Both run
+the same code, so the distributed run can be compared with the reference simulator exactly.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cluster.angles import wrap
+from cluster.base import ClusterDefinition
+from cluster.control import (
+    ClusterController,
+    Gains,
+    VelocityLimits,
+    centralized_command,
+    follower_blocks,
+    follower_command,
+    scale_to_limits,
+)
+from cluster.exceptions import SpecificationError
+from cluster.leadfollower import LeadFollower
+from cluster.potential import PotentialField
+
+__all__ = [
+    "MODES",
+    "CentralizedLaw",
+    "DistributedLeadFollowerLaw",
+    "FollowerBlocks",
+    "FormationLaw",
+    "LeaderBlock",
+    "PotentialBlock",
+    "make_law",
+]
+
+FloatArray = NDArray[np.float64]
+Shape = Mapping[str, float]
+
+MODES = ("auto", "centralized", "distributed")
+
+
+class FormationLaw:
+    """Velocity commands for a whole fleet from its poses and velocities."""
+
+    definition: ClusterDefinition
+
+    def command(
+        self,
+        poses: FloatArray,
+        vels: FloatArray,
+        ref: FloatArray,
+        ref_rate: FloatArray,
+        shape: Shape,
+        shape_rate: Shape,
+        dt: float,
+    ) -> FloatArray:
+        """World-frame commands (n, 3) for poses and velocities (n, 3)."""
+        raise NotImplementedError
+
+
+class CentralizedLaw(FormationLaw):
+    """Full-cluster kinematic control through the dense inverse Jacobian."""
+
+    def __init__(
+        self, definition: ClusterDefinition, gains: Gains, limits: VelocityLimits | None
+    ) -> None:
+        if isinstance(definition, PotentialField):
+            raise SpecificationError("potential fields use the gradient law (PotentialBlock)")
+        self.definition = definition
+        self.controller = ClusterController(definition.angular, gains)
+        self.limits = limits
+
+    def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
+                ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
+        c_des, cd_des = self.definition.desired(ref, ref_rate, shape, shape_rate)
+        return centralized_command(self.definition, poses.reshape(-1), c_des, cd_des,
+                                   self.controller, dt, self.limits)
+
+
+class LeaderBlock:
+    """The lead robot's block: track the trajectory's pose directly (``J = I``)."""
+
+    def __init__(self, gains: Gains, limits: VelocityLimits | None) -> None:
+        self.controller = ClusterController(np.array([False, False, True]), gains)
+        self.limits = limits
+
+    def command(self, pose: ArrayLike, ref: ArrayLike, ref_rate: ArrayLike,
+                dt: float) -> FloatArray:
+        """Command (3,) of the lead robot."""
+        u = self.controller.rate(pose, ref, ref_rate, dt)
+        if self.limits is not None:
+            u = scale_to_limits(u, self.limits)[0].reshape(3)
+        return u
+
+
+class FollowerBlocks:
+    """Blocks of ``k`` followers of a lead-follower definition, vectorized.
+
+    Parameters
+    ----------
+    definition : LeadFollower
+    indices : sequence of int
+        Robot indices of the followers handled here (one for a robot agent).
+    gains, limits
+        Each follower scales its own command to the limits (it cannot see the others').
+    """
+
+    def __init__(self, definition: LeadFollower, indices: Sequence[int], gains: Gains,
+                 limits: VelocityLimits | None) -> None:
+        self.definition = definition
+        self.indices = np.asarray(indices, dtype=np.int64)
+        if np.any(definition.parents[self.indices] < 0):
+            raise SpecificationError("FollowerBlocks: the root has no follower block")
+        k = self.indices.size
+        self.labels = [definition.labels[int(i)] for i in self.indices]
+        self.controller = ClusterController(np.tile([False, True, True], k), gains)
+        self.limits = limits
+
+    def targets(self, shape: Shape, shape_rate: Shape, ref: ArrayLike,
+                ref_rate: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """Desired blocks and rates (k, 3) from a shape and the reference heading."""
+        s = self.definition.check_shape(shape)
+        x = np.asarray(ref, dtype=np.float64)
+        xd = np.asarray(ref_rate, dtype=np.float64)
+        c = np.array([[s[f"d{lab}"], s[f"psi{lab}"], x[2] + s[f"phi{lab}"]]
+                      for lab in self.labels])
+        cd = np.array([[shape_rate.get(f"d{lab}", 0.0), shape_rate.get(f"psi{lab}", 0.0),
+                        xd[2] + shape_rate.get(f"phi{lab}", 0.0)] for lab in self.labels])
+        c[:, 1:] = wrap(c[:, 1:])
+        return c, cd
+
+    def command(self, own: FloatArray, leader: FloatArray, leader_vel: FloatArray,
+                c_des: FloatArray, cd_des: FloatArray, dt: float) -> FloatArray:
+        """Commands (k, 3) of the followers from their and their leaders' states (k, 3)."""
+        body = self.definition.body
+        cb = follower_blocks(own, leader, body)
+        cdot = self.controller.rate(cb.reshape(-1), c_des.reshape(-1), cd_des.reshape(-1), dt)
+        u = follower_command(own, leader, leader_vel, cdot.reshape(-1, 3), body)
+        if self.limits is not None:
+            u = np.vstack([scale_to_limits(row, self.limits)[0] for row in u])
+        return u
+
+
+class DistributedLeadFollowerLaw(FormationLaw):
+    """Every lead-follower block run side by side with zero communication delay."""
+
+    def __init__(self, definition: LeadFollower, gains: Gains,
+                 limits: VelocityLimits | None) -> None:
+        self.definition = definition
+        self.leader = LeaderBlock(gains, limits)
+        fol = [i for i in range(definition.n) if i != definition.root]
+        self.followers = FollowerBlocks(definition, fol, gains, limits) if fol else None
+
+    def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
+                ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
+        lf = self.definition
+        out = np.zeros_like(poses)
+        out[lf.root] = self.leader.command(poses[lf.root], ref, ref_rate, dt)
+        if self.followers is not None:
+            idx = self.followers.indices
+            par = lf.parents[idx]
+            c_des, cd_des = self.followers.targets(shape, shape_rate, ref, ref_rate)
+            out[idx] = self.followers.command(poses[idx], poses[par], vels[par], c_des,
+                                              cd_des, dt)
+        return out
+
+
+class PotentialBlock(FormationLaw):
+    """Gradient law of a potential field for a set of robots (all of them by default)."""
+
+    def __init__(self, definition: PotentialField, robots: Sequence[int] | None,
+                 limits: VelocityLimits | None) -> None:
+        self.definition = definition
+        self.robots = list(range(definition.n)) if robots is None else list(robots)
+        self.limits = limits
+
+    def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
+                ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
+        u = self.definition.velocity(poses.reshape(-1), ref, ref_rate, shape, self.robots)
+        if self.limits is not None:
+            u = np.vstack([scale_to_limits(row, self.limits)[0] for row in u])
+        out = np.zeros_like(poses)
+        out[self.robots] = u
+        return out
+
+
+def make_law(definition: ClusterDefinition, gains: Gains | None = None,
+             limits: VelocityLimits | None = None, mode: str = "auto") -> FormationLaw:
+    """The fleet law for a definition.
+
+    Parameters
+    ----------
+    mode : {"auto", "centralized", "distributed"}
+        "auto" runs lead-follower and potential fields distributed and the others centrally.
+    """
+    if mode not in MODES:
+        raise SpecificationError(f"mode must be one of {MODES}, got {mode!r}")
+    g = gains or Gains()
+    if isinstance(definition, PotentialField):
+        if mode == "centralized":
+            raise SpecificationError("potential fields run with the gradient law only")
+        return PotentialBlock(definition, None, limits)
+    if isinstance(definition, LeadFollower) and mode != "centralized":
+        return DistributedLeadFollowerLaw(definition, g, limits)
+    if mode == "distributed":
+        raise SpecificationError(
+            f"{type(definition).__name__} is a centralized definition (every cluster variable "
+            "depends on every robot); it cannot run distributed"
+        )
+    return CentralizedLaw(definition, g, limits)
