@@ -1,1 +1,1 @@
-"""Processes of a clusterspace fleet: robot agents, centralized controller, supervisor and the command line."""  # noqa: E501
+"""Processes of a clusterspace fleet: robot agents, controller, supervisor, command line."""
