@@ -1,0 +1,566 @@
+"""One Zenoh session bridged into asyncio: :class:`Node`.
+
+zenoh-python has no asyncio API and runs subscriber callbacks on its own threads. A
+:class:`Node` owns one session and everything declared on it, and keeps the threads apart:
+
+- the Zenoh callbacks only copy ``(key, payload bytes, receive time)`` out of the sample and
+  hand them to the event loop with ``loop.call_soon_threadsafe``; they never block and never
+  call Zenoh;
+- every handler runs on the event-loop thread, so agent code needs no locks; a handler that
+  raises is logged (rate-limited) and counted, and the stream goes on;
+- with ``latest_only=True`` only the newest sample per key is kept while the loop is busy, and
+  at most one drain is scheduled per burst (for state streams, where old samples are useless);
+- :meth:`Node.close` (also run by ``async with``, and :meth:`Node.close_sync` for ``finally``
+  blocks) undeclares every publisher, subscriber, liveliness token and liveliness subscriber,
+  then closes the session. A process whose session is left open hangs at interpreter exit and
+  ``atexit`` is too late to close it, so as a last resort every node still open at exit is
+  closed from a ``threading`` exit hook, which runs before the interpreter waits on threads.
+
+Never fork a process that has an open node (start children with ``subprocess`` or the
+``spawn`` start method).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any
+
+import zenoh
+
+from transport.config import SessionSettings, build_config
+from transport.exceptions import ConfigError, TransportError
+
+__all__ = ["DataHandler", "LivelinessHandler", "Node", "NodeStats"]
+
+_log = logging.getLogger(__name__)
+
+#: A data handler: ``handler(key, payload, receive_time)``, called on the event-loop thread.
+DataHandler = Callable[[str, bytes, float], None]
+
+#: A liveliness handler: ``on_change(key, alive, detect_time)``, on the event-loop thread.
+LivelinessHandler = Callable[[str, bool, float], None]
+
+# Nodes that are open right now, closed by the exit hook if their owner did not.
+_open_nodes: set[Node] = set()
+_open_nodes_lock = threading.Lock()
+_exit_hook_installed = False
+_zenoh_log_initialized = False
+
+
+def _close_leftover_nodes() -> None:
+    """Exit hook: close every node that is still open (runs before threads are joined)."""
+    with _open_nodes_lock:
+        nodes = list(_open_nodes)
+    for node in nodes:
+        _log.warning("closing Zenoh node %r left open at interpreter exit", node.name)
+        node.close_sync()
+
+
+def _install_process_hooks() -> None:
+    """Once per process: Zenoh's log level, and the exit hook that closes leftover nodes.
+
+    Zenoh logs errors only (``RUST_LOG`` overrides that); zenoh-python 1.10 writes its log
+    lines to stdout, it has no bridge to :mod:`logging`.
+    """
+    global _exit_hook_installed, _zenoh_log_initialized
+    with _open_nodes_lock:
+        if not _zenoh_log_initialized:
+            _zenoh_log_initialized = True
+            with contextlib.suppress(Exception):  # a logger may already be installed
+                zenoh.init_log_from_env_or("error")
+        if not _exit_hook_installed:
+            # threading._register_atexit hooks run in threading._shutdown, before non-daemon
+            # threads are joined; a plain atexit hook runs after and closing there hangs.
+            register = getattr(threading, "_register_atexit", None)
+            if register is not None:
+                try:
+                    register(_close_leftover_nodes)
+                    _exit_hook_installed = True
+                except RuntimeError:  # interpreter already shutting down
+                    pass
+
+
+def _retrieve_exception(future: asyncio.Future[None]) -> None:
+    """Done callback of an abandoned open: consume its outcome (no "never retrieved")."""
+    if not future.cancelled():
+        future.exception()
+
+
+@dataclass
+class NodeStats:
+    """Counters of one :class:`Node` (read them; only the node writes them).
+
+    Attributes
+    ----------
+    received : int
+        Samples received on Zenoh threads (all subscriptions).
+    delivered : int
+        Samples handed to a handler on the event loop.
+    coalesced : int
+        Samples of ``latest_only`` subscriptions replaced by a newer one before delivery.
+    published : int
+        Successful puts.
+    dropped : int
+        Puts dropped because the node was closed (or the put failed).
+    handler_errors : int
+        Exceptions raised by handlers (logged, then swallowed).
+    liveliness_events : int
+        Liveliness changes delivered.
+    """
+
+    received: int = 0
+    delivered: int = 0
+    coalesced: int = 0
+    published: int = 0
+    dropped: int = 0
+    handler_errors: int = 0
+    liveliness_events: int = 0
+
+
+class Node:
+    """One Zenoh session, bridged into the asyncio event loop that opens it.
+
+    Use it as an async context manager (``async with Node(settings) as node:``); everything
+    else is synchronous and must be called from the event-loop thread.
+
+    Parameters
+    ----------
+    settings : SessionSettings
+        Session settings (mode, endpoints, lease...).
+    name : str, default ""
+        Name used in log messages.
+
+    Attributes
+    ----------
+    name : str
+        The node's name.
+    subscriptions : list of str
+        Key expressions of the data subscriptions declared so far, in order.
+    liveliness_watches : list of str
+        Key expressions of the liveliness subscriptions declared so far.
+    tokens : list of str
+        Keys of the liveliness tokens declared so far.
+    stats : NodeStats
+        Counters.
+    """
+
+    def __init__(self, settings: SessionSettings, *, name: str = "") -> None:
+        if not isinstance(settings, SessionSettings):
+            raise ConfigError(f"settings: expected SessionSettings, got {settings!r}")
+        self._settings = settings
+        self.name = name
+        self.subscriptions: list[str] = []
+        self.liveliness_watches: list[str] = []
+        self.tokens: list[str] = []
+        self.stats = NodeStats()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._session: Any = None
+        self._publishers: dict[str, Any] = {}
+        self._subscribers: list[Any] = []
+        self._live_subscribers: list[Any] = []
+        self._live_tokens: list[Any] = []
+        self._lock = threading.Lock()
+        self._opening = False
+        self._abandoned = False
+        self._closed = False
+        self._last_error_log = 0.0
+        self._suppressed_errors = 0
+
+    def __repr__(self) -> str:
+        state = "closed" if self._closed else ("open" if self._session is not None else "new")
+        return f"Node(name={self.name!r}, mode={self._settings.mode!r}, {state})"
+
+    # --- life cycle ---
+
+    @property
+    def settings(self) -> SessionSettings:
+        """The session settings."""
+        return self._settings
+
+    @property
+    def is_open(self) -> bool:
+        """Whether the session is open (opened and not closed yet)."""
+        return self._session is not None and not self._closed
+
+    @property
+    def zid(self) -> str:
+        """The Zenoh id of the session.
+
+        Raises
+        ------
+        TransportError
+            If the node is not open.
+        """
+        return str(self._require_open("zid").zid())
+
+    async def open(self) -> Node:
+        """Open the session (what ``async with`` does on entry).
+
+        Returns
+        -------
+        Node
+            ``self``.
+
+        Raises
+        ------
+        ConfigError
+            If the Zenoh configuration is refused.
+        TransportError
+            If the session cannot be opened, or the node was opened before.
+        """
+        if self._opening or self._session is not None or self._closed:
+            raise TransportError(f"node {self.name!r}: open() may be called only once")
+        self._opening = True
+        loop = asyncio.get_running_loop()
+        config = build_config(self._settings)
+        _install_process_hooks()
+        future = loop.run_in_executor(None, self._open_blocking, config)
+        try:
+            await asyncio.shield(future)
+        except asyncio.CancelledError:
+            # The thread cannot be stopped: close_sync marks the node abandoned, so the thread
+            # closes its session itself when zenoh.open returns.
+            future.add_done_callback(_retrieve_exception)
+            self.close_sync()
+            raise
+        except ConfigError:
+            self._closed = True
+            raise
+        except Exception as exc:
+            self._closed = True
+            raise TransportError(f"node {self.name!r}: cannot open zenoh session: {exc}") from exc
+        self._loop = loop
+        return self
+
+    def _open_blocking(self, config: Any) -> None:
+        """Open the session (in a worker thread); close it at once if open was abandoned."""
+        session: Any = zenoh.open(config)
+        with self._lock:
+            abandoned = self._abandoned
+            if not abandoned:
+                self._session = session
+                with _open_nodes_lock:
+                    _open_nodes.add(self)
+        if abandoned:
+            session.close()
+
+    async def __aenter__(self) -> Node:
+        return await self.open()
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        await self.close()
+
+    async def close(self) -> None:
+        """Undeclare everything and close the session; idempotent, never raises."""
+        self.close_sync()
+
+    def close_sync(self) -> None:
+        """Synchronous :meth:`close`, for ``finally`` blocks; idempotent, never raises.
+
+        Undeclares the liveliness subscribers, data subscribers, liveliness tokens and
+        publishers this node declared, then closes the session. Samples still queued for the
+        event loop are dropped.
+        """
+        with self._lock:
+            self._abandoned = True
+            if self._closed and self._session is None:
+                return
+            self._closed = True
+            session, self._session = self._session, None
+            entities: list[Any] = [
+                *self._live_subscribers,
+                *self._subscribers,
+                *self._live_tokens,
+                *self._publishers.values(),
+            ]
+            self._live_subscribers.clear()
+            self._subscribers.clear()
+            self._live_tokens.clear()
+            self._publishers.clear()
+        for entity in entities:
+            try:
+                entity.undeclare()
+            except Exception as exc:  # already gone with the session: nothing to do
+                _log.debug("node %r: undeclare failed: %s", self.name, exc)
+        if session is not None:
+            try:
+                session.close()
+            except Exception as exc:
+                _log.warning("node %r: closing the zenoh session failed: %s", self.name, exc)
+        with _open_nodes_lock:
+            _open_nodes.discard(self)
+
+    def _require_open(self, what: str) -> Any:
+        session = self._session
+        if session is None or self._closed:
+            state = "closed" if self._closed else "not open yet"
+            raise TransportError(f"node {self.name!r}: {what}: the node is {state}")
+        return session
+
+    # --- publishing ---
+
+    def publish(self, key: str, payload: bytes) -> None:
+        """Publish ``payload`` on ``key`` (a publisher per key is declared on first use).
+
+        After :meth:`close` the payload is dropped silently (and counted in
+        ``stats.dropped``), so shutdown races never raise into agent code.
+
+        Parameters
+        ----------
+        key : str
+            A concrete key (no wildcards).
+        payload : bytes
+            The bytes to send.
+
+        Raises
+        ------
+        TransportError
+            If the node was never opened, or Zenoh refuses ``key`` as a publisher key.
+        """
+        if self._closed:
+            self.stats.dropped += 1
+            return
+        session = self._require_open("publish")
+        publisher = self._publishers.get(key)
+        if publisher is None:
+            try:
+                publisher = session.declare_publisher(key)
+            except Exception as exc:
+                if self._closed:
+                    self.stats.dropped += 1
+                    return
+                raise TransportError(
+                    f"node {self.name!r}: cannot declare a publisher on {key!r}: {exc}"
+                ) from exc
+            self._publishers[key] = publisher
+        try:
+            publisher.put(payload)
+        except Exception as exc:
+            self.stats.dropped += 1
+            self._log_error("put on %r failed: %s", key, exc)
+            return
+        self.stats.published += 1
+
+    # --- subscribing ---
+
+    def subscribe(self, key_expr: str, handler: DataHandler, *, latest_only: bool = False) -> None:
+        """Subscribe ``handler`` to ``key_expr``.
+
+        Parameters
+        ----------
+        key_expr : str
+            Key expression, wildcards allowed.
+        handler : callable
+            ``handler(key, payload, receive_time)``, called on the event-loop thread with the
+            concrete key, the payload bytes and ``time.time()`` taken on arrival. Exceptions
+            it raises are logged and counted, never propagated. Zenoh DELETE samples are not
+            delivered (clusterspace never publishes them).
+        latest_only : bool, default False
+            Deliver only the newest sample per key among those that arrived while the loop
+            was busy (older ones are counted in ``stats.coalesced``); else deliver every
+            sample, in order.
+
+        Raises
+        ------
+        TransportError
+            If the node is not open or Zenoh refuses the key expression.
+        """
+        session = self._require_open("subscribe")
+        loop = self._loop
+        if loop is None:
+            raise TransportError(f"node {self.name!r}: subscribe: no event loop")
+        if latest_only:
+            callback = self._latest_callback(loop, handler)
+        else:
+            callback = self._fifo_callback(loop, handler)
+        try:
+            subscriber = session.declare_subscriber(key_expr, callback)
+        except Exception as exc:
+            raise TransportError(
+                f"node {self.name!r}: cannot subscribe to {key_expr!r}: {exc}"
+            ) from exc
+        self._subscribers.append(subscriber)
+        self.subscriptions.append(key_expr)
+
+    def _fifo_callback(
+        self, loop: asyncio.AbstractEventLoop, handler: DataHandler
+    ) -> Callable[[Any], None]:
+        stats = self.stats
+        deliver = self._deliver
+
+        def on_sample(sample: Any) -> None:  # on a zenoh thread: copy out, hand over, return
+            try:
+                if sample.kind != zenoh.SampleKind.PUT:
+                    return
+                key = str(sample.key_expr)
+                payload = sample.payload.to_bytes()
+                now = time.time()
+                stats.received += 1
+                loop.call_soon_threadsafe(deliver, handler, key, payload, now)
+            except RuntimeError:  # event loop closed: the node is going away
+                pass
+            except Exception as exc:
+                _log.debug("zenoh callback failed: %s", exc)
+
+        return on_sample
+
+    def _latest_callback(
+        self, loop: asyncio.AbstractEventLoop, handler: DataHandler
+    ) -> Callable[[Any], None]:
+        stats = self.stats
+        deliver = self._deliver
+        pending: dict[str, tuple[bytes, float]] = {}
+        lock = threading.Lock()
+        scheduled = False
+
+        def drain() -> None:  # on the event loop
+            nonlocal scheduled
+            with lock:
+                items = list(pending.items())
+                pending.clear()
+                scheduled = False
+            for key, (payload, now) in items:
+                deliver(handler, key, payload, now)
+
+        def on_sample(sample: Any) -> None:  # on a zenoh thread
+            nonlocal scheduled
+            try:
+                if sample.kind != zenoh.SampleKind.PUT:
+                    return
+                key = str(sample.key_expr)
+                payload = sample.payload.to_bytes()
+                now = time.time()
+                with lock:
+                    if key in pending:
+                        stats.coalesced += 1
+                    pending[key] = (payload, now)
+                    stats.received += 1
+                    if scheduled:
+                        return
+                    scheduled = True
+                loop.call_soon_threadsafe(drain)
+            except RuntimeError:  # event loop closed
+                pass
+            except Exception as exc:
+                _log.debug("zenoh callback failed: %s", exc)
+
+        return on_sample
+
+    def _deliver(self, handler: DataHandler, key: str, payload: bytes, now: float) -> None:
+        """Run a data handler on the loop, containing its exceptions."""
+        if self._closed:
+            return
+        self.stats.delivered += 1
+        try:
+            handler(key, payload, now)
+        except Exception:
+            self.stats.handler_errors += 1
+            self._log_error("handler for %r raised", key, exc_info=True)
+
+    # --- liveliness ---
+
+    def declare_token(self, key: str) -> None:
+        """Declare a liveliness token on ``key``; it lives until the node closes or dies.
+
+        Parameters
+        ----------
+        key : str
+            A concrete key, for example ``FleetKeys.alive(rid)``.
+
+        Raises
+        ------
+        TransportError
+            If the node is not open or Zenoh refuses the key.
+        """
+        session = self._require_open("declare_token")
+        try:
+            token = session.liveliness().declare_token(key)
+        except Exception as exc:
+            raise TransportError(
+                f"node {self.name!r}: cannot declare a liveliness token on {key!r}: {exc}"
+            ) from exc
+        self._live_tokens.append(token)
+        self.tokens.append(key)
+
+    def watch_liveliness(self, key_expr: str, on_change: LivelinessHandler) -> None:
+        """Watch the liveliness tokens matching ``key_expr``.
+
+        Tokens already alive are reported at once (``history=True``), then every appearance
+        and disappearance, in order.
+
+        Parameters
+        ----------
+        key_expr : str
+            Key expression, wildcards allowed (for example ``FleetKeys.all_alive``).
+        on_change : callable
+            ``on_change(key, alive, detect_time)`` on the event-loop thread: ``alive`` is
+            False when the token went away (Zenoh ``SampleKind.DELETE``: the process undeclared
+            it, closed, died or lost its lease); ``detect_time`` is ``time.time()`` on arrival.
+
+        Raises
+        ------
+        TransportError
+            If the node is not open or Zenoh refuses the key expression.
+        """
+        session = self._require_open("watch_liveliness")
+        loop = self._loop
+        if loop is None:
+            raise TransportError(f"node {self.name!r}: watch_liveliness: no event loop")
+        deliver = self._deliver_liveliness
+
+        def on_sample(sample: Any) -> None:  # on a zenoh thread
+            try:
+                key = str(sample.key_expr)
+                alive = sample.kind != zenoh.SampleKind.DELETE
+                now = time.time()
+                loop.call_soon_threadsafe(deliver, on_change, key, alive, now)
+            except RuntimeError:  # event loop closed
+                pass
+            except Exception as exc:
+                _log.debug("zenoh liveliness callback failed: %s", exc)
+
+        try:
+            subscriber = session.liveliness().declare_subscriber(key_expr, on_sample, history=True)
+        except Exception as exc:
+            raise TransportError(
+                f"node {self.name!r}: cannot watch liveliness of {key_expr!r}: {exc}"
+            ) from exc
+        self._live_subscribers.append(subscriber)
+        self.liveliness_watches.append(key_expr)
+
+    def _deliver_liveliness(
+        self, on_change: LivelinessHandler, key: str, alive: bool, now: float
+    ) -> None:
+        if self._closed:
+            return
+        self.stats.liveliness_events += 1
+        try:
+            on_change(key, alive, now)
+        except Exception:
+            self.stats.handler_errors += 1
+            self._log_error("liveliness handler for %r raised", key, exc_info=True)
+
+    # --- logging ---
+
+    def _log_error(self, fmt: str, *args: Any, exc_info: bool = False) -> None:
+        """Log an error at most once per second per node, counting the ones left out."""
+        now = time.monotonic()
+        if now - self._last_error_log < 1.0:
+            self._suppressed_errors += 1
+            return
+        suppressed, self._suppressed_errors = self._suppressed_errors, 0
+        self._last_error_log = now
+        suffix = f" ({suppressed} similar errors not logged)" if suppressed else ""
+        _log.error(f"node %r: {fmt}{suffix}", self.name, *args, exc_info=exc_info)

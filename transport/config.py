@@ -1,0 +1,416 @@
+"""Zenoh session settings: command-line flags, validation and the ``zenoh.Config`` they build.
+
+Every clusterspace process takes the same session flags (:func:`add_session_args`), turns
+them into a validated :class:`SessionSettings` (:func:`settings_from_args`) and opens its
+session from :func:`build_config`. A parent process hands its flags on to the children it
+starts with :meth:`SessionSettings.to_argv`.
+
+The embedded default is a Zenoh *peer* that listens on a free loopback port, with multicast
+scouting off: peers find each other through the ``--connect`` endpoints they are given (one
+seed is enough) and gossip scouting, which stays on, turns that into a full mesh. Connection
+attempts to a seed that is not up yet are retried in the background (peer and router) so the
+start order of the processes does not matter; a client waits for its router at most
+:data:`CLIENT_CONNECT_TIMEOUT_MS` and then fails.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import socket
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from transport.exceptions import ConfigError
+
+__all__ = [
+    "CLIENT_CONNECT_TIMEOUT_MS",
+    "CONNECT_RETRY",
+    "DEFAULT_LEASE_MS",
+    "DEFAULT_LISTEN",
+    "MODES",
+    "SessionSettings",
+    "add_session_args",
+    "build_config",
+    "free_port",
+    "settings_from_args",
+    "validate_endpoint",
+]
+
+#: The Zenoh modes a session may run in.
+MODES: tuple[str, ...] = ("peer", "client", "router")
+
+#: The default listen endpoint of peers and routers: a free port on loopback.
+DEFAULT_LISTEN: tuple[str, ...] = ("tcp/127.0.0.1:0",)
+
+#: Default link lease in milliseconds. A hung (not dead) process is noticed after about this
+#: long; a killed one is noticed at once, because its sockets close.
+DEFAULT_LEASE_MS = 500
+
+#: Lease bounds accepted by :class:`SessionSettings`, in milliseconds.
+LEASE_MIN_MS = 100
+LEASE_MAX_MS = 60_000
+
+#: How long a client's ``zenoh.open`` waits for one of its ``connect`` endpoints (then fails).
+CLIENT_CONNECT_TIMEOUT_MS = 10_000
+
+#: Retry schedule for ``connect`` endpoints that are not reachable yet: first retry after
+#: 100 ms, then 1.5 times longer each time, at most every 1 s (Zenoh's own default starts at
+#: 1 s and backs off to 4 s, which makes a late seed cost seconds).
+CONNECT_RETRY: dict[str, float] = {
+    "period_init_ms": 100,
+    "period_max_ms": 1000,
+    "period_increase_factor": 1.5,
+}
+
+# <proto>/<host>:<port>[?<metadata>][#<config>], host a name, an IPv4 address or [IPv6].
+_ENDPOINT_RE = re.compile(
+    r"(?P<proto>[a-z][a-z0-9+-]*)/"
+    r"(?P<host>\[[0-9A-Fa-f:.%A-Za-z]+\]|[A-Za-z0-9_.-]+)"
+    r":(?P<port>[0-9]{1,5})"
+    r"(?:\?[^#\s]*)?(?:#\S*)?"
+)
+
+
+class _DefaultListen(tuple[str, ...]):
+    """Marker type for "no listen endpoints given": resolved per mode by SessionSettings."""
+
+    __slots__ = ()
+
+
+_LISTEN_UNSET = _DefaultListen(DEFAULT_LISTEN)
+
+
+def validate_endpoint(endpoint: object, what: str) -> str:
+    """Check that ``endpoint`` looks like a Zenoh locator ``proto/host:port``.
+
+    Parameters
+    ----------
+    endpoint : object
+        The candidate, for example ``"tcp/127.0.0.1:7447"``. Zenoh metadata (``?...``) and
+        per-endpoint configuration (``#...``) suffixes are allowed.
+    what : str
+        The name of the field or flag it came from, used in the error message.
+
+    Returns
+    -------
+    str
+        ``endpoint``, unchanged.
+
+    Raises
+    ------
+    ConfigError
+        If it is not a string of that form or the port is above 65535.
+    """
+    if not isinstance(endpoint, str):
+        raise ConfigError(f"{what}: endpoint must be a string, got {endpoint!r}")
+    match = _ENDPOINT_RE.fullmatch(endpoint)
+    if match is None:
+        raise ConfigError(
+            f"{what}: endpoint {endpoint!r} does not look like proto/host:port "
+            "(for example tcp/127.0.0.1:7447)"
+        )
+    if int(match.group("port")) > 65535:
+        raise ConfigError(f"{what}: port of endpoint {endpoint!r} is above 65535")
+    return endpoint
+
+
+@dataclass(frozen=True)
+class SessionSettings:
+    """Validated settings of one Zenoh session.
+
+    Parameters
+    ----------
+    mode : str, default "peer"
+        Zenoh mode, one of ``"peer"``, ``"client"``, ``"router"``.
+    connect : tuple of str, default ()
+        Endpoints to connect to (seeds, routers), each ``proto/host:port``.
+    listen : tuple of str, optional
+        Endpoints to listen on. Defaults to ``("tcp/127.0.0.1:0",)`` (a free loopback port)
+        for peers and routers and to ``()`` for clients.
+    config_file : pathlib.Path or None, default None
+        A Zenoh JSON5 configuration file to start from. The settings above override the
+        matching keys of the file; the file supplies everything else.
+    lease_ms : int, default 500
+        Link lease (``transport/link/tx/lease``), 100 to 60000 ms.
+    multicast : bool, default False
+        Enable multicast scouting (off by default: the processes are connected explicitly).
+
+    Raises
+    ------
+    ConfigError
+        If a field is invalid; the message names the field.
+    """
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = field(default=_LISTEN_UNSET)
+    config_file: Path | None = None
+    lease_ms: int = DEFAULT_LEASE_MS
+    multicast: bool = False
+
+    def __post_init__(self) -> None:
+        """Validate every field and resolve the mode-dependent listen default."""
+        if not isinstance(self.mode, str) or self.mode not in MODES:
+            raise ConfigError(f"mode: must be one of {', '.join(MODES)}, got {self.mode!r}")
+        for name in ("connect", "listen"):
+            value = getattr(self, name)
+            if isinstance(value, str) or not isinstance(value, (tuple, list)):
+                raise ConfigError(f"{name}: must be a tuple of endpoints, got {value!r}")
+            for endpoint in value:
+                validate_endpoint(endpoint, name)
+        if isinstance(self.listen, _DefaultListen):
+            resolved: tuple[str, ...] = () if self.mode == "client" else DEFAULT_LISTEN
+            object.__setattr__(self, "listen", resolved)
+        else:
+            object.__setattr__(self, "listen", tuple(self.listen))
+        object.__setattr__(self, "connect", tuple(self.connect))
+        if self.config_file is not None:
+            if not isinstance(self.config_file, (str, Path)):
+                raise ConfigError(f"config_file: must be a path, got {self.config_file!r}")
+            object.__setattr__(self, "config_file", Path(self.config_file))
+        if isinstance(self.lease_ms, bool) or not isinstance(self.lease_ms, int):
+            raise ConfigError(f"lease_ms: must be an integer, got {self.lease_ms!r}")
+        if not LEASE_MIN_MS <= self.lease_ms <= LEASE_MAX_MS:
+            raise ConfigError(
+                f"lease_ms: must be within {LEASE_MIN_MS}..{LEASE_MAX_MS}, got {self.lease_ms}"
+            )
+        if not isinstance(self.multicast, bool):
+            raise ConfigError(f"multicast: must be a bool, got {self.multicast!r}")
+
+    def to_argv(self) -> list[str]:
+        """Give these settings back as command-line flags, for a child process.
+
+        Returns
+        -------
+        list of str
+            Flags that :func:`add_session_args` parses back into equal settings. Note that a
+            fixed ``--listen`` port is handed on too: a parent that listens on a fixed port
+            usually wants its children to ``--connect`` to it instead (use
+            :func:`dataclasses.replace` first).
+        """
+        argv = ["--mode", self.mode]
+        for endpoint in self.connect:
+            argv += ["--connect", endpoint]
+        if not self.listen:
+            argv.append("--no-listen")
+        for endpoint in self.listen:
+            argv += ["--listen", endpoint]
+        if self.config_file is not None:
+            argv += ["--config", str(self.config_file)]
+        argv += ["--lease-ms", str(self.lease_ms)]
+        if self.multicast:
+            argv.append("--multicast")
+        return argv
+
+
+def _lease_arg(text: str) -> int:
+    """Parse ``--lease-ms`` (range checked later, by SessionSettings)."""
+    try:
+        return int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+
+
+def add_session_args(parser: argparse.ArgumentParser) -> None:
+    """Add the Zenoh session flags to ``parser``.
+
+    The flags are ``--connect ENDPOINT`` and ``--listen ENDPOINT`` (both repeatable),
+    ``--no-listen``, ``--mode {peer,client,router}``, ``--config FILE`` (a Zenoh JSON5 file),
+    ``--lease-ms MS`` and ``--multicast``.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        The parser to extend; its namespace then feeds :func:`settings_from_args`.
+    """
+    group = parser.add_argument_group("zenoh session")
+    group.add_argument(
+        "--connect",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    group.add_argument(
+        "--listen",
+        metavar="ENDPOINT",
+        action="append",
+        default=None,
+        help="endpoint to listen on (repeatable; default tcp/127.0.0.1:0 for peers and "
+        "routers, none for clients)",
+    )
+    group.add_argument(
+        "--no-listen",
+        action="store_true",
+        default=False,
+        help="listen on no endpoint at all",
+    )
+    group.add_argument("--mode", choices=MODES, default="peer", help="zenoh mode (default: peer)")
+    group.add_argument(
+        "--config",
+        metavar="FILE",
+        type=Path,
+        default=None,
+        help="zenoh JSON5 configuration file to start from",
+    )
+    group.add_argument(
+        "--lease-ms",
+        metavar="MS",
+        type=_lease_arg,
+        default=DEFAULT_LEASE_MS,
+        help=f"link lease in ms, {LEASE_MIN_MS}..{LEASE_MAX_MS} (default {DEFAULT_LEASE_MS})",
+    )
+    group.add_argument(
+        "--multicast",
+        action="store_true",
+        default=False,
+        help="enable multicast scouting (off by default)",
+    )
+
+
+def settings_from_args(ns: argparse.Namespace) -> SessionSettings:
+    """Build validated settings from a namespace parsed with :func:`add_session_args`.
+
+    Parameters
+    ----------
+    ns : argparse.Namespace
+        The parsed arguments.
+
+    Returns
+    -------
+    SessionSettings
+        The settings.
+
+    Raises
+    ------
+    ConfigError
+        If a value is invalid; the message names the flag.
+    """
+    listen = getattr(ns, "listen", None)
+    no_listen = bool(getattr(ns, "no_listen", False))
+    if no_listen and listen:
+        raise ConfigError("--no-listen: cannot be combined with --listen")
+    kwargs: dict[str, Any] = {
+        "mode": getattr(ns, "mode", "peer"),
+        "connect": tuple(getattr(ns, "connect", None) or ()),
+        "config_file": getattr(ns, "config", None),
+        "lease_ms": getattr(ns, "lease_ms", DEFAULT_LEASE_MS),
+        "multicast": bool(getattr(ns, "multicast", False)),
+    }
+    if no_listen:
+        kwargs["listen"] = ()
+    elif listen:
+        kwargs["listen"] = tuple(listen)
+    try:
+        return SessionSettings(**kwargs)
+    except ConfigError as exc:
+        field_name, _, rest = str(exc).partition(": ")
+        flag = _FLAGS.get(field_name, field_name)
+        raise ConfigError(f"{flag}: {rest}") from None
+
+
+# SessionSettings field -> command-line flag, for error messages.
+_FLAGS = {
+    "mode": "--mode",
+    "connect": "--connect",
+    "listen": "--listen",
+    "config_file": "--config",
+    "lease_ms": "--lease-ms",
+    "multicast": "--multicast",
+}
+
+
+def _insert(config: zenoh.Config, key: str, value: Any) -> None:
+    """Insert one JSON value into a Zenoh config, turning Zenoh's error into ConfigError."""
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except Exception as exc:  # zenoh.ZError; anything else is also a bad value
+        raise ConfigError(f"zenoh config key {key!r}: cannot set {value!r}: {exc}") from exc
+
+
+def _unset(config: zenoh.Config, key: str) -> bool:
+    """Whether ``key`` is absent (null) in ``config``."""
+    try:
+        return json.loads(config.get_json(key)) is None
+    except Exception:
+        return True
+
+
+def build_config(settings: SessionSettings) -> zenoh.Config:
+    """Build the ``zenoh.Config`` for ``settings``.
+
+    Starts from ``settings.config_file`` when given (else Zenoh's defaults) and sets:
+
+    - ``mode``, ``connect/endpoints``, ``listen/endpoints`` from the settings;
+    - ``scouting/multicast/enabled`` to ``settings.multicast`` (gossip scouting stays on, so
+      peers that each know one seed form a full mesh);
+    - ``transport/link/tx/lease`` to ``settings.lease_ms``;
+    - unless the file sets them: ``connect/retry`` to :data:`CONNECT_RETRY`, and
+      ``connect/timeout_ms`` / ``connect/exit_on_failure`` to ``-1`` / ``false`` for peers and
+      routers (a missing seed is retried in the background, ``zenoh.open`` does not block) and
+      to :data:`CLIENT_CONNECT_TIMEOUT_MS` / ``true`` for clients (open waits for the router,
+      then fails with an error instead of hanging).
+
+    Parameters
+    ----------
+    settings : SessionSettings
+        The session settings.
+
+    Returns
+    -------
+    zenoh.Config
+        A fresh configuration, ready for ``zenoh.open``.
+
+    Raises
+    ------
+    ConfigError
+        If the file cannot be read or Zenoh refuses a value (the message names the key).
+    """
+    if settings.config_file is not None:
+        try:
+            config = zenoh.Config.from_file(str(settings.config_file))
+        except Exception as exc:
+            raise ConfigError(
+                f"--config: cannot load zenoh config {str(settings.config_file)!r}: {exc}"
+            ) from exc
+    else:
+        config = zenoh.Config()
+    _insert(config, "mode", settings.mode)
+    _insert(config, "connect/endpoints", list(settings.connect))
+    _insert(config, "listen/endpoints", list(settings.listen))
+    _insert(config, "scouting/multicast/enabled", settings.multicast)
+    _insert(config, "scouting/gossip/enabled", True)
+    _insert(config, "transport/link/tx/lease", settings.lease_ms)
+    client = settings.mode == "client"
+    if _unset(config, "connect/retry"):
+        _insert(config, "connect/retry", CONNECT_RETRY)
+    if _unset(config, "connect/timeout_ms"):
+        _insert(config, "connect/timeout_ms", CLIENT_CONNECT_TIMEOUT_MS if client else -1)
+    if _unset(config, "connect/exit_on_failure"):
+        _insert(config, "connect/exit_on_failure", client)
+    return config
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """Find a TCP port that is free right now on ``host``.
+
+    Parameters
+    ----------
+    host : str, default "127.0.0.1"
+        Address to bind.
+
+    Returns
+    -------
+    int
+        A port number the OS just handed out (it may be taken again by the time it is used;
+        good enough for tests and local launches).
+    """
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind((host, 0))
+        port: int = sock.getsockname()[1]
+    return port

@@ -1,0 +1,232 @@
+"""Zenoh key expressions of one clusterspace fleet.
+
+Everything a fleet says lives under one root, ``clusterspace/<fleet>``, so several fleets can
+share a Zenoh network and one subscription to :attr:`FleetKeys.everything` records a whole
+fleet::
+
+    clusterspace/<fleet>/robot/<id>/state    State of robot <id>, published by that robot
+    clusterspace/<fleet>/robot/<id>/cmd      Command for robot <id> (centralized controller)
+    clusterspace/<fleet>/robot/<id>/alive    liveliness token of robot <id>
+    clusterspace/<fleet>/controller/alive    liveliness token of the centralized controller
+    clusterspace/<fleet>/supervisor/alive    liveliness token of the supervisor
+    clusterspace/<fleet>/trajectory          Trajectory (supervisor -> leaders)
+    clusterspace/<fleet>/shape               Shape (supervisor -> controllers)
+    clusterspace/<fleet>/events              Event (anyone -> supervisor / recorder)
+    clusterspace/<fleet>/inject              run-time injection requests (-> supervisor)
+
+Robot ids are integers >= 0, written in plain decimal (no sign, no leading zeros).
+"""
+
+from __future__ import annotations
+
+import re
+
+from transport.exceptions import ConfigError
+
+__all__ = ["ROOT", "FleetKeys"]
+
+#: First chunk of every clusterspace key expression.
+ROOT = "clusterspace"
+
+_FLEET_RE = re.compile(r"[A-Za-z0-9_-]+")
+_RID_RE = re.compile(r"0|[1-9][0-9]*")
+
+
+def _check_rid(rid: object) -> int:
+    """Validate a robot id (an int >= 0, not a bool)."""
+    if isinstance(rid, bool) or not isinstance(rid, int):
+        raise ConfigError(f"rid: robot id must be an int >= 0, got {rid!r}")
+    if rid < 0:
+        raise ConfigError(f"rid: robot id must be >= 0, got {rid}")
+    return rid
+
+
+class FleetKeys:
+    """The key expressions of one fleet.
+
+    Parameters
+    ----------
+    fleet : str
+        Fleet name: nonempty, only ASCII letters, digits, ``_`` and ``-``.
+
+    Raises
+    ------
+    ConfigError
+        If the fleet name is invalid (the message names ``fleet``).
+
+    Examples
+    --------
+    >>> keys = FleetKeys("demo")
+    >>> keys.state(2)
+    'clusterspace/demo/robot/2/state'
+    >>> keys.robot_id_from_key("clusterspace/demo/robot/2/state")
+    2
+    """
+
+    __slots__ = ("_fleet", "_prefix")
+
+    def __init__(self, fleet: str) -> None:
+        if not isinstance(fleet, str) or _FLEET_RE.fullmatch(fleet) is None:
+            raise ConfigError(
+                f"fleet: name must be nonempty and use only A-Z a-z 0-9 _ -, got {fleet!r}"
+            )
+        self._fleet = fleet
+        self._prefix = f"{ROOT}/{fleet}"
+
+    def __repr__(self) -> str:
+        return f"FleetKeys({self._fleet!r})"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, FleetKeys) and other._fleet == self._fleet
+
+    def __hash__(self) -> int:
+        return hash((FleetKeys, self._fleet))
+
+    @property
+    def fleet(self) -> str:
+        """The fleet name."""
+        return self._fleet
+
+    @property
+    def prefix(self) -> str:
+        """The fleet's root, ``clusterspace/<fleet>``."""
+        return self._prefix
+
+    def robot(self, rid: int) -> str:
+        """Root of robot ``rid``'s keys, ``clusterspace/<fleet>/robot/<rid>``.
+
+        Parameters
+        ----------
+        rid : int
+            Robot id, >= 0.
+
+        Returns
+        -------
+        str
+            The key prefix.
+
+        Raises
+        ------
+        ConfigError
+            If ``rid`` is not an int >= 0.
+        """
+        return f"{self._prefix}/robot/{_check_rid(rid)}"
+
+    def state(self, rid: int) -> str:
+        """Key of robot ``rid``'s state stream, ``.../robot/<rid>/state``.
+
+        Parameters
+        ----------
+        rid : int
+            Robot id, >= 0.
+
+        Returns
+        -------
+        str
+            The key expression.
+        """
+        return f"{self.robot(rid)}/state"
+
+    def cmd(self, rid: int) -> str:
+        """Key of the commands for robot ``rid``, ``.../robot/<rid>/cmd``.
+
+        Parameters
+        ----------
+        rid : int
+            Robot id, >= 0.
+
+        Returns
+        -------
+        str
+            The key expression.
+        """
+        return f"{self.robot(rid)}/cmd"
+
+    def alive(self, rid: int) -> str:
+        """Key of robot ``rid``'s liveliness token, ``.../robot/<rid>/alive``.
+
+        Parameters
+        ----------
+        rid : int
+            Robot id, >= 0.
+
+        Returns
+        -------
+        str
+            The key expression.
+        """
+        return f"{self.robot(rid)}/alive"
+
+    @property
+    def all_states(self) -> str:
+        """Key expression matching every robot's state, ``.../robot/*/state``."""
+        return f"{self._prefix}/robot/*/state"
+
+    @property
+    def all_cmds(self) -> str:
+        """Key expression matching every robot's commands, ``.../robot/*/cmd``."""
+        return f"{self._prefix}/robot/*/cmd"
+
+    @property
+    def all_alive(self) -> str:
+        """Key expression matching every robot's liveliness token, ``.../robot/*/alive``."""
+        return f"{self._prefix}/robot/*/alive"
+
+    @property
+    def controller_alive(self) -> str:
+        """Liveliness token of the centralized controller, ``.../controller/alive``."""
+        return f"{self._prefix}/controller/alive"
+
+    @property
+    def supervisor_alive(self) -> str:
+        """Liveliness token of the supervisor, ``.../supervisor/alive``."""
+        return f"{self._prefix}/supervisor/alive"
+
+    @property
+    def trajectory(self) -> str:
+        """Key of trajectory updates, ``.../trajectory``."""
+        return f"{self._prefix}/trajectory"
+
+    @property
+    def shape(self) -> str:
+        """Key of formation-shape updates, ``.../shape``."""
+        return f"{self._prefix}/shape"
+
+    @property
+    def events(self) -> str:
+        """Key of events (faults, mode changes, notes), ``.../events``."""
+        return f"{self._prefix}/events"
+
+    @property
+    def inject(self) -> str:
+        """Key of run-time injection requests to the supervisor, ``.../inject``."""
+        return f"{self._prefix}/inject"
+
+    @property
+    def everything(self) -> str:
+        """Key expression matching every key of the fleet, ``clusterspace/<fleet>/**``."""
+        return f"{self._prefix}/**"
+
+    def robot_id_from_key(self, key: str) -> int | None:
+        """Parse the robot id out of a robot key of this fleet.
+
+        Parameters
+        ----------
+        key : str
+            A key, for example ``"clusterspace/demo/robot/3/state"``.
+
+        Returns
+        -------
+        int or None
+            The robot id, or None when ``key`` is not ``clusterspace/<fleet>/robot/<id>/...``
+            for this fleet with a plain decimal id (wildcards are not ids).
+        """
+        if not isinstance(key, str):
+            return None
+        head = f"{self._prefix}/robot/"
+        if not key.startswith(head):
+            return None
+        rest = key[len(head) :].split("/", 1)
+        if len(rest) != 2 or not rest[1] or _RID_RE.fullmatch(rest[0]) is None:
+            return None
+        return int(rest[0])
