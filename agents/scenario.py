@@ -39,6 +39,7 @@ __all__ = [
     "ScenarioError",
     "generated_scenario",
     "load_scenario",
+    "parse_scenario_text",
     "resolve_scenario",
     "scenario_names",
 ]
@@ -419,10 +420,19 @@ def load_scenario(path: Path | str) -> Scenario:
     except OSError as exc:
         raise ScenarioError(f"{p}: cannot read scenario file: {exc.strerror}") from None
     try:
-        doc = tomllib.loads(raw.decode("utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ScenarioError(f"{p}: not valid TOML: {exc}") from None
-    return _parse(doc, str(p))
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ScenarioError(f"{p}: not UTF-8 text: {exc}") from None
+    return parse_scenario_text(text, str(p))
+
+
+def parse_scenario_text(text: str, source: str) -> Scenario:
+    """Validate a scenario given as TOML text; ``source`` names it in error messages."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    return _parse(doc, source)
 
 
 def scenario_names() -> list[str]:

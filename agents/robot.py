@@ -1,0 +1,519 @@
+"""The robot agent: one OS process per robot, running asyncio over one Zenoh session.
+
+The agent owns its simulated robot, its controller block and its Jacobian block. It subscribes
+only to the states its block depends on, as derived from the cluster definition's sparsity: a
+lead-follower follower hears its (effective) leader, a potential-field robot its graph
+neighbours, a member of a centralized cluster only its own command. It publishes its own state
+(pose, velocity, sequence number, send time and the provenance of the leader state it used).
+
+Control runs periodically (default 20 Hz) or, for followers, on each new leader state (event
+mode). A lead-follower agent watches the fleet's liveliness tokens and applies the shared repair
+rule (:func:`cluster.formation.effective_tree`) when robots are lost or come back. Malformed
+or impersonating messages are dropped and counted, never crash or steer the agent.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import random
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from agents.scenario import Scenario, ScenarioError
+from agents.service import Service
+from agents.shaping import ShapeState
+from cluster.control import Gains
+from cluster.exceptions import SpecificationError
+from cluster.formation import RepairedTree, effective_tree
+from cluster.law import FollowerBlocks, LeaderBlock, PotentialBlock
+from cluster.leadfollower import LeadFollower
+from cluster.potential import PotentialField
+from cluster.robots import make_robots
+from cluster.trajectory import Trajectory, trajectory_from_spec
+from transport.bridge import Node
+from transport.codec import (
+    Command,
+    Event,
+    MessageError,
+    Provenance,
+    RejectCounter,
+    Shape,
+    State,
+    decode,
+    encode,
+)
+from transport.codec import Trajectory as TrajectoryMsg
+from transport.config import SessionSettings
+from transport.keys import FleetKeys
+
+__all__ = ["LinkImpairment", "RobotAgent", "parse_duration"]
+
+_log = logging.getLogger(__name__)
+
+FloatArray = NDArray[np.float64]
+
+#: Plant integration step (s); the control period is split into steps no longer than this.
+PLANT_STEP = 0.01
+#: A neighbour state older than this many control periods (at least 0.5 s) is stale.
+STALE_PERIODS = 10
+
+
+def parse_duration(text: str) -> float:
+    """Parse ``20ms``, ``0.5s`` or a bare number of seconds into seconds.
+
+    Raises
+    ------
+    ValueError
+        Naming the text when it is not a non-negative duration.
+    """
+    t = text.strip().lower()
+    scale = 1.0
+    if t.endswith("ms"):
+        t, scale = t[:-2], 1e-3
+    elif t.endswith("s"):
+        t = t[:-1]
+    try:
+        v = float(t) * scale
+    except ValueError:
+        raise ValueError(f"not a duration: {text!r} (use e.g. 20ms or 0.5s)") from None
+    if not math.isfinite(v) or v < 0:
+        raise ValueError(f"duration must be >= 0, got {text!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class LinkImpairment:
+    """Delay and loss injected on what an agent receives from its leader or neighbours.
+
+    Attributes
+    ----------
+    delay : float
+        Added delay (s) before a received state is used.
+    loss : float
+        Share of received states dropped, in [0, 1).
+    seed : int
+        Seed of the loss draw.
+    """
+
+    delay: float = 0.0
+    loss: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.delay) and self.delay >= 0):
+            raise ValueError(f"link delay must be >= 0 s, got {self.delay}")
+        if not (0.0 <= self.loss < 1.0):
+            raise ValueError(f"link loss must be in [0, 1), got {self.loss}")
+
+
+@dataclass
+class _Heard:
+    state: State
+    received: float  # local time (time.time()) at which it became usable
+
+
+class RobotAgent(Service):
+    """One robot of a fleet.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    robot_id : int
+        This robot's id (must be in the scenario's ids).
+    settings : SessionSettings
+        Zenoh session settings.
+    control_mode : {"periodic", "event"}, optional
+        Overrides the scenario's control mode.
+    rate : float, optional
+        Overrides the scenario's control rate (Hz).
+    link : LinkImpairment, optional
+        Injected delay and loss on received states.
+    """
+
+    name = "agent"
+
+    def __init__(self, scenario: Scenario, robot_id: int, settings: SessionSettings, *,
+                 control_mode: str | None = None, rate: float | None = None,
+                 link: LinkImpairment | None = None) -> None:
+        super().__init__()
+        self.sc = scenario
+        self.id = int(robot_id)
+        self.index = scenario.index_of(self.id)
+        self.name = f"agent{self.id}"
+        self.settings = settings
+        self.keys = FleetKeys(scenario.fleet)
+        self.mode = control_mode or scenario.control_mode
+        if self.mode not in ("periodic", "event"):
+            raise ScenarioError(f"control mode must be periodic or event, got {self.mode!r}")
+        self.rate = float(rate or scenario.rate)
+        if not (math.isfinite(self.rate) and self.rate > 0):
+            raise ScenarioError(f"control rate must be > 0 Hz, got {rate!r}")
+        self.link = link or LinkImpairment()
+        self._rng = random.Random(self.link.seed * 1000003 + self.id)
+        d = scenario.definition
+        self.definition = d
+        if scenario.centralized:
+            self.role = "member"
+        elif isinstance(d, LeadFollower):
+            self.role = "leader" if d.root == self.index else "follower"
+        elif isinstance(d, PotentialField):
+            self.role = "potential"
+        else:  # pragma: no cover - scenario validation prevents this
+            raise ScenarioError(f"{type(d).__name__} cannot run distributed")
+        #: robot indices whose state this block needs (derived from the Jacobian's sparsity)
+        self.dependencies = frozenset(d.dependencies()[self.index] - {self.index})
+        self.robot = make_robots(scenario.model, scenario.initial[self.index : self.index + 1],
+                                 scenario.limits, scenario.lookahead)
+        self.u = np.zeros(3)
+        self.gains: Gains = scenario.gains
+        self.leader_block = LeaderBlock(self.gains, scenario.limits)
+        self.follower_block: FollowerBlocks | None = None
+        if isinstance(d, LeadFollower) and self.index != d.root:
+            self.follower_block = FollowerBlocks(d, [self.index], self.gains, scenario.limits)
+        self.potential_block = (PotentialBlock(d, [self.index], scenario.limits)
+                                if isinstance(d, PotentialField) else None)
+        self.trajectory: Trajectory = scenario.trajectory
+        self.traj_t0: float | None = None
+        self.traj_rev = 0
+        self.shape = ShapeState(d, scenario.shape)
+        self.heard: dict[int, _Heard] = {}
+        self.alive: set[int] = set(range(scenario.n))
+        self._tree_cache: tuple[tuple[frozenset[int], tuple[float, ...]], RepairedTree] | None
+        self._tree_cache = None
+        self.current_leader: int | None = None  # index
+        self.cmd: Command | None = None
+        self.cmd_received = 0.0
+        self.watchdog_tripped = False
+        self.rejects = RejectCounter()
+        self.sent = 0
+        self.received = 0
+        self.dropped_link = 0
+        self.seq = 0
+        self.node: Node | None = None
+        self._trigger: asyncio.Event | None = None
+        self._subscribed: set[int] = set()
+        self.stale_after = max(0.5, STALE_PERIODS / self.rate)
+
+    # ------------------------------------------------------------------------------- setup
+    async def main(self) -> None:
+        self._trigger = asyncio.Event()
+        async with Node(self.settings, name=self.name) as node:
+            self.node = node
+            node.declare_token(self.keys.alive(self.id))
+            node.subscribe(self.keys.trajectory, self._on_trajectory)
+            node.subscribe(self.keys.shape, self._on_shape)
+            if self.role == "member":
+                node.subscribe(self.keys.cmd(self.id), self._on_command, latest_only=True)
+            elif self.role == "potential":
+                for j in sorted(self.dependencies):
+                    self._listen(j)
+            else:
+                node.watch_liveliness(self.keys.all_alive, self._on_alive)
+                self._update_tree(time.time())
+            self._event("started", {"role": self.role, "mode": self.mode, "rate": self.rate,
+                                    "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
+                                    "link_delay": self.link.delay, "link_loss": self.link.loss})
+            self.last_step = time.time()
+            async with asyncio.TaskGroup() as tg:
+                self.spawn(tg, self._control_loop(), "control")
+                self.spawn(tg, self._stats_loop(), "stats")
+            self._publish_stats(final=True)
+
+    def _listen(self, index: int) -> None:
+        """Subscribe to robot ``index``'s state (once)."""
+        if index in self._subscribed or self.node is None:
+            return
+        self._subscribed.add(index)
+        self.node.subscribe(self.keys.state(self.sc.ids[index]), self._on_state, latest_only=True)
+
+    # ---------------------------------------------------------------------------- handlers
+    def _reject(self, reason: str, key: str, detail: str = "") -> None:
+        self.rejects.add(reason)
+        if self.rejects.should_log(time.monotonic()):
+            _log.warning("%s: dropped message on %s (%s %s); %d rejected so far", self.name,
+                         key, reason, detail, self.rejects.total)
+
+    def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
+        try:
+            msg = decode(payload, State)
+        except MessageError as exc:
+            self._reject(exc.reason, key, str(exc))
+            return
+        assert isinstance(msg, State)
+        rid = self.keys.robot_id_from_key(key)
+        if rid is None or rid != msg.id:
+            self._reject("id_mismatch", key, f"claims id {msg.id}")
+            return
+        if msg.id not in self.sc.ids:
+            self._reject("unknown_id", key, f"id {msg.id}")
+            return
+        self.received += 1
+        if self.link.loss and self._rng.random() < self.link.loss:
+            self.dropped_link += 1
+            return
+        if self.link.delay > 0:
+            asyncio.get_running_loop().call_later(self.link.delay, self._accept_state, msg)
+        else:
+            self._accept_state(msg)
+
+    def _accept_state(self, msg: State) -> None:
+        j = self.sc.ids.index(msg.id)
+        old = self.heard.get(j)
+        if old is not None and msg.seq <= old.state.seq and msg.t <= old.state.t:
+            return  # reordered or duplicated
+        self.heard[j] = _Heard(msg, time.time())
+        if j == self.current_leader and self.mode == "event" and self._trigger is not None:
+            self._trigger.set()
+
+    def _on_command(self, key: str, payload: bytes, t_recv: float) -> None:
+        try:
+            msg = decode(payload, Command)
+        except MessageError as exc:
+            self._reject(exc.reason, key, str(exc))
+            return
+        assert isinstance(msg, Command)
+        if msg.id != self.id:
+            self._reject("id_mismatch", key, f"command for id {msg.id}")
+            return
+        if not all(math.isfinite(v) for v in msg.vel):
+            self._reject("non_finite", key)
+            return
+        self.received += 1
+        if self.cmd is not None and msg.seq <= self.cmd.seq and msg.t <= self.cmd.t:
+            return
+        self.cmd = msg
+        self.cmd_received = time.time()
+
+    def _on_trajectory(self, key: str, payload: bytes, t_recv: float) -> None:
+        try:
+            msg = decode(payload, TrajectoryMsg)
+        except MessageError as exc:
+            self._reject(exc.reason, key, str(exc))
+            return
+        assert isinstance(msg, TrajectoryMsg)
+        if msg.rev <= self.traj_rev:
+            return
+        try:
+            traj = trajectory_from_spec(msg.spec, "injected trajectory")
+        except SpecificationError as exc:
+            self._reject("value", key, str(exc))
+            self._event("refused", {"what": "trajectory", "rev": msg.rev, "reason": str(exc)})
+            return
+        first = self.traj_t0 is None
+        self.trajectory, self.traj_t0, self.traj_rev = traj, msg.t0, msg.rev
+        if first:
+            self.shape.anchor(msg.t0)
+        self._event("trajectory", {"rev": msg.rev, "t0": msg.t0})
+
+    def _on_shape(self, key: str, payload: bytes, t_recv: float) -> None:
+        try:
+            msg = decode(payload, Shape)
+        except MessageError as exc:
+            self._reject(exc.reason, key, str(exc))
+            return
+        assert isinstance(msg, Shape)
+        try:
+            applied = self.shape.apply(msg)
+        except SpecificationError as exc:
+            self._reject("value", key, str(exc))
+            self._event("refused", {"what": "shape", "rev": msg.rev, "reason": str(exc)})
+            return
+        if applied:
+            self._event("shape", {"rev": msg.rev, "values": dict(msg.values), "ramp": msg.ramp})
+
+    def _on_alive(self, key: str, alive: bool, t: float) -> None:
+        rid = self.keys.robot_id_from_key(key)
+        if rid is None or rid not in self.sc.ids or rid == self.id:
+            return
+        j = self.sc.ids.index(rid)
+        if alive:
+            self.alive.add(j)
+        else:
+            self.alive.discard(j)
+            self.heard.pop(j, None)
+        self._update_tree(t)
+
+    # ----------------------------------------------------------------------------- repair
+    def _tree(self, now: float) -> RepairedTree:
+        assert isinstance(self.definition, LeadFollower)
+        values = self.shape.values(now)
+        key = (frozenset(self.alive | {self.index}), tuple(sorted(values.items())))
+        flat = tuple(v for _, v in key[1])
+        if self._tree_cache is None or self._tree_cache[0] != (key[0], flat):
+            self._tree_cache = ((key[0], flat),
+                                effective_tree(self.definition, values, key[0]))
+        return self._tree_cache[1]
+
+    def _update_tree(self, t: float) -> None:
+        if not isinstance(self.definition, LeadFollower) or self.role == "member":
+            return
+        tree = self._tree(time.time())
+        lead = tree.leader_of(self.index)
+        if lead == self.current_leader and (lead is None or lead in self._subscribed):
+            return
+        old = self.current_leader
+        self.current_leader = lead
+        if lead is not None:
+            self._listen(lead)
+        original = self.definition.leader_of(self.index)
+        self.role = "leader" if lead is None else "follower"
+        if old is not None or lead != original:
+            detect_ms = max(0.0, (time.time() - t) * 1000.0)
+            self._event("repair", {
+                "old_leader": None if old is None else self.sc.ids[old],
+                "new_leader": None if lead is None else self.sc.ids[lead],
+                "role": self.role, "detect_ms": detect_ms,
+                "alive": sorted(self.sc.ids[j] for j in self.alive | {self.index})})
+
+    # ---------------------------------------------------------------------------- control
+    def _ref(self, now: float) -> tuple[FloatArray, FloatArray]:
+        if self.traj_t0 is None:
+            return self.trajectory.sample(-1.0)  # holds the start pose, at rest
+        return self.trajectory.sample(now - self.traj_t0)
+
+    def _command(self, now: float, pose: FloatArray, vel: FloatArray,
+                 dt: float) -> tuple[FloatArray, Provenance | None]:
+        if self.role == "member":
+            if self.cmd is not None and now - self.cmd_received <= self.sc.command_timeout:
+                self.watchdog_tripped = False
+                return np.asarray(self.cmd.vel, dtype=np.float64), None
+            if not self.watchdog_tripped and self.traj_t0 is not None:
+                self.watchdog_tripped = True
+                self._event("watchdog", {"last_command_age_s":
+                                         None if self.cmd is None else now - self.cmd_received})
+            return np.zeros(3), None
+        ref, rate = self._ref(now)
+        if self.role == "leader":
+            if self.traj_t0 is None:
+                return np.zeros(3), None
+            return self.leader_block.command(pose, ref, rate, dt), None
+        if self.role == "follower":
+            return self._follow(now, pose, ref, rate, dt)
+        return self._potential(now, pose, ref, rate, dt)
+
+    def _follow(self, now: float, pose: FloatArray, ref: FloatArray, rate: FloatArray,
+                dt: float) -> tuple[FloatArray, Provenance | None]:
+        assert isinstance(self.definition, LeadFollower)
+        lead = self.current_leader
+        heard = None if lead is None else self.heard.get(lead)
+        if lead is None or heard is None or now - heard.received > self.stale_after:
+            return np.zeros(3), None
+        if self.follower_block is None:
+            self.follower_block = FollowerBlocks(self.definition, [self.index], self.gains,
+                                                 self.sc.limits)
+        tree = self._tree(now)
+        c_des, cd_des = self.follower_block.targets(tree.shape, self.shape.rates(now), ref, rate)
+        L = heard.state
+        u = self.follower_block.command(pose[None], np.asarray(L.pose)[None],
+                                        np.asarray(L.vel)[None], c_des, cd_des, dt)[0]
+        origin = L.src.origin if L.src is not None else L.t
+        return u, Provenance(L.id, L.seq, origin)
+
+    def _potential(self, now: float, pose: FloatArray, ref: FloatArray, rate: FloatArray,
+                   dt: float) -> tuple[FloatArray, Provenance | None]:
+        pf = self.definition
+        assert isinstance(pf, PotentialField) and self.potential_block is not None
+        values = self.shape.values(now)
+        ed, _ = pf.split_shape(values)
+        poses = np.tile(pose, (pf.n, 1))
+        best: State | None = None
+        for j in self.dependencies:
+            heard = self.heard.get(j)
+            if heard is not None and now - heard.received <= self.stale_after:
+                poses[j] = heard.state.pose
+                s = heard.state
+                o = s.src.origin if s.src is not None else s.t
+                if best is None or o < (best.src.origin if best.src else best.t):
+                    best = s
+                continue
+            # a silent neighbour exerts no force: place it where its edge is satisfied
+            for e, (a, b) in enumerate(pf.edges):
+                if a == self.index and b == j and pf.metric == "vector":
+                    poses[j, :2] = pose[:2] + ed[e]
+                elif b == self.index and a == j and pf.metric == "vector":
+                    poses[j, :2] = pose[:2] - ed[e]
+        u = self.potential_block.command(poses, np.zeros_like(poses), ref, rate, values,
+                                         self.shape.rates(now), dt)[self.index]
+        if best is None:
+            return u, None
+        origin = best.src.origin if best.src is not None else best.t
+        return u, Provenance(best.id, best.seq, origin)
+
+    def _step(self) -> None:
+        now = time.time()
+        dt = min(max(now - self.last_step, 0.0), 30.0)
+        self.last_step = now
+        if dt > 0:
+            k = max(1, math.ceil(dt / PLANT_STEP))
+            for _ in range(k):
+                self.robot.step(self.u[None], dt / k)
+        pose, vel = self.robot.pose[0], self.robot.velocity[0]
+        u, src = self._command(now, pose, vel, max(dt, 1e-3))
+        if not np.all(np.isfinite(u)):
+            _log.error("%s: non-finite command %s; holding still", self.name, u)
+            u = np.zeros(3)
+        self.u = u
+        self.seq += 1
+        state = State(id=self.id, seq=self.seq, t=time.time(),
+                      pose=(float(pose[0]), float(pose[1]), float(pose[2])),
+                      vel=(float(vel[0]), float(vel[1]), float(vel[2])), src=src, role=self.role)
+        if self.node is not None:
+            self.node.publish(self.keys.state(self.id), encode(state))
+            self.sent += 1
+
+    async def _control_loop(self) -> None:
+        period = 1.0 / self.rate
+        loop = asyncio.get_running_loop()
+        next_tick = loop.time()
+        assert self._trigger is not None
+        while not self.stopping:
+            if self.mode == "event" and self.role == "follower":
+                try:
+                    await asyncio.wait_for(self._trigger.wait(), timeout=2 * period)
+                except TimeoutError:
+                    pass
+                self._trigger.clear()
+                if self.stopping:
+                    break
+                self._step()
+                continue
+            self._step()
+            next_tick += period
+            delay = next_tick - loop.time()
+            if delay < -period:  # fell behind (machine busy or process stopped): resync
+                next_tick = loop.time()
+                delay = 0.0
+            if await self.sleep(delay):
+                break
+
+    # ------------------------------------------------------------------------------ stats
+    def _event(self, what: str, detail: dict[str, object]) -> None:
+        if self.node is None:
+            return
+        ev = Event(t=time.time(), what=what, robot=self.id, detail=dict(detail))
+        try:
+            self.node.publish(self.keys.events, encode(ev))
+        except MessageError:
+            _log.exception("%s: could not encode event %s", self.name, what)
+
+    def _publish_stats(self, final: bool = False) -> None:
+        leader = self.current_leader
+        self._event("stats", {
+            "sent": self.sent, "received": self.received, "rejected": self.rejects.total,
+            "rejected_by_reason": dict(self.rejects.by_reason), "dropped_link": self.dropped_link,
+            "role": self.role, "leader": None if leader is None else self.sc.ids[leader],
+            "traj_rev": self.traj_rev, "traj_t0": self.traj_t0,
+            "traj_spec": self.trajectory.to_spec() if self.traj_rev else None,
+            "shape_rev": self.shape.rev, "final": final,
+            "mode": self.mode, "rate": self.rate,
+            "subscriptions": list(self.node.subscriptions) if self.node else [],
+        })
+
+    async def _stats_loop(self) -> None:
+        while not await self.sleep(2.0):
+            self._publish_stats()

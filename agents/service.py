@@ -1,0 +1,115 @@
+"""Long-running process skeleton: a service with explicit start and stop, supervised tasks, a
+stop-aware sleep, and SIGTERM/SIGINT handling that always ends in a clean shutdown.
+
+Every process of a fleet (robot agent, controller, supervisor) is a :class:`Service`. Its
+``main()`` opens the Zenoh node inside ``async with`` and runs its tasks in an
+``asyncio.TaskGroup``; a signal sets the stop event, tasks see it through :meth:`Service.sleep`
+or :meth:`Service.wait_stopped`, and the ``async with`` closes the session on every exit path.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+import sys
+from abc import ABC, abstractmethod
+from collections.abc import Coroutine
+from typing import Any
+
+__all__ = ["Service", "run_service"]
+
+_log = logging.getLogger(__name__)
+
+
+class Service(ABC):
+    """A process-level service.
+
+    Subclasses implement :meth:`main`, which should return when :attr:`stopping` is set (use
+    :meth:`sleep` and :meth:`wait_stopped`, never bare ``asyncio.sleep`` in loops).
+    """
+
+    name = "service"
+
+    def __init__(self) -> None:
+        self._stop: asyncio.Event | None = None
+        self.stop_reason = ""
+        self.exit_code = 0
+
+    @property
+    def stop_event(self) -> asyncio.Event:
+        """The stop event (created on first use, inside the running loop)."""
+        if self._stop is None:
+            self._stop = asyncio.Event()
+        return self._stop
+
+    @property
+    def stopping(self) -> bool:
+        """Whether a stop was requested."""
+        return self.stop_event.is_set()
+
+    def stop(self, reason: str = "requested", exit_code: int | None = None) -> None:
+        """Ask the service to stop (idempotent; the first reason wins)."""
+        if not self.stop_event.is_set():
+            self.stop_reason = reason
+            if exit_code is not None:
+                self.exit_code = exit_code
+            self.stop_event.set()
+
+    async def sleep(self, seconds: float) -> bool:
+        """Sleep up to ``seconds``; return True at once if the service is stopping."""
+        if seconds <= 0:
+            return self.stopping
+        try:
+            await asyncio.wait_for(self.stop_event.wait(), timeout=seconds)
+        except TimeoutError:
+            return False
+        return True
+
+    async def wait_stopped(self) -> None:
+        """Wait until a stop is requested."""
+        await self.stop_event.wait()
+
+    def spawn(self, tg: asyncio.TaskGroup, coro: Coroutine[Any, Any, None], name: str) -> None:
+        """Start a supervised task: if it fails, the whole service stops with an error."""
+
+        async def guarded() -> None:
+            try:
+                await coro
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                _log.exception("%s: task %s failed", self.name, name)
+                self.stop(f"task {name} failed", exit_code=1)
+
+        tg.create_task(guarded(), name=f"{self.name}:{name}")
+
+    @abstractmethod
+    async def main(self) -> None:
+        """The service's body; returns once the service is stopping."""
+
+    async def run(self) -> int:
+        """Run :meth:`main` with SIGTERM/SIGINT wired to :meth:`stop`; return the exit code."""
+        loop = asyncio.get_running_loop()
+        installed: list[signal.Signals] = []
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            try:
+                loop.add_signal_handler(sig, self.stop, f"signal {sig.name}")
+                installed.append(sig)
+            except (NotImplementedError, RuntimeError):  # not the main thread
+                pass
+        try:
+            await self.main()
+        finally:
+            for sig in installed:
+                loop.remove_signal_handler(sig)
+        return self.exit_code
+
+
+def run_service(service: Service) -> int:
+    """Run a service in a fresh event loop and return its exit code."""
+    logging.basicConfig(
+        level=logging.INFO, stream=sys.stderr,
+        format=f"%(asctime)s {service.name} %(levelname)s %(message)s",
+    )
+    return asyncio.run(service.run())

@@ -1,0 +1,84 @@
+"""The desired shape of a running fleet: the scenario's schedule plus injected changes.
+
+Every process keeps one :class:`ShapeState`. It starts from the scenario's shape schedule,
+whose times count from the trajectory's start, and applies ``Shape`` messages in revision
+order: each change ramps from the values in force at the message's send time to the new ones
+over ``ramp`` seconds. Since every process applies the same messages the same way, they agree
+on the shape at any time. A change the definition cannot reach is refused (SpecificationError)
+and the last good shape stays.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cluster.base import ClusterDefinition
+from cluster.exceptions import SpecificationError
+from cluster.trajectory import ShapeRamp, ShapeSchedule
+from transport.codec import Shape
+
+__all__ = ["ShapeState"]
+
+#: Samples along a ramp checked for reachability before it is accepted.
+RAMP_CHECKS = 21
+
+
+class ShapeState:
+    """Shape of a fleet over wall-clock time.
+
+    Parameters
+    ----------
+    definition : ClusterDefinition
+        Validates every shape (``check_shape``).
+    schedule : ShapeSchedule
+        The scenario's shape, with ramp times relative to the trajectory start.
+    """
+
+    def __init__(self, definition: ClusterDefinition, schedule: ShapeSchedule) -> None:
+        self.definition = definition
+        self.schedule = schedule
+        self.origin: float | None = None
+        self.rev = 0
+
+    def anchor(self, t0: float) -> None:
+        """Fix wall-clock time ``t0`` (s since the epoch) as the schedule's time zero."""
+        if self.origin is None:
+            self.origin = float(t0)
+
+    def _rel(self, now: float) -> float:
+        return 0.0 if self.origin is None else now - self.origin
+
+    def values(self, now: float) -> dict[str, float]:
+        """Shape values in force at wall-clock time ``now``."""
+        return self.schedule.at(self._rel(now))[0]
+
+    def rates(self, now: float) -> dict[str, float]:
+        """Shape rates (per second) at wall-clock time ``now``."""
+        return self.schedule.at(self._rel(now))[1]
+
+    def check(self, msg: Shape) -> ShapeSchedule:
+        """The schedule ``msg`` would give, or SpecificationError naming what is unreachable."""
+        if not (np.isfinite(msg.ramp) and msg.ramp >= 0):
+            raise SpecificationError(f"shape rev {msg.rev}: ramp must be >= 0 s, got {msg.ramp}")
+        current = self.values(msg.t)
+        unknown = sorted(set(msg.values) - set(current))
+        if unknown:
+            raise SpecificationError(
+                f"shape rev {msg.rev}: unknown shape variable(s) {unknown}; this fleet has "
+                f"{sorted(current)}"
+            )
+        start = self._rel(msg.t)
+        ramps = tuple(ShapeRamp(k, current[k], float(v), start, msg.ramp)
+                      for k, v in msg.values.items())
+        schedule = ShapeSchedule(dict(current), ramps)
+        for u in np.linspace(0.0, 1.0, RAMP_CHECKS if msg.ramp > 0 else 2):
+            self.definition.check_shape(schedule.at(start + u * msg.ramp + (u == 1.0))[0])
+        return schedule
+
+    def apply(self, msg: Shape) -> bool:
+        """Apply a newer shape message; False if it is not newer. Raises if unreachable."""
+        if msg.rev <= self.rev:
+            return False
+        self.schedule = self.check(msg)
+        self.rev = msg.rev
+        return True

@@ -1,0 +1,367 @@
+"""The supervisor: starts the trajectory, takes injections at run time, watches liveliness,
+records every message of the fleet into an MCAP file, and writes the run's report at the end.
+
+The fleet does not depend on it: agents keep their last trajectory and formation when the
+supervisor is gone, and a restarted supervisor adopts the trajectory the fleet is running
+(agents report it in their periodic ``stats`` events) instead of starting a new one.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from agents.recording import Recorder
+from agents.scenario import Scenario
+from agents.service import Service
+from agents.shaping import ShapeState
+from cluster.exceptions import SpecificationError
+from cluster.formation import effective_tree
+from cluster.leadfollower import LeadFollower
+from cluster.trajectory import Trajectory, trajectory_from_spec
+from transport.bridge import Node
+from transport.codec import (
+    KINDS,
+    Event,
+    MessageError,
+    RejectCounter,
+    Shape,
+    State,
+    decode,
+    encode,
+    json_schema,
+    to_jsonable,
+)
+from transport.codec import Trajectory as TrajectoryMsg
+from transport.config import SessionSettings
+from transport.keys import FleetKeys
+
+__all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor"]
+
+_log = logging.getLogger(__name__)
+
+LIVELINESS_TOPIC = "liveliness"
+REJECTED_TOPIC = "rejected"
+SUPERVISOR_TOPIC = "supervisor"
+
+_LIVELINESS_SCHEMA: dict[str, Any] = {
+    "type": "object", "title": "clusterspace.Liveliness",
+    "properties": {"key": {"type": "string"}, "robot": {"type": ["integer", "null"]},
+                   "alive": {"type": "boolean"}, "t": {"type": "number"}},
+}
+_REJECTED_SCHEMA: dict[str, Any] = {
+    "type": "object", "title": "clusterspace.Rejected",
+    "properties": {"key": {"type": "string"}, "reason": {"type": "string"},
+                   "detail": {"type": "string"}, "size": {"type": "integer"}},
+}
+_SUPERVISOR_SCHEMA: dict[str, Any] = {
+    "type": "object", "title": "clusterspace.SupervisorEvent",
+    "properties": {"what": {"type": "string"}, "detail": {"type": "object"}},
+}
+
+
+class Supervisor(Service):
+    """Supervisor process of one fleet.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    settings : SessionSettings
+    run_dir : Path
+        Folder for ``recording.mcap`` and the report.
+    duration : float, optional
+        Seconds after the trajectory start at which the run is finished (0: until stopped).
+        Default the scenario's duration.
+    start_timeout : float
+        Longest wait for every robot (and controller) to be alive before starting anyway.
+    lead_in : float
+        Seconds between announcing the trajectory and its start time t0.
+    write_report : bool
+        Write ``report.json``/``report.md`` and plots when stopping.
+    progress : TextIO or None
+        Where progress lines go (stdout by default).
+    """
+
+    name = "supervisor"
+
+    def __init__(self, scenario: Scenario, settings: SessionSettings, run_dir: Path, *,
+                 duration: float | None = None, start_timeout: float = 30.0,
+                 lead_in: float = 1.0, write_report: bool = True,
+                 progress: TextIO | None = sys.stdout, scenario_ref: str = "") -> None:
+        super().__init__()
+        self.sc = scenario
+        self.settings = settings
+        self.run_dir = Path(run_dir)
+        self.keys = FleetKeys(scenario.fleet)
+        self.duration = scenario.duration if duration is None else float(duration)
+        self.start_timeout = start_timeout
+        self.lead_in = lead_in
+        self.write_report = write_report
+        self.progress = progress
+        self.scenario_ref = scenario_ref or scenario.source
+        self.alive: set[int] = set()
+        self.controller_alive = False
+        self.states: dict[int, State] = {}
+        self.trajectory: Trajectory = scenario.trajectory
+        self.traj_spec: dict[str, Any] = scenario.trajectory.to_spec()
+        self.traj_rev = 0
+        self.traj_t0: float | None = None
+        self.shape = ShapeState(scenario.definition, scenario.shape)
+        self.messages = 0
+        self.rejects = RejectCounter()
+        self.recorder: Recorder | None = None
+        self.node: Node | None = None
+        self.finished = False
+        self._adopt: asyncio.Event | None = None
+
+    # ------------------------------------------------------------------------- recording
+    def _topic_for(self, key: str) -> str:
+        return key
+
+    def _record(self, topic: str, schema: str, js: dict[str, Any], obj: dict[str, Any],
+                log_time: float, publish_time: float | None = None) -> None:
+        if self.recorder is None:
+            return
+        self.recorder.add_channel(topic, schema, js)
+        self.recorder.write(topic, obj, log_time=log_time, publish_time=publish_time)
+
+    def _note(self, what: str, detail: dict[str, Any]) -> None:
+        """Record (and print) a supervisor event."""
+        now = time.time()
+        self._record(SUPERVISOR_TOPIC, "clusterspace.SupervisorEvent", _SUPERVISOR_SCHEMA,
+                     {"what": what, "detail": detail}, now)
+        self._say(f"{what} {json.dumps(detail, default=str)}")
+
+    def _say(self, line: str) -> None:
+        if self.progress is not None:
+            t = "" if self.traj_t0 is None else f" t={time.time() - self.traj_t0:+7.1f}s"
+            print(f"[supervisor{t}] {line}", file=self.progress, flush=True)
+
+    def _on_any(self, key: str, payload: bytes, t_recv: float) -> None:
+        self.messages += 1
+        if key.endswith("/alive"):
+            return
+        try:
+            msg = decode(payload)
+        except MessageError as exc:
+            self.rejects.add(exc.reason)
+            self._record(REJECTED_TOPIC, "clusterspace.Rejected", _REJECTED_SCHEMA,
+                         {"key": key, "reason": exc.reason, "detail": str(exc)[:200],
+                          "size": len(payload)}, t_recv)
+            return
+        kind = type(msg)
+        pub = getattr(msg, "t", None)
+        self._record(key, f"clusterspace.{kind.__name__}", json_schema(kind), to_jsonable(msg),
+                     t_recv, pub if isinstance(pub, float) else None)
+        if isinstance(msg, State):
+            rid = self.keys.robot_id_from_key(key)
+            if rid == msg.id and msg.id in self.sc.ids:
+                self.states[self.sc.ids.index(msg.id)] = msg
+        elif isinstance(msg, Event) and msg.what == "stats":
+            self._maybe_adopt(msg)
+        elif key == self.keys.inject:
+            self._on_inject(msg)
+
+    def _on_alive(self, key: str, alive: bool, t: float) -> None:
+        rid = self.keys.robot_id_from_key(key)
+        if key == self.keys.controller_alive:
+            self.controller_alive = alive
+        elif rid is not None and rid in self.sc.ids:
+            j = self.sc.ids.index(rid)
+            if alive:
+                self.alive.add(j)
+            else:
+                self.alive.discard(j)
+                self.states.pop(j, None)
+        self._record(LIVELINESS_TOPIC, "clusterspace.Liveliness", _LIVELINESS_SCHEMA,
+                     {"key": key, "robot": rid, "alive": alive, "t": t}, t)
+        who = f"robot {rid}" if rid is not None else key.rsplit("/", 2)[-2]
+        self._say(f"{who} {'alive' if alive else 'LOST'}")
+
+    # ---------------------------------------------------------------------- trajectory/shape
+    def _maybe_adopt(self, ev: Event) -> None:
+        """A restarted supervisor takes over the trajectory the fleet runs."""
+        d = ev.detail
+        rev, t0, spec = d.get("traj_rev"), d.get("traj_t0"), d.get("traj_spec")
+        if not isinstance(rev, int) or rev <= self.traj_rev or not isinstance(t0, float):
+            return
+        if not isinstance(spec, dict):
+            return
+        try:
+            traj = trajectory_from_spec(spec)
+        except SpecificationError:
+            return
+        first = self.traj_t0 is None
+        self.trajectory, self.traj_spec, self.traj_rev, self.traj_t0 = traj, spec, rev, t0
+        if first:
+            self.shape.anchor(t0)
+        self._note("adopted_trajectory", {"rev": rev, "t0": t0, "from_robot": ev.robot})
+        if self._adopt is not None:
+            self._adopt.set()
+
+    def _publish_trajectory(self) -> None:
+        if self.node is None or self.traj_t0 is None:
+            return
+        self.node.publish(self.keys.trajectory, encode(
+            TrajectoryMsg(rev=self.traj_rev, t0=self.traj_t0, spec=self.traj_spec)))
+
+    def _on_inject(self, msg: object) -> None:
+        now = time.time()
+        if isinstance(msg, TrajectoryMsg):
+            spec = dict(msg.spec)
+            try:
+                if spec.get("type") in ("sine", "line", "still") and self.traj_t0 is not None:
+                    ref, _ = self.trajectory.sample(now + self.lead_in - self.traj_t0)
+                    spec.setdefault("x0", float(ref[0]))
+                    spec.setdefault("y0", float(ref[1]))
+                traj = trajectory_from_spec(spec, "injected trajectory")
+            except SpecificationError as exc:
+                self._refuse("trajectory", str(exc))
+                return
+            first = self.traj_t0 is None
+            self.trajectory, self.traj_spec = traj, traj.to_spec()
+            self.traj_rev += 1
+            self.traj_t0 = now + self.lead_in
+            if first:
+                self.shape.anchor(self.traj_t0)
+            self._publish_trajectory()
+            self._accept("trajectory", {"rev": self.traj_rev, "spec": self.traj_spec})
+        elif isinstance(msg, Shape):
+            out = Shape(rev=self.shape.rev + 1, t=now, values=dict(msg.values), ramp=msg.ramp)
+            try:
+                self.shape.apply(out)
+            except SpecificationError as exc:
+                self._refuse("shape", str(exc))
+                return
+            if self.node is not None:
+                self.node.publish(self.keys.shape, encode(out))
+            self._accept("shape", {"rev": out.rev, "values": out.values, "ramp": out.ramp})
+        else:
+            self._refuse("unknown", f"cannot inject a {type(msg).__name__}")
+
+    def _accept(self, what: str, detail: dict[str, Any]) -> None:
+        self._publish_event("inject_accepted", {"what": what, **detail})
+
+    def _refuse(self, what: str, reason: str) -> None:
+        self._publish_event("inject_refused", {"what": what, "reason": reason})
+
+    def _publish_event(self, what: str, detail: dict[str, Any]) -> None:
+        if self.node is not None:
+            self.node.publish(self.keys.events,
+                              encode(Event(t=time.time(), what=what, robot=None, detail=detail)))
+        self._say(f"{what} {json.dumps(detail, default=str)}")
+
+    # -------------------------------------------------------------------------------- run
+    def formation_error(self) -> float | None:
+        """Largest formation error (m) of the robots heard from, or None."""
+        n = self.sc.n
+        if len(self.states) < n and not isinstance(self.sc.definition, LeadFollower):
+            return None
+        d = self.sc.definition
+        now = time.time()
+        shape = self.shape.values(now)
+        poses = np.zeros((n, 3))
+        for j, s in self.states.items():
+            poses[j] = s.pose
+        try:
+            if isinstance(d, LeadFollower):
+                live = set(self.states)
+                if not live:
+                    return None
+                tree = effective_tree(d, shape, live)
+                errs = []
+                for j in live:
+                    lead = tree.leader_of(j)
+                    if lead is None:
+                        continue
+                    lab = d.labels[j]
+                    ang = tree.shape[f"psi{lab}"] + (poses[lead, 2] if d.body else 0.0)
+                    target = poses[lead, :2] + tree.shape[f"d{lab}"] * np.array(
+                        [np.cos(ang), np.sin(ang)])
+                    errs.append(float(np.hypot(*(poses[j, :2] - target))))
+                return max(errs, default=0.0)
+            return float(d.formation_error(poses.reshape(-1), shape).max())
+        except SpecificationError:
+            return None
+
+    async def _start(self) -> None:
+        """Wait for the fleet, then announce the trajectory (unless one is adopted)."""
+        self._adopt = asyncio.Event()
+        need_controller = self.sc.centralized
+        deadline = time.monotonic() + self.start_timeout
+        # a running fleet reports its trajectory within one stats period (2 s)
+        adopt_wait = time.monotonic() + 2.5
+        while not self.stopping:
+            if self.traj_t0 is not None:
+                return
+            ready = len(self.alive) == self.sc.n and (self.controller_alive or not need_controller)
+            if ready and time.monotonic() >= min(adopt_wait, deadline):
+                break
+            if time.monotonic() >= deadline:
+                self._note("start_timeout", {"alive": sorted(self.sc.ids[j] for j in self.alive),
+                                             "controller": self.controller_alive})
+                break
+            if await self.sleep(0.05):
+                return
+        if self.traj_t0 is None and not self.stopping:
+            self.traj_rev = 1
+            self.traj_t0 = time.time() + self.lead_in
+            self.shape.anchor(self.traj_t0)
+            self._publish_trajectory()
+            self._note("trajectory_start", {"rev": 1, "t0": self.traj_t0,
+                                            "spec": self.traj_spec})
+
+    async def _ticker(self) -> None:
+        await self._start()
+        while not await self.sleep(1.0):
+            self._publish_trajectory()
+            err = self.formation_error()
+            t = None if self.traj_t0 is None else time.time() - self.traj_t0
+            self._say(f"alive {len(self.alive)}/{self.sc.n}  formation error max "
+                      f"{'n/a' if err is None else f'{err * 100:.1f} cm'}  "
+                      f"messages {self.messages}  rejected {self.rejects.total}")
+            if (self.duration > 0 and t is not None and t >= self.duration
+                    and not self.finished):
+                self.finished = True
+                self._note("finished", {"duration": self.duration})
+                self._say("FINISHED")
+
+    async def main(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        with Recorder(self.run_dir / "recording.mcap", profile="clusterspace") as rec:
+            self.recorder = rec
+            rec.add_metadata("scenario", self._scenario_metadata())
+            async with Node(self.settings, name=self.name) as node:
+                self.node = node
+                node.declare_token(self.keys.supervisor_alive)
+                node.subscribe(self.keys.everything, self._on_any)
+                node.watch_liveliness(self.keys.all_alive, self._on_alive)
+                node.watch_liveliness(self.keys.controller_alive, self._on_alive)
+                async with asyncio.TaskGroup() as tg:
+                    self.spawn(tg, self._ticker(), "ticker")
+                self._note("stopped", {"reason": self.stop_reason})
+            self.recorder = None
+        if self.write_report:
+            from agents.report import write_report
+
+            try:
+                write_report(self.run_dir, self.sc)
+                self._say(f"report written to {self.run_dir / 'report.md'}")
+            except Exception:
+                _log.exception("supervisor: could not write the report")
+                self.exit_code = 1
+
+    def _scenario_metadata(self) -> dict[str, str]:
+        text = ""
+        src = Path(self.sc.source)
+        if src.is_file():
+            text = src.read_text(encoding="utf-8")
+        return {"ref": self.scenario_ref, "source": self.sc.source, "toml": text,
+                "fleet": self.sc.fleet, "kinds": ",".join(sorted(KINDS.values()))}
