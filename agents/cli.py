@@ -1,0 +1,285 @@
+"""The ``clusterspace`` command line: run, agent, controller, supervisor, inject, report,
+simulate, router and scenarios.
+
+Every command that talks to a fleet takes the same Zenoh flags (``--connect``, ``--listen``,
+``--mode``, ``--config``, ``--lease-ms``). Bad scenarios and bad arguments exit with status 2
+and a message naming the file, key or flag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from agents.scenario import Scenario, ScenarioError, resolve_scenario, scenario_names
+from cluster.exceptions import SpecificationError
+from transport.config import SessionSettings, add_session_args, settings_from_args
+from transport.exceptions import ConfigError
+
+__all__ = ["build_parser", "main"]
+
+EXIT_USAGE = 2
+
+
+def _scenario_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
+    help_ = "scenario: a .toml file, a shipped name (paper_chain, ...) or chain:N/star:N/potential:N"
+    if positional:
+        p.add_argument("scenario", help=help_)
+    else:
+        p.add_argument("--scenario", required=True, help=help_)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every subcommand."""
+    ap = argparse.ArgumentParser(prog="clusterspace", description=__doc__.split("\n\n")[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("run", help="run a whole fleet on this machine and write its report")
+    _scenario_arg(p, positional=True)
+    p.add_argument("--duration", type=float, help="seconds after the trajectory start")
+    p.add_argument("--control", choices=["periodic", "event"], help="agents' control mode")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders go")
+    p.add_argument("--link-delay", default="0", help="delay on received states, e.g. 20ms")
+    p.add_argument("--link-loss", type=float, default=0.0, help="share of received states lost")
+    p.add_argument("--quiet", action="store_true", help="print only the end of the run")
+
+    p = sub.add_parser("agent", help="run one robot agent")
+    _scenario_arg(p)
+    p.add_argument("--id", type=int, required=True, help="robot id")
+    p.add_argument("--control", choices=["periodic", "event"])
+    p.add_argument("--rate", type=float, help="control rate (Hz)")
+    p.add_argument("--link-delay", default="0", help="delay on received states, e.g. 20ms")
+    p.add_argument("--link-loss", type=float, default=0.0, help="share of received states lost")
+    add_session_args(p)
+
+    p = sub.add_parser("controller", help="run the centralized cluster controller")
+    _scenario_arg(p)
+    p.add_argument("--rate", type=float, help="control rate (Hz)")
+    add_session_args(p)
+
+    p = sub.add_parser("supervisor", help="run the supervisor (trajectory, recording, report)")
+    _scenario_arg(p)
+    p.add_argument("--run-dir", type=Path, required=True)
+    p.add_argument("--duration", type=float, help="seconds after the start; 0 = until stopped")
+    p.add_argument("--start-timeout", type=float, default=30.0)
+    p.add_argument("--no-report", action="store_true")
+    add_session_args(p)
+
+    p = sub.add_parser("inject", help="change the trajectory or shape of a running fleet")
+    _scenario_arg(p)
+    p.add_argument("what", choices=["trajectory", "shape"])
+    p.add_argument("values", nargs="+", help="KEY=VALUE pairs (trajectory: type=line speed=0.2;"
+                                             " shape: d2=3.0)")
+    p.add_argument("--ramp", type=float, default=0.0, help="seconds over which a shape changes")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the answer")
+    add_session_args(p)
+
+    p = sub.add_parser("report", help="rebuild a run's report from its recording")
+    p.add_argument("run_dir", type=Path)
+
+    p = sub.add_parser("simulate", help="reference simulator (zero delay): plots and errors")
+    _scenario_arg(p, positional=True)
+    p.add_argument("--out", type=Path, default=Path("runs/reference"))
+    p.add_argument("--model", choices=["holonomic", "diffdrive"])
+    p.add_argument("--duration", type=float)
+
+    p = sub.add_parser("router", help="run a Zenoh router for fleets across machines")
+    add_session_args(p)
+
+    sub.add_parser("scenarios", help="list and check the shipped scenarios")
+    return ap
+
+
+def _link(ns: argparse.Namespace) -> Any:
+    from agents.robot import LinkImpairment, parse_duration
+
+    try:
+        return LinkImpairment(delay=parse_duration(ns.link_delay), loss=ns.link_loss)
+    except ValueError as exc:
+        raise ScenarioError(f"--link-delay/--link-loss: {exc}") from None
+
+
+def _parse_values(pairs: list[str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for item in pairs:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ScenarioError(f"inject: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+    return out
+
+
+def _cmd_inject(ns: argparse.Namespace, sc: Scenario, settings: SessionSettings) -> int:
+    from transport.bridge import Node
+    from transport.codec import Event, Shape, Trajectory, decode, encode
+    from transport.keys import FleetKeys
+
+    values = _parse_values(ns.values)
+    msg: Trajectory | Shape
+    if ns.what == "trajectory":
+        from cluster.trajectory import trajectory_from_spec
+
+        try:
+            trajectory_from_spec({"x0": 0.0, "y0": 0.0, **values}
+                                 if values.get("type") in ("sine", "line", "still") else values,
+                                 "inject trajectory")
+        except SpecificationError as exc:
+            print(f"clusterspace inject: refused: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        msg = Trajectory(rev=0, t0=time.time(), spec=values)
+    else:
+        bad = [k for k, v in values.items() if isinstance(v, bool) or not isinstance(v, int | float)]
+        if bad:
+            print(f"clusterspace inject: shape values must be numbers: {bad}", file=sys.stderr)
+            return EXIT_USAGE
+        msg = Shape(rev=0, t=time.time(), values={k: float(v) for k, v in values.items()},
+                    ramp=ns.ramp)
+    keys = FleetKeys(sc.fleet)
+
+    async def go() -> int:
+        answer: asyncio.Future[Event] = asyncio.get_running_loop().create_future()
+
+        def on_event(key: str, payload: bytes, t: float) -> None:
+            try:
+                ev = decode(payload, Event)
+            except ValueError:
+                return
+            if ev.what in ("inject_accepted", "inject_refused") and not answer.done():
+                answer.set_result(ev)
+
+        async with Node(settings, name="inject") as node:
+            node.subscribe(keys.events, on_event)
+            deadline = time.monotonic() + ns.timeout
+            while time.monotonic() < deadline and not answer.done():
+                node.publish(keys.inject, encode(msg))
+                try:
+                    await asyncio.wait_for(asyncio.shield(answer), timeout=0.5)
+                except TimeoutError:
+                    continue
+            if not answer.done():
+                print("clusterspace inject: no answer from a supervisor", file=sys.stderr)
+                return 1
+            ev = answer.result()
+            print(f"{ev.what}: {json.dumps(ev.detail)}")
+            return 0 if ev.what == "inject_accepted" else EXIT_USAGE
+
+    return asyncio.run(go())
+
+
+def _cmd_simulate(ns: argparse.Namespace, sc: Scenario) -> int:
+    from agents.plots import plot_reference
+    from cluster.simulator import simulate
+
+    model = ns.model or sc.model
+    duration = ns.duration or sc.duration
+    res = simulate(sc.definition, sc.trajectory, sc.shape, sc.initial, duration=duration,
+                   model=model, gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead,
+                   mode="centralized" if sc.centralized else "auto",
+                   control_period=1.0 / sc.rate)
+    ns.out.mkdir(parents=True, exist_ok=True)
+    png = plot_reference(res, sc, ns.out / f"{sc.name}-{model}.png")
+    after = min(20.0, 0.3 * duration)
+    print(f"{sc.name} ({model}): worst formation error after {after:g} s: "
+          f"{res.settled_error(after) * 100:.2f} cm; plot: {png}")
+    return 0
+
+
+def _cmd_router(settings: SessionSettings) -> int:
+    from agents.service import Service, run_service
+    from transport.bridge import Node
+
+    class Router(Service):
+        name = "router"
+
+        async def main(self) -> None:
+            async with Node(replace(settings, mode="router"), name="router") as node:
+                print(f"zenoh router {node.zid} listening on {list(settings.listen)}",
+                      flush=True)
+                await self.wait_stopped()
+
+    return run_service(Router())
+
+
+def _dispatch(ns: argparse.Namespace) -> int:
+    cmd = ns.command
+    if cmd == "scenarios":
+        for name in scenario_names():
+            sc = resolve_scenario(name)
+            kind = "centralized" if sc.centralized else "distributed"
+            print(f"{name:28s} {type(sc.definition).__name__:18s} {sc.n} robots, {kind}: "
+                  f"{sc.description}")
+        return 0
+    if cmd == "report":
+        from agents.report import write_report
+
+        rep = write_report(ns.run_dir)
+        print(f"report written to {ns.run_dir / 'report.md'} "
+              f"({len(rep['robots'])} robots, {len(rep['events'])} events)")
+        return 0
+    if cmd == "router":
+        return _cmd_router(settings_from_args(ns))
+    sc = resolve_scenario(ns.scenario)
+    if cmd == "run":
+        from agents.run import run_fleet
+
+        link = _link(ns)
+        extra = []
+        if link.delay or link.loss:
+            extra = ["--link-delay", ns.link_delay, "--link-loss", str(ns.link_loss)]
+        code, _ = run_fleet(ns.scenario, sc, ns.runs_dir, duration=ns.duration,
+                            control_mode=ns.control, agent_args=extra, quiet=ns.quiet)
+        return code
+    if cmd == "simulate":
+        return _cmd_simulate(ns, sc)
+    settings = settings_from_args(ns)
+    if cmd == "agent":
+        from agents.robot import RobotAgent
+        from agents.service import run_service
+
+        sc.index_of(ns.id)
+        return run_service(RobotAgent(sc, ns.id, settings, control_mode=ns.control,
+                                      rate=ns.rate, link=_link(ns)))
+    if cmd == "controller":
+        from agents.controller import ClusterController
+        from agents.service import run_service
+
+        if not sc.centralized:
+            raise ScenarioError(f"{sc.source}: {type(sc.definition).__name__} runs distributed; "
+                                "it has no central controller")
+        return run_service(ClusterController(sc, settings, rate=ns.rate))
+    if cmd == "supervisor":
+        from agents.service import run_service
+        from agents.supervisor import Supervisor
+
+        return run_service(Supervisor(sc, settings, ns.run_dir, duration=ns.duration,
+                                      start_timeout=ns.start_timeout,
+                                      write_report=not ns.no_report, scenario_ref=ns.scenario))
+    if cmd == "inject":
+        return _cmd_inject(ns, sc, settings)
+    raise AssertionError(cmd)  # pragma: no cover - argparse restricts the choices
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``clusterspace`` command."""
+    ns = build_parser().parse_args(argv)
+    try:
+        return _dispatch(ns)
+    except (ScenarioError, ConfigError, FileNotFoundError) as exc:
+        print(f"clusterspace {ns.command}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except SpecificationError as exc:
+        print(f"clusterspace {ns.command}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
