@@ -136,32 +136,38 @@ def _resample(rows: list[dict[str, Any]], grid: FloatArray) -> tuple[FloatArray,
     return out, present
 
 
-def _lag(lead: FloatArray, follow: FloatArray, max_lag: float = 3.0) -> float | None:
-    """Delay (s) of ``follow`` behind ``lead`` by cross-correlation (sub-sample)."""
+def _lag(lead: FloatArray, follow: FloatArray, max_lag: float = 3.0,
+         step: float = 0.005) -> float | None:
+    """Delay (s) of ``follow`` behind ``lead``, both sampled at GRID_HZ.
+
+    The shift that best aligns the two mean-removed paths (least squares over their overlap,
+    the same optimum as the normalised cross-correlation's peak), searched every ``step`` s
+    with linear interpolation and refined by a parabola through the best three shifts.
+    """
     if lead.size < GRID_HZ * 5 or follow.size != lead.size:
         return None
-    a = lead - lead.mean()
-    b = follow - follow.mean()
-    if a.std() < 1e-6 or b.std() < 1e-6:
+    if np.std(lead) < 1e-6 or np.std(follow) < 1e-6:
         return None
-    kmax = int(max_lag * GRID_HZ)
-    best, best_k, corr = -np.inf, 0, {}
-    for k in range(-kmax, kmax + 1):
-        if k >= 0:
-            x, y = a[: a.size - k], b[k:]
-        else:
-            x, y = a[-k:], b[: b.size + k]
-        c = float(np.dot(x, y) / max(x.size, 1))
-        corr[k] = c
-        if c > best:
-            best, best_k = c, k
-    k = best_k
-    if -kmax < k < kmax:
-        c0, c1, c2 = corr[k - 1], corr[k], corr[k + 1]
+    t = np.arange(lead.size) / GRID_HZ
+    shifts = np.arange(-max_lag, max_lag + step / 2, step)
+    cost = np.full(shifts.size, np.inf)
+    for k, tau in enumerate(shifts):
+        ts = t - tau
+        ok = (ts >= 0) & (ts <= t[-1])
+        if ok.sum() < GRID_HZ * 3:
+            continue
+        a = np.interp(ts[ok], t, lead)
+        b = follow[ok]
+        cost[k] = float(np.mean(((a - a.mean()) - (b - b.mean())) ** 2))
+    k = int(np.argmin(cost))
+    if not np.isfinite(cost[k]):
+        return None
+    if 0 < k < shifts.size - 1 and np.isfinite(cost[k - 1]) and np.isfinite(cost[k + 1]):
+        c0, c1, c2 = cost[k - 1], cost[k], cost[k + 1]
         den = c0 - 2 * c1 + c2
-        frac = 0.5 * (c0 - c2) / den if den != 0 else 0.0
-        return float((k + frac) / GRID_HZ)
-    return float(k / GRID_HZ)
+        if den > 0:
+            return float(shifts[k] + 0.5 * step * (c0 - c2) / den)
+    return float(shifts[k])
 
 
 def _formation_series(sc: Scenario, poses: FloatArray, present: NDArray[np.bool_],
@@ -230,7 +236,8 @@ def build_report(data: RunData, *, with_reference: bool = True) -> dict[str, Any
         if ev.get("what") == "stats" and ev.get("robot") is not None:
             stats[int(ev["robot"])] = ev.get("detail", {})
     depths = d.depths if isinstance(d, LeadFollower) else np.zeros(n, dtype=int)
-    transient = min(20.0, 0.3 * sc.duration)
+    ran = float(rel[-1]) if rel.size else 0.0
+    transient = _transient(min(sc.duration, ran) if ran > 0 else sc.duration)
     robots = []
     for j, rid in enumerate(sc.ids):
         rows = [r for r in data.states.get(rid, []) if data.t0 is None or r["t"] >= data.t0]
@@ -239,6 +246,8 @@ def build_report(data: RunData, *, with_reference: bool = True) -> dict[str, Any
         for r in rows:
             src = r.get("src")
             if not src:
+                if r.get("role") == "leader":
+                    ages.append(0.0)  # the root's state is its own origin
                 continue
             leaders[int(src["leader"])] += 1
             ages.append((r["t"] - src["origin"]) * 1000.0)
@@ -260,6 +269,14 @@ def build_report(data: RunData, *, with_reference: bool = True) -> dict[str, Any
             ok = present[:, j] & (rel >= transient)
             if ok.sum() > GRID_HZ * 5:
                 lag = _lag(ref_y[ok], poses[ok, j, 1])
+        root_lag = None
+        if grid.size and isinstance(d, LeadFollower):
+            ri = d.root
+            both = present[:, j] & present[:, ri] & (rel >= transient)
+            if j == ri:
+                root_lag = 0.0
+            elif both.sum() > GRID_HZ * 5:
+                root_lag = _lag(poses[both, ri, 1], poses[both, j, 1])
         e = err[:, j] if grid.size else np.zeros(0)
         settled = e[(rel >= transient) & ~np.isnan(e)] if grid.size else e
         st = stats.get(rid, {})
@@ -268,7 +285,7 @@ def build_report(data: RunData, *, with_reference: bool = True) -> dict[str, Any
             "role": st.get("role", ""),
             "info_age_ms": {"p50": _pct(ages, 50), "p95": _pct(ages, 95), "p99": _pct(ages, 99)},
             "hop_latency_ms": {"p50": _pct(hops, 50), "p99": _pct(hops, 99)},
-            "motion_lag_s": lag,
+            "motion_lag_s": lag, "motion_lag_behind_root_s": root_lag,
             "formation_error_m": {
                 "rms": float(np.sqrt(np.mean(settled**2))) if settled.size else None,
                 "max": float(settled.max()) if settled.size else None},
@@ -309,6 +326,9 @@ def _link(data: RunData) -> dict[str, Any]:
 def _events(data: RunData, sc: Scenario) -> list[dict[str, Any]]:
     t0 = data.t0 or 0.0
     out: list[dict[str, Any]] = []
+    ends = [float(e["detail"].get("t", 0.0)) for e in data.supervisor
+            if e.get("what") in ("finished", "stopped")]
+    end = min(ends) if ends else float("inf")
     kills = sorted(data.faults, key=lambda f: f.get("t", 0.0))
     for f in kills:
         out.append({"t": f.get("t", 0.0) - t0, "kind": f"fault:{f.get('signal', '?')}",
@@ -325,6 +345,8 @@ def _events(data: RunData, sc: Scenario) -> list[dict[str, Any]]:
                 det = (lv["t"] - prior[-1]["t"]) * 1000.0
         if data.t0 is not None and lv["t"] < data.t0 and kind == "alive":
             continue  # start-up
+        if lv["t"] >= end:
+            continue  # the fleet being stopped at the end of the run
         out.append({"t": lv["t"] - t0, "kind": kind, "robot": rid, "detection_ms": det,
                     "detail": {"key": lv.get("key")}})
     for ev in data.events:
@@ -338,13 +360,18 @@ def _events(data: RunData, sc: Scenario) -> list[dict[str, Any]]:
     return out
 
 
+def _transient(duration: float) -> float:
+    """Start (s) of the settled part of a run of this length."""
+    return min(20.0, 0.3 * duration)
+
+
 def _reference(sc: Scenario, run_final: float | None, recorded: float) -> dict[str, Any]:
     duration = max(min(sc.duration, recorded), 1.0)
     res = simulate(sc.definition, sc.trajectory, sc.shape, sc.initial, duration=duration,
                    model=sc.model, gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead,
                    mode="centralized" if sc.centralized else "auto",
                    control_period=1.0 / sc.rate)
-    transient = min(20.0, 0.3 * sc.duration)
+    transient = _transient(duration)
     sim_final = _final(res.error, res.t, max(transient, 0.8 * duration))
     diff = None if run_final is None or sim_final is None else abs(run_final - sim_final)
     return {"final_error_sim_m": sim_final, "final_error_run_m": run_final,
@@ -379,14 +406,15 @@ def _markdown(rep: dict[str, Any]) -> str:
                   f"{ref['tolerance_m'] * 100:g} cm): **{ok}**", ""]
     lines += ["## Robots", "",
               "| id | depth | leader | info age p50 / p95 / p99 (ms) | hop p50 / p99 (ms) "
-              "| motion lag (s) | formation error RMS / max (cm) | published | received "
-              "| rejected |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "| motion lag behind leader / root (s) | formation error RMS / max (cm) "
+              "| published | received | rejected |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rep["robots"]:
         a, h, e, m = r["info_age_ms"], r["hop_latency_ms"], r["formation_error_m"], r["messages"]
         lines.append(
             f"| {r['id']} | {r['depth']} | {r['leader'] if r['leader'] is not None else '-'} "
             f"| {_fmt(a['p50'])} / {_fmt(a['p95'])} / {_fmt(a['p99'])} "
-            f"| {_fmt(h['p50'])} / {_fmt(h['p99'])} | {_fmt(r['motion_lag_s'], 1, 3)} "
+            f"| {_fmt(h['p50'])} / {_fmt(h['p99'])} | {_fmt(r['motion_lag_s'], 1, 3)} / "
+            f"{_fmt(r['motion_lag_behind_root_s'], 1, 3)} "
             f"| {_fmt(e['rms'], 100, 2)} / {_fmt(e['max'], 100, 2)} | {m['published']} "
             f"| {m['received'] if m['received'] is not None else '-'} | {m['rejected']} |")
     lines += ["", "Information age: a state's send time minus the root's origin time carried by "

@@ -136,7 +136,7 @@ class Supervisor(Service):
         """Record (and print) a supervisor event."""
         now = time.time()
         self._record(SUPERVISOR_TOPIC, "clusterspace.SupervisorEvent", _SUPERVISOR_SCHEMA,
-                     {"what": what, "detail": detail}, now)
+                     {"what": what, "detail": {"t": now, **detail}}, now)
         self._say(f"{what} {json.dumps(detail, default=str)}")
 
     def _say(self, line: str) -> None:
