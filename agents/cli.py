@@ -28,7 +28,8 @@ EXIT_USAGE = 2
 
 
 def _scenario_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
-    help_ = "scenario: a .toml file, a shipped name (paper_chain, ...) or chain:N/star:N/potential:N"
+    help_ = ("scenario: a .toml file, a shipped name (paper_chain, ...) or "
+             "chain:N/star:N/potential:N")
     if positional:
         p.add_argument("scenario", help=help_)
     else:
@@ -137,7 +138,8 @@ def _cmd_inject(ns: argparse.Namespace, sc: Scenario, settings: SessionSettings)
             return EXIT_USAGE
         msg = Trajectory(rev=0, t0=time.time(), spec=values)
     else:
-        bad = [k for k, v in values.items() if isinstance(v, bool) or not isinstance(v, int | float)]
+        bad = [k for k, v in values.items()
+               if isinstance(v, bool) or not isinstance(v, int | float)]
         if bad:
             print(f"clusterspace inject: shape values must be numbers: {bad}", file=sys.stderr)
             return EXIT_USAGE

@@ -26,7 +26,6 @@ from transport.bridge import Node
 from transport.codec import (
     Command,
     Event,
-    MessageError,
     RejectCounter,
     Shape,
     State,
@@ -35,6 +34,7 @@ from transport.codec import (
 )
 from transport.codec import Trajectory as TrajectoryMsg
 from transport.config import SessionSettings
+from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 
 __all__ = ["ClusterController"]

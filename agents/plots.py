@@ -30,7 +30,7 @@ def plot_reference(res: SimResult, sc: Scenario, path: Path, snapshot_every: flo
         ax.plot(res.poses[:, j, 0], res.poses[:, j, 1], color=colors[j % len(colors)], lw=1.2,
                 label=f"robot {rid}")
     dt = float(res.t[1] - res.t[0]) if res.t.size > 1 else 1.0
-    step = max(1, int(round(snapshot_every / dt)))
+    step = max(1, round(snapshot_every / dt))
     for k in range(0, res.t.size, step):
         P = res.poses[k, :, :2]
         ring = np.vstack([P, P[:1]])

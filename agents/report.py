@@ -429,8 +429,9 @@ def _markdown(rep: dict[str, Any]) -> str:
         lines += ["| t (s) | event | robot | detection (ms) | detail |", "|---|---|---|---|---|"]
         for e in evs:
             det = {k: v for k, v in e["detail"].items() if k not in ("key", "alive")}
-            lines.append(f"| {e['t']:.2f} | {e['kind']} | {e['robot'] if e['robot'] is not None else '-'} "
-                         f"| {_fmt(e['detection_ms'])} | {json.dumps(det, default=str)[:120]} |")
+            who = e["robot"] if e["robot"] is not None else "-"
+            lines.append(f"| {e['t']:.2f} | {e['kind']} | {who} | {_fmt(e['detection_ms'])} "
+                         f"| {json.dumps(det, default=str)[:120]} |")
     if rep["rejected_at_supervisor"]:
         lines += ["", f"Messages the supervisor could not decode: {rep['rejected_at_supervisor']}"]
     lines += ["", "Plots: `paths.png` (run solid, reference dashed), `error.png`, `lag.png`.", ""]
@@ -468,7 +469,7 @@ def _plots(run_dir: Path, rep: dict[str, Any], data: RunData) -> None:
             if rows and k < len(rows):
                 pts.append(rows[k]["pose"][:2])
         if len(pts) >= 2:
-            P = np.array(pts + [pts[0]])
+            P = np.array([*pts, pts[0]])
             ax.plot(P[:, 0], P[:, 1], color="0.5", lw=0.6, marker="o", ms=3)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")

@@ -15,6 +15,7 @@ or impersonating messages are dropped and counted, never crash or steer the agen
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import math
 import random
@@ -39,7 +40,6 @@ from transport.bridge import Node
 from transport.codec import (
     Command,
     Event,
-    MessageError,
     Provenance,
     RejectCounter,
     Shape,
@@ -49,6 +49,7 @@ from transport.codec import (
 )
 from transport.codec import Trajectory as TrajectoryMsg
 from transport.config import SessionSettings
+from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 
 __all__ = ["LinkImpairment", "RobotAgent", "parse_duration"]
@@ -473,10 +474,8 @@ class RobotAgent(Service):
         assert self._trigger is not None
         while not self.stopping:
             if self.mode == "event" and self.role == "follower":
-                try:
+                with contextlib.suppress(TimeoutError):
                     await asyncio.wait_for(self._trigger.wait(), timeout=2 * period)
-                except TimeoutError:
-                    pass
                 self._trigger.clear()
                 if self.stopping:
                     break

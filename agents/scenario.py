@@ -268,8 +268,8 @@ def _build_definition(spec: dict[str, Any], ids: list[int], source: str) -> Clus
             raise _err(source, "definition.points",
                        f"expected one point per robot ({len(ids)}), got {len(pts)}")
         off = _number(spec.get("heading_offset", 0.0), source, "definition.heading_offset")
-        return VirtualStructure([tuple(p) for p in pts], heading_offset=off,  # type: ignore[misc]
-                                labels=ids)
+        return VirtualStructure([(float(p[0]), float(p[1])) for p in pts],
+                                heading_offset=off, labels=ids)
     except ScenarioError:
         raise
     except SpecificationError as exc:
@@ -350,8 +350,8 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
     if not isinstance(ramps_raw, list):
         raise _err(source, "shape_ramps", "expected an array of tables [[shape_ramps]]")
     ramps = []
-    for k, r in enumerate(ramps_raw):
-        where = f"shape_ramps[{k}]"
+    for num, r in enumerate(ramps_raw):
+        where = f"shape_ramps[{num}]"
         if not isinstance(r, dict) or set(r) - {"name", "to", "start", "duration"}:
             raise _err(source, where, "expected keys name, to, start, duration")
         nm = r.get("name")

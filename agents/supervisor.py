@@ -30,7 +30,6 @@ from transport.bridge import Node
 from transport.codec import (
     KINDS,
     Event,
-    MessageError,
     RejectCounter,
     Shape,
     State,
@@ -41,6 +40,7 @@ from transport.codec import (
 )
 from transport.codec import Trajectory as TrajectoryMsg
 from transport.config import SessionSettings
+from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 
 __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor"]

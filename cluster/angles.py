@@ -25,7 +25,9 @@ def wrap(angle: ArrayLike) -> NDArray[np.float64]:
     """
     a = np.asarray(angle, dtype=np.float64)
     w = np.pi - np.mod(np.pi - a, _TWO_PI)
-    return np.asarray(w, dtype=np.float64)
+    # np.mod can round up to exactly 2 pi for arguments a rounding error beyond pi (for
+    # example nextafter(pi, 4)), which would give -pi, outside the interval
+    return np.asarray(np.where(w <= -np.pi, np.pi, w), dtype=np.float64)
 
 
 def rot2(theta: float) -> NDArray[np.float64]:

@@ -17,9 +17,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cluster.angles import wrap
-from cluster.exceptions import SpecificationError
+from cluster.exceptions import NotInvertibleError, SpecificationError
 
-__all__ = ["ClusterDefinition", "Sparsity", "as_robot_vector"]
+__all__ = ["ClusterDefinition", "Sparsity", "as_cluster_vector", "as_robot_vector"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -52,6 +52,31 @@ def as_robot_vector(r: ArrayLike, n: int, where: str = "r") -> FloatArray:
     return a
 
 
+def as_cluster_vector(c: ArrayLike, names: Sequence[str], where: str) -> FloatArray:
+    """Return ``c`` as a flat float vector with one value per name, or raise naming the problem.
+
+    Parameters
+    ----------
+    c : array_like
+        Cluster-space vector.
+    names : sequence of str
+        Names of the cluster variables, in order (their count is the expected length).
+    where : str
+        Name used in error messages (for example ``"TriangleCentroid.invkin"``).
+    """
+    a = np.asarray(c, dtype=np.float64).reshape(-1)
+    if a.shape != (len(names),):
+        raise SpecificationError(
+            f"{where}: c must have {len(names)} values, got shape {np.shape(c)}"
+        )
+    if not np.all(np.isfinite(a)):
+        bad = int(np.flatnonzero(~np.isfinite(a))[0])
+        raise SpecificationError(
+            f"{where}: non-finite value {a[bad]} for cluster variable {names[bad]!r} (index {bad})"
+        )
+    return a
+
+
 @dataclass(frozen=True)
 class Sparsity:
     """Where a definition's Jacobians are nonzero.
@@ -61,7 +86,8 @@ class Sparsity:
     jacobian : ndarray of bool, shape (m, 3n)
         Nonzero pattern of ``J(r) = dc/dr`` (union over sampled configurations).
     inverse : ndarray of bool, shape (3n, m)
-        Nonzero pattern of ``J^-1(c) = dr/dc``.
+        Nonzero pattern of ``J^-1(c) = dr/dc`` (for definitions without an inverse, such as
+        distance-metric potential fields, that of the pseudo-inverse of ``J``).
     row_groups : tuple of tuple of int
         Cluster-variable rows grouped into the blocks the paper draws (one group per robot for
         lead-follower, one per edge or goal for potential fields).
@@ -237,7 +263,10 @@ class ClusterDefinition(ABC):
         for _ in range(samples):
             r = self.random_configuration(rng)
             J = self.jacobian(r)
-            Ji = self.inverse_jacobian(self.kin(r))
+            try:
+                Ji = self.inverse_jacobian(self.kin(r))
+            except NotInvertibleError:
+                Ji = np.asarray(np.linalg.pinv(J), dtype=np.float64)
             jp |= np.abs(J) > SPARSITY_TOL * max(1.0, float(np.abs(J).max()))
             ip |= np.abs(Ji) > SPARSITY_TOL * max(1.0, float(np.abs(Ji).max()))
         return Sparsity(jacobian=jp, inverse=ip, row_groups=self.row_groups())

@@ -156,6 +156,8 @@ class FollowerBlocks:
 class DistributedLeadFollowerLaw(FormationLaw):
     """Every lead-follower block run side by side with zero communication delay."""
 
+    definition: LeadFollower
+
     def __init__(self, definition: LeadFollower, gains: Gains,
                  limits: VelocityLimits | None) -> None:
         self.definition = definition
@@ -179,6 +181,8 @@ class DistributedLeadFollowerLaw(FormationLaw):
 
 class PotentialBlock(FormationLaw):
     """Gradient law of a potential field for a set of robots (all of them by default)."""
+
+    definition: PotentialField
 
     def __init__(self, definition: PotentialField, robots: Sequence[int] | None,
                  limits: VelocityLimits | None) -> None:

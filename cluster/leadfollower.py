@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cluster.angles import wrap
-from cluster.base import ClusterDefinition, as_robot_vector
+from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
 from cluster.exceptions import SingularityError, SpecificationError
 
 __all__ = [
@@ -272,7 +272,7 @@ class LeadFollower(ClusterDefinition):
     @classmethod
     def chain(cls, n: int, **kw: object) -> LeadFollower:
         """Robot i follows robot i-1 (paper Fig. 10)."""
-        return cls([-1] + list(range(n - 1)), **kw)  # type: ignore[arg-type]
+        return cls([-1, *range(n - 1)], **kw)  # type: ignore[arg-type]
 
     # ------------------------------------------------------------------ variable bookkeeping
     @property
@@ -318,12 +318,7 @@ class LeadFollower(ClusterDefinition):
 
     # ----------------------------------------------------------------------------- kinematics
     def _cb(self, c: ArrayLike) -> FloatArray:
-        cv = np.asarray(c, dtype=np.float64).reshape(-1)
-        if cv.shape != (3 * self.n,):
-            raise SpecificationError(
-                f"LeadFollower: c must have {3 * self.n} values, got shape {np.shape(c)}"
-            )
-        return cv.reshape(self.n, 3)
+        return as_cluster_vector(c, self.names, "LeadFollower").reshape(self.n, 3)
 
     def kin(self, r: ArrayLike) -> FloatArray:
         poses = as_robot_vector(r, self.n).reshape(self.n, 3)

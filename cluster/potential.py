@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cluster.angles import rot2, wrap
-from cluster.base import ClusterDefinition, as_robot_vector
+from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
 
 __all__ = ["METRICS", "PotentialField", "potential_velocity"]
@@ -306,6 +306,8 @@ class PotentialField(ClusterDefinition):
             raise SpecificationError(
                 f"PotentialField: expected {self.leaders.shape[0]} leader positions, got {V.shape}"
             )
+        if not np.all(np.isfinite(V)):
+            raise SpecificationError("PotentialField: virtual-leader positions must be finite")
         return V
 
     def jacobian(self, r: ArrayLike, leaders: ArrayLike | None = None) -> FloatArray:
@@ -336,8 +338,8 @@ class PotentialField(ClusterDefinition):
                         f"PotentialField: robot {self.labels[i]} sits on its virtual leader"
                     )
                 J[E + g, 3 * i : 3 * i + 2] = -dg / nd
-        for i in range(self.n):
-            J[self.m - self.n + i, 3 * i + 2] = 1.0
+        for h in range(self.n):
+            J[self.m - self.n + h, 3 * h + 2] = 1.0
         return J
 
     def invkin(self, c: ArrayLike, leaders: ArrayLike | None = None) -> FloatArray:
@@ -357,12 +359,7 @@ class PotentialField(ClusterDefinition):
         return np.column_stack([pos, wrap(cv[-self.n :])]).reshape(-1)
 
     def _c(self, c: ArrayLike) -> FloatArray:
-        cv = np.asarray(c, dtype=np.float64).reshape(-1)
-        if cv.shape != (self.m,):
-            raise SpecificationError(
-                f"PotentialField: c must have {self.m} values, got shape {np.shape(c)}"
-            )
-        return cv
+        return as_cluster_vector(c, self.names, "PotentialField")
 
     def inverse_jacobian(self, c: ArrayLike) -> FloatArray:
         """Vector metric: the constant left inverse (``J^-1 J = I``; also ``J J^-1 = I`` when
@@ -423,7 +420,7 @@ class PotentialField(ClusterDefinition):
         if bad.size:
             labels = [
                 f"d{self._edge_name(k)}" if k < E else f"goal {self._goal_name(k - E)}"
-                for k in bad
+                for k in bad.tolist()
             ]
             raise SpecificationError(
                 "PotentialField: inconsistent over-defined shape; these variables disagree "
@@ -509,10 +506,7 @@ class PotentialField(ClusterDefinition):
         P = as_robot_vector(r, self.n).reshape(self.n, 3)
         ed, _ = self.split_shape(shape)
         d = P[self.edges[:, 1], :2] - P[self.edges[:, 0], :2]
-        if self._k == 2:
-            e = np.hypot(*(d - ed).T)
-        else:
-            e = np.abs(np.hypot(d[:, 0], d[:, 1]) - ed)
+        e = np.hypot(*(d - ed).T) if self._k == 2 else np.abs(np.hypot(d[:, 0], d[:, 1]) - ed)
         err = np.zeros(self.n)
         np.maximum.at(err, self.edges[:, 0], e)
         np.maximum.at(err, self.edges[:, 1], e)

@@ -103,7 +103,7 @@ def simulate(
             f"simulate: {robots.pose.shape[0]} initial poses for a {definition.n}-robot cluster"
         )
     law = make_law(definition, gains, lim, mode)
-    steps = int(round(duration / control_period))
+    steps = round(duration / control_period)
     h = control_period / substeps
     ts, P, V, R, E = [], [], [], [], []
     for k in range(steps + 1):

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cluster.angles import rot2, wrap
-from cluster.base import ClusterDefinition, as_robot_vector
+from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
 from cluster.exceptions import SingularityError, SpecificationError
 
 __all__ = ["VirtualStructure"]
@@ -138,15 +138,10 @@ class VirtualStructure(ClusterDefinition):
                 f"VirtualStructure.{where}: shape coordinates sigma deform the structure so far "
                 "that its least-squares fit would turn it around (sum s.q <= 0)"
             )
-        return q
+        return np.asarray(q, dtype=np.float64)
 
     def _cv(self, c: ArrayLike) -> FloatArray:
-        cv = np.asarray(c, dtype=np.float64).reshape(-1)
-        if cv.shape != (self.m,):
-            raise SpecificationError(
-                f"VirtualStructure: c must have {self.m} values, got shape {np.shape(c)}"
-            )
-        return cv
+        return as_cluster_vector(c, self.names, "VirtualStructure")
 
     def invkin(self, c: ArrayLike) -> FloatArray:
         cv = self._cv(c)
@@ -158,7 +153,7 @@ class VirtualStructure(ClusterDefinition):
     def jacobian(self, r: ArrayLike) -> FloatArray:
         P = as_robot_vector(r, self.n).reshape(self.n, 3)
         n = self.n
-        t, th, d = self._fit(P, "jacobian")
+        _, th, d = self._fit(P, "jacobian")
         s = self.points
         S = float(np.sum(s[:, 0] * d[:, 1] - s[:, 1] * d[:, 0]))
         C = float(np.sum(s * d))

@@ -81,9 +81,9 @@ class Trajectory(ABC):
     def sample(self, t: float) -> Sample:
         """Reference pose (3,) and its rate (3,) at time ``t`` (s)."""
         moving = t >= 0.0
-        x, y, vx, vy, ax, ay = self._at(max(t, 0.0))
+        x, y, vx, vy, _, _ = self._at(max(t, 0.0))
         if not moving:
-            vx = vy = ax = ay = 0.0
+            vx = vy = 0.0
         if self.fixed_heading is None:
             th, w = _tangent(*self._at(max(t, 0.0))[2:])
             if not moving:
@@ -220,7 +220,8 @@ class WaypointTrajectory(Trajectory):
         a, b = self.points[k], self.points[k + 1]
         u = (b - a) / (self._cum[k + 1] - self._cum[k])
         p = a + u * (s - self._cum[k])
-        return float(p[0]), float(p[1]), float(u[0] * self.speed), float(u[1] * self.speed), 0.0, 0.0
+        vx, vy = float(u[0] * self.speed), float(u[1] * self.speed)
+        return float(p[0]), float(p[1]), vx, vy, 0.0, 0.0
 
     def sample(self, t: float) -> Sample:
         ref, rate = super().sample(t)

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cluster.angles import wrap
-from cluster.base import ClusterDefinition, as_robot_vector
+from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
 from cluster.exceptions import SingularityError, SpecificationError
 
 __all__ = ["TriangleCentroid"]
@@ -152,9 +152,7 @@ class TriangleCentroid(ClusterDefinition):
         return p, q, beta, rho, g2
 
     def invkin(self, c: ArrayLike) -> FloatArray:
-        cv = np.asarray(c, dtype=np.float64).reshape(-1)
-        if cv.shape != (9,):
-            raise SpecificationError(f"TriangleCentroid: c must have 9 values, got {cv.shape}")
+        cv = as_cluster_vector(c, _NAMES, "TriangleCentroid.invkin")
         p, q, beta, rho, g2 = self._geometry(cv)
         thc = float(cv[2])
         alpha = thc - np.pi / 2.0
@@ -165,9 +163,7 @@ class TriangleCentroid(ClusterDefinition):
         return np.array([*r1, th[0], *r2, th[1], *r3, th[2]])
 
     def inverse_jacobian(self, c: ArrayLike) -> FloatArray:
-        cv = np.asarray(c, dtype=np.float64).reshape(-1)
-        if cv.shape != (9,):
-            raise SpecificationError(f"TriangleCentroid: c must have 9 values, got {cv.shape}")
+        cv = as_cluster_vector(c, _NAMES, "TriangleCentroid.inverse_jacobian")
         p, q, beta, rho, g2 = self._geometry(cv)
         thc = float(cv[2])
         alpha = thc - np.pi / 2.0
