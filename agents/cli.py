@@ -68,7 +68,12 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_arg(p)
     p.add_argument("--run-dir", type=Path, required=True)
     p.add_argument("--duration", type=float, help="seconds after the start; 0 = until stopped")
-    p.add_argument("--start-timeout", type=float, default=30.0)
+    p.add_argument("--start-timeout", type=float, default=30.0,
+                   help="longest wait for the whole fleet before starting anyway (s)")
+    p.add_argument("--adopt-wait", type=float, default=2.5,
+                   help="how long to listen for a trajectory the fleet already runs (s)")
+    p.add_argument("--lead-in", type=float, default=1.0,
+                   help="seconds between announcing the trajectory and its start")
     p.add_argument("--no-report", action="store_true")
     add_session_args(p)
 
@@ -264,6 +269,7 @@ def _dispatch(ns: argparse.Namespace) -> int:
 
         return run_service(Supervisor(sc, settings, ns.run_dir, duration=ns.duration,
                                       start_timeout=ns.start_timeout,
+                                      adopt_wait=ns.adopt_wait, lead_in=ns.lead_in,
                                       write_report=not ns.no_report, scenario_ref=ns.scenario))
     if cmd == "inject":
         return _cmd_inject(ns, sc, settings)

@@ -72,6 +72,7 @@ class ClusterController(Service):
         self.rejects = RejectCounter()
         self.seq = 0
         self.halted_reason: str | None = None
+        self.complete_once = False
         self.node: Node | None = None
         self.sent = 0
         self.received = 0
@@ -186,10 +187,11 @@ class ClusterController(Service):
         missing = [self.sc.ids[j] for j in range(n)
                    if j not in self.states or now - self.states[j][1] > self.stale_after]
         if missing:
-            if self.traj_t0 is not None or self.halted_reason is not None:
+            if self.complete_once:  # before the fleet was first whole, this is start-up
                 self._halt(f"no current state from robot(s) {missing}")
             self._publish_all(np.zeros((n, 3)), now)
             return
+        self.complete_once = True
         if self.halted_reason is not None:
             self._event("controller_resume", {"after": self.halted_reason})
             self.halted_reason = None

@@ -510,6 +510,7 @@ class RobotAgent(Service):
             "traj_spec": self.trajectory.to_spec() if self.traj_rev else None,
             "shape_rev": self.shape.rev, "final": final,
             "mode": self.mode, "rate": self.rate,
+            "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
             "subscriptions": list(self.node.subscriptions) if self.node else [],
         })
 

@@ -81,6 +81,9 @@ class Supervisor(Service):
         Default the scenario's duration.
     start_timeout : float
         Longest wait for every robot (and controller) to be alive before starting anyway.
+    adopt_wait : float
+        How long to listen for a trajectory the fleet already runs (a restarted supervisor
+        adopts it) before starting a new one.
     lead_in : float
         Seconds between announcing the trajectory and its start time t0.
     write_report : bool
@@ -93,7 +96,7 @@ class Supervisor(Service):
 
     def __init__(self, scenario: Scenario, settings: SessionSettings, run_dir: Path, *,
                  duration: float | None = None, start_timeout: float = 30.0,
-                 lead_in: float = 1.0, write_report: bool = True,
+                 lead_in: float = 1.0, adopt_wait: float = 2.5, write_report: bool = True,
                  progress: TextIO | None = sys.stdout, scenario_ref: str = "") -> None:
         super().__init__()
         self.sc = scenario
@@ -103,6 +106,7 @@ class Supervisor(Service):
         self.duration = scenario.duration if duration is None else float(duration)
         self.start_timeout = start_timeout
         self.lead_in = lead_in
+        self.adopt_wait = adopt_wait
         self.write_report = write_report
         self.progress = progress
         self.scenario_ref = scenario_ref or scenario.source
@@ -297,7 +301,7 @@ class Supervisor(Service):
         need_controller = self.sc.centralized
         deadline = time.monotonic() + self.start_timeout
         # a running fleet reports its trajectory within one stats period (2 s)
-        adopt_wait = time.monotonic() + 2.5
+        adopt_wait = time.monotonic() + self.adopt_wait
         while not self.stopping:
             if self.traj_t0 is not None:
                 return

@@ -1,0 +1,207 @@
+"""Test harness for integration tests: a real fleet of OS processes over real Zenoh sessions on
+loopback, plus an observer node in the test process that watches states, events and liveliness.
+
+Nothing is mocked: the supervisor, controller and agents are ``python -m agents.cli`` processes,
+each on its own free port, and the observer is a :class:`transport.bridge.Node` connected to the
+supervisor's seed endpoint. Waits are on conditions with timeouts, never fixed sleeps.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from agents.scenario import Scenario, resolve_scenario
+from transport.bridge import Node
+from transport.codec import Event, State, decode
+from transport.config import SessionSettings, free_port
+from transport.keys import FleetKeys
+
+__all__ = ["REPO", "FleetHarness"]
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+@dataclass
+class Proc:
+    """One spawned process and its log file."""
+
+    name: str
+    popen: subprocess.Popen[bytes]
+    log: Path
+
+    def text(self) -> str:
+        return self.log.read_text(errors="replace") if self.log.exists() else ""
+
+
+@dataclass
+class FleetHarness:
+    """Start a fleet and observe it.
+
+    Parameters
+    ----------
+    scenario_ref : str
+        Scenario path, shipped name or ``chain:N``.
+    tmp : Path
+        Folder for logs and the run folder.
+    """
+
+    scenario_ref: str
+    tmp: Path
+    agent_args: list[str] = field(default_factory=list)
+    supervisor_args: list[str] = field(default_factory=list)
+    lease_ms: int = 500
+
+    def __post_init__(self) -> None:
+        self.sc: Scenario = resolve_scenario(self.scenario_ref)
+        self.keys = FleetKeys(self.sc.fleet)
+        self.port = free_port()
+        self.seed = f"tcp/127.0.0.1:{self.port}"
+        self.run_dir = self.tmp / "run"
+        self.procs: dict[str, Proc] = {}
+        self.states: dict[int, list[State]] = {}
+        self.events: list[Event] = []
+        self.alive: dict[str, bool] = {}
+        self.node: Node | None = None
+        self.changed: asyncio.Event | None = None
+
+    # ---------------------------------------------------------------------------- processes
+    def spawn(self, name: str, args: list[str]) -> Proc:
+        """Start ``python -m agents.cli ARGS`` with its output in a log file."""
+        log = self.tmp / f"{name}.log"
+        env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
+        with open(log, "ab") as fh:
+            p = subprocess.Popen([sys.executable, "-m", "agents.cli", *args], stdout=fh,
+                                 stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        proc = Proc(name, p, log)
+        self.procs[name] = proc
+        return proc
+
+    def common(self) -> list[str]:
+        return ["--scenario", self.scenario_ref, "--lease-ms", str(self.lease_ms)]
+
+    def start_supervisor(self) -> Proc:
+        return self.spawn("supervisor", ["supervisor", *self.common(), "--run-dir",
+                                         str(self.run_dir), "--listen", self.seed,
+                                         "--duration", "0", "--adopt-wait", "0.2",
+                                         "--lead-in", "0.5", "--no-report",
+                                         *self.supervisor_args])
+
+    def start_controller(self) -> Proc:
+        return self.spawn("controller", ["controller", *self.common(), "--connect", self.seed])
+
+    def start_agent(self, rid: int, extra: list[str] | None = None) -> Proc:
+        return self.spawn(f"agent{rid}", ["agent", *self.common(), "--id", str(rid),
+                                          "--connect", self.seed, *self.agent_args,
+                                          *(extra or [])])
+
+    async def start(self) -> None:
+        """Supervisor first, then the observer (waits to see the supervisor), then the rest,
+        so the observer hears every agent's start-up events."""
+        self.start_supervisor()
+        await self.observe()
+        await self.wait_for(lambda: self.alive.get(self.keys.supervisor_alive), 20,
+                            "the supervisor's liveliness token")
+        if self.sc.centralized:
+            self.start_controller()
+        for rid in self.sc.ids:
+            self.start_agent(rid)
+
+    def running(self) -> bool:
+        """Every agent has taken the trajectory (its event or its periodic stats say so)."""
+        got = {e.robot for e in self.events
+               if e.what == "trajectory" or (e.what == "stats" and e.detail.get("traj_rev"))}
+        return got >= set(self.sc.ids)
+
+    def signal(self, name: str, sig: signal.Signals) -> None:
+        self.procs[name].popen.send_signal(sig)
+
+    def stop_all(self, timeout: float = 5.0) -> dict[str, int]:
+        """SIGCONT + SIGTERM everything, wait, SIGKILL stragglers; exit codes by name."""
+        for p in self.procs.values():
+            if p.popen.poll() is None:
+                p.popen.send_signal(signal.SIGCONT)
+                p.popen.send_signal(signal.SIGTERM)
+        codes = {}
+        deadline = time.monotonic() + timeout
+        for name, p in self.procs.items():
+            try:
+                codes[name] = p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.popen.kill()
+                codes[name] = -999
+                p.popen.wait()
+        return codes
+
+    # ----------------------------------------------------------------------------- observer
+    async def observe(self) -> Node:
+        """Open the observer node (connected to the supervisor's seed)."""
+        self.changed = asyncio.Event()
+        node = Node(SessionSettings(connect=(self.seed,), lease_ms=self.lease_ms),
+                    name="observer")
+        await node.open()
+        self.node = node
+        node.subscribe(self.keys.all_states, self._on_state)
+        node.subscribe(self.keys.events, self._on_event)
+        node.watch_liveliness(self.keys.prefix + "/**", self._on_alive)
+        return node
+
+    def _poke(self) -> None:
+        if self.changed is not None:
+            self.changed.set()
+
+    def _on_state(self, key: str, payload: bytes, t: float) -> None:
+        try:
+            msg = decode(payload, State)
+        except ValueError:
+            return
+        self.states.setdefault(msg.id, []).append(msg)
+        self._poke()
+
+    def _on_event(self, key: str, payload: bytes, t: float) -> None:
+        try:
+            self.events.append(decode(payload, Event))
+        except ValueError:
+            return
+        self._poke()
+
+    def _on_alive(self, key: str, alive: bool, t: float) -> None:
+        self.alive[key] = alive
+        self._poke()
+
+    async def wait_for(self, cond: Callable[[], object], timeout: float, what: str) -> None:
+        """Wait until ``cond()`` is truthy (re-checked on every message), or fail."""
+        assert self.changed is not None
+        deadline = time.monotonic() + timeout
+        while not cond():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                logs = "\n".join(f"--- {n}\n{p.text()[-1500:]}" for n, p in self.procs.items())
+                raise AssertionError(f"timed out after {timeout} s waiting for {what}\n{logs}")
+            self.changed.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self.changed.wait(), timeout=min(left, 0.5))
+
+    def latest(self, rid: int) -> State | None:
+        rows = self.states.get(rid)
+        return rows[-1] if rows else None
+
+    def events_of(self, what: str, robot: int | None = None) -> list[Event]:
+        return [e for e in self.events if e.what == what and (robot is None or e.robot == robot)]
+
+    def trajectory_started(self) -> bool:
+        return any(e.what == "trajectory" for e in self.events)
+
+    async def close(self) -> dict[str, int]:
+        codes = self.stop_all()
+        if self.node is not None:
+            await self.node.close()
+        return codes

@@ -1,0 +1,191 @@
+"""Integration tests of the distributed runtime: real agent, controller and supervisor processes
+talking over real Zenoh sessions on loopback (no mocked transport)."""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from agents.scenario import Scenario
+from cluster.leadfollower import LeadFollower
+from tests.fleet import REPO, FleetHarness
+from transport.codec import State
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+
+def follower_errors(h: FleetHarness, since: float) -> dict[int, float]:
+    """Largest distance of each follower from its leader + desired offset, over states sent
+    after ``since``; the leader's pose is taken at the follower's send time (extrapolated from
+    its nearest earlier state with its velocity)."""
+    sc: Scenario = h.sc
+    d = sc.definition
+    assert isinstance(d, LeadFollower)
+    shape = sc.shape.base
+    out: dict[int, float] = {}
+    for j, rid in enumerate(sc.ids):
+        lead = d.leader_of(j)
+        if lead is None:
+            continue
+        lid = sc.ids[lead]
+        lstates = h.states.get(lid, [])
+        lt = np.array([s.t for s in lstates])
+        worst = 0.0
+        for s in h.states.get(rid, []):
+            if s.t < since or lt.size == 0:
+                continue
+            k = int(np.searchsorted(lt, s.t)) - 1
+            if k < 0:
+                continue
+            L = lstates[k]
+            lp = np.array(L.pose[:2]) + np.array(L.vel[:2]) * (s.t - L.t)
+            ang = shape[f"psi{rid}"]
+            target = lp + shape[f"d{rid}"] * np.array([math.cos(ang), math.sin(ang)])
+            worst = max(worst, float(np.hypot(*(np.array(s.pose[:2]) - target))))
+        out[rid] = worst
+    return out
+
+
+def moved(h: FleetHarness, rid: int, since: float) -> float:
+    rows = [s for s in h.states.get(rid, []) if s.t >= since]
+    if len(rows) < 2:
+        return 0.0
+    return float(np.hypot(rows[-1].pose[0] - rows[0].pose[0], rows[-1].pose[1] - rows[0].pose[1]))
+
+
+def heading_of(s: State | None) -> float | None:
+    if s is None or math.hypot(s.vel[0], s.vel[1]) < 0.1:
+        return None
+    return math.atan2(s.vel[1], s.vel[0])
+
+
+async def test_chain_holds_formation_and_follows_an_injected_trajectory(tmp_path):
+    h = FleetHarness("chain:3", tmp_path)
+    try:
+        await h.start()
+        await h.wait_for(h.running, 30, "the trajectory to reach all three agents")
+        t_run = time.time()
+        # past the start-up transient (the sine starts with a velocity step), hold the shape
+        await h.wait_for(lambda: moved(h, 1, t_run) >= 1.0, 20, "the leader to travel 1 m")
+        t_settled = time.time()
+        await h.wait_for(lambda: moved(h, 1, t_settled) >= 1.5, 20, "1.5 m more")
+        errs = follower_errors(h, t_settled)
+        assert set(errs) == {2, 3}
+        assert max(errs.values()) < 0.05, errs
+
+        # a follower hears only its leader: the subscriptions it reports, and its derived deps
+        await h.wait_for(lambda: h.events_of("stats", 3), 10, "stats of robot 3")
+        subs = h.events_of("stats", 3)[-1].detail["subscriptions"]
+        state_subs = [k for k in subs if k.endswith("/state")]
+        assert state_subs == [h.keys.state(2)], subs
+        assert h.events_of("stats", 3)[-1].detail["depends_on"] == [2]
+        await h.wait_for(lambda: h.events_of("stats", 1), 10, "stats of robot 1")
+        assert h.events_of("stats", 1)[-1].detail["depends_on"] == []
+
+        # change the trajectory at run time: north instead of the sine
+        res = subprocess.run(
+            [sys.executable, "-m", "agents.cli", "inject", "--scenario", "chain:3",
+             "--connect", h.seed, "trajectory", "type=line", "direction=1.5707963267948966",
+             "speed=0.3"], cwd=REPO, capture_output=True, text=True, timeout=30)
+        assert res.returncode == 0, res.stderr + res.stdout
+        assert "inject_accepted" in res.stdout
+
+        def all_north() -> bool:
+            hs = [heading_of(h.latest(r)) for r in (1, 2, 3)]
+            return all(x is not None and abs(x - math.pi / 2) < 0.15 for x in hs)
+
+        await h.wait_for(all_north, 15, "leader and followers to head north")
+        t_north = time.time()
+        await h.wait_for(lambda: moved(h, 1, t_north) >= 0.6, 10, "the leader to go 0.6 m north")
+        errs = follower_errors(h, t_north)
+        assert max(errs.values()) < 0.05, errs
+    finally:
+        codes = await h.close()
+    assert all(c == 0 for c in codes.values()), codes
+
+
+async def test_injected_unreachable_shape_is_refused_and_fleet_keeps_its_shape(tmp_path):
+    h = FleetHarness("chain:3", tmp_path)
+    try:
+        await h.start()
+        await h.wait_for(h.running, 30, "the trajectory to reach all three agents")
+        res = subprocess.run(
+            [sys.executable, "-m", "agents.cli", "inject", "--scenario", "chain:3",
+             "--connect", h.seed, "shape", "d2=-1.0"], cwd=REPO, capture_output=True,
+            text=True, timeout=30)
+        assert res.returncode == 2, res.stdout + res.stderr
+        assert "inject_refused" in res.stdout and "d2" in res.stdout
+        # a good change ramps in and is followed
+        res = subprocess.run(
+            [sys.executable, "-m", "agents.cli", "inject", "--scenario", "chain:3",
+             "--connect", h.seed, "shape", "d2=2.5", "--ramp", "1.0"], cwd=REPO,
+            capture_output=True, text=True, timeout=30)
+        assert res.returncode == 0, res.stdout + res.stderr
+
+        def d2() -> float:
+            a, b = h.latest(1), h.latest(2)
+            if a is None or b is None:
+                return 0.0
+            return math.hypot(b.pose[0] - a.pose[0], b.pose[1] - a.pose[1])
+
+        await h.wait_for(lambda: abs(d2() - 2.5) < 0.05, 15, "robot 2 to move out to 2.5 m")
+        assert h.events_of("shape", 2) and not h.events_of("refused", 2)
+    finally:
+        codes = await h.close()
+    assert all(c == 0 for c in codes.values()), codes
+
+
+async def test_centralized_line_holds_its_shape(tmp_path):
+    h = FleetHarness("paper_centralized_line", tmp_path)
+    sc = h.sc
+    try:
+        await h.start()
+        await h.wait_for(h.running, 30, "the trajectory to reach all three agents")
+
+        def shape_error() -> float:
+            latest = [h.latest(r) for r in sc.ids]
+            if any(s is None for s in latest):
+                return math.inf
+            r = np.array([s.pose for s in latest if s is not None]).reshape(-1)
+            return float(sc.definition.formation_error(r, sc.shape.base).max())
+
+        t0 = time.time()
+        await h.wait_for(lambda: shape_error() < 0.05 and moved(h, 1, t0) > 1.0, 40,
+                         "the centralized line to settle and travel")
+        # it holds: 3 s later still in shape, and the cluster is moving along +x
+        t1 = time.time()
+        await h.wait_for(lambda: time.time() - t1 > 3.0 and h.latest(1) is not None, 10,
+                         "three more seconds of states")
+        assert shape_error() < 0.05
+        c = sc.definition.kin(np.array([h.latest(r).pose for r in sc.ids]).reshape(-1))
+        assert abs(c[6] - 2.0) < 0.05 and abs(c[7] - 4.0) < 0.05 and abs(c[8]) < 0.03, c
+        assert h.events_of("stats") and not h.events_of("controller_halt")
+    finally:
+        codes = await h.close()
+    assert all(c == 0 for c in codes.values()), codes
+
+
+async def test_every_process_exits_cleanly_on_sigterm_within_2s(tmp_path):
+    h = FleetHarness("paper_centralized_line", tmp_path)
+    try:
+        await h.start()
+        await h.wait_for(h.running, 30, "the trajectory to reach all three agents")
+        await h.wait_for(lambda: all(h.states.get(r) for r in h.sc.ids), 10, "states")
+        times = {}
+        for name, proc in h.procs.items():
+            t = time.monotonic()
+            proc.popen.send_signal(signal.SIGTERM)
+            code = proc.popen.wait(timeout=10)
+            times[name] = (time.monotonic() - t, code)
+    finally:
+        await h.close()
+    assert set(times) == {"supervisor", "controller", "agent1", "agent2", "agent3"}
+    for name, (dt, code) in times.items():
+        assert code == 0, (name, code)
+        assert dt < 2.0, (name, dt)
