@@ -57,6 +57,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rate", type=float, help="control rate (Hz)")
     p.add_argument("--link-delay", default="0", help="delay on received states, e.g. 20ms")
     p.add_argument("--link-loss", type=float, default=0.0, help="share of received states lost")
+    p.add_argument("--rejoin", action="store_true",
+                   help="restarted into a running fleet: take its place, then rejoin")
     add_session_args(p)
 
     p = sub.add_parser("controller", help="run the centralized cluster controller")
@@ -99,6 +101,24 @@ def build_parser() -> argparse.ArgumentParser:
     add_session_args(p)
 
     sub.add_parser("scenarios", help="list and check the shipped scenarios")
+
+    p = sub.add_parser("fleet", help="drive a background fleet (used by launch_scripts/)")
+    fsub = p.add_subparsers(dest="action", required=True)
+    f = fsub.add_parser("start", help="start supervisor, controller and agents in the background")
+    _scenario_arg(f, positional=True)
+    f.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    f.add_argument("--control", choices=["periodic", "event"])
+    f.add_argument("--link-delay", default="0")
+    f.add_argument("--link-loss", type=float, default=0.0)
+    for action, text in (("kill", "send a signal to one process"),
+                         ("restart", "start a killed process again"),
+                         ("stop", "stop the fleet; the supervisor writes the report")):
+        f = fsub.add_parser(action, help=text)
+        f.add_argument("--run-dir", type=Path, default=Path("runs/current"))
+        if action != "stop":
+            f.add_argument("who", help="robot id, agent<ID>, controller or supervisor")
+        if action == "kill":
+            f.add_argument("signal", nargs="?", default="KILL", help="KILL, STOP, TERM, CONT")
     return ap
 
 
@@ -216,6 +236,34 @@ def _cmd_router(settings: SessionSettings) -> int:
     return run_service(Router())
 
 
+def _cmd_fleet(ns: argparse.Namespace) -> int:
+    from agents import fleetctl
+
+    if ns.action == "start":
+        sc = resolve_scenario(ns.scenario)
+        link = _link(ns)
+        extra = (["--link-delay", ns.link_delay, "--link-loss", str(ns.link_loss)]
+                 if link.delay or link.loss else [])
+        run_dir = fleetctl.start_background(ns.scenario, sc, ns.runs_dir,
+                                            control_mode=ns.control, agent_args=extra)
+        print(run_dir)
+        return 0
+    run_dir = ns.run_dir.resolve()
+    if ns.action == "kill":
+        fault = fleetctl.kill_process(run_dir, ns.who, ns.signal)
+        print(f"sent SIG{fault['signal']} to {fault['process']} (pid {fault['pid']})")
+        return 0
+    if ns.action == "restart":
+        pid = fleetctl.restart_process(run_dir, ns.who)
+        print(f"restarted {ns.who} (pid {pid})")
+        return 0
+    for name, what in fleetctl.stop_background(run_dir).items():
+        print(f"{name}: {what}")
+    report = run_dir / "report.md"
+    print(f"report: {report}" if report.exists() else f"no report in {run_dir}")
+    return 0
+
+
 def _dispatch(ns: argparse.Namespace) -> int:
     cmd = ns.command
     if cmd == "scenarios":
@@ -234,6 +282,8 @@ def _dispatch(ns: argparse.Namespace) -> int:
         return 0
     if cmd == "router":
         return _cmd_router(settings_from_args(ns))
+    if cmd == "fleet":
+        return _cmd_fleet(ns)
     sc = resolve_scenario(ns.scenario)
     if cmd == "run":
         from agents.run import run_fleet
@@ -254,7 +304,7 @@ def _dispatch(ns: argparse.Namespace) -> int:
 
         sc.index_of(ns.id)
         return run_service(RobotAgent(sc, ns.id, settings, control_mode=ns.control,
-                                      rate=ns.rate, link=_link(ns)))
+                                      rate=ns.rate, link=_link(ns), rejoin=ns.rejoin))
     if cmd == "controller":
         from agents.controller import ClusterController
         from agents.service import run_service

@@ -56,8 +56,15 @@ class RunData:
     end: float = 0.0
 
 
+def _recordings(run_dir: Path) -> list[Path]:
+    from agents.supervisor import recordings
+
+    return recordings(run_dir)
+
+
 def _scenario_from_metadata(run_dir: Path) -> Scenario:
-    meta = read_metadata(run_dir / "recording.mcap").get("scenario", {})
+    files = _recordings(run_dir)
+    meta = read_metadata(files[0]).get("scenario", {}) if files else {}
     text, ref = meta.get("toml", ""), meta.get("ref", "")
     if text:
         return parse_scenario_text(text, meta.get("source", str(run_dir)))
@@ -68,13 +75,14 @@ def _scenario_from_metadata(run_dir: Path) -> Scenario:
 
 def load_run(run_dir: Path, scenario: Scenario | None = None) -> RunData:
     """Read a run folder's recording (tolerates a recording cut short by a kill)."""
-    path = Path(run_dir) / "recording.mcap"
-    if not path.exists():
+    files = _recordings(Path(run_dir))
+    if not files:
         raise FileNotFoundError(f"{run_dir}: no recording.mcap")
     sc = scenario or _scenario_from_metadata(Path(run_dir))
-    data = RunData(scenario=sc, t0=None, complete=recording_complete(path))
+    data = RunData(scenario=sc, t0=None, complete=all(recording_complete(f) for f in files))
     prefix = f"clusterspace/{sc.fleet}/"
-    for m in read_recording(path):
+    messages = (m for f in files for m in read_recording(f))
+    for m in messages:
         data.end = max(data.end, m.log_time)
         d = m.data
         if m.topic.startswith(prefix + "robot/") and m.topic.endswith("/state"):
@@ -338,10 +346,8 @@ def _events(data: RunData, sc: Scenario) -> list[dict[str, Any]]:
         kind = "alive" if lv.get("alive") else "lost"
         det = None
         if kind == "lost":
-            prior = [f for f in kills if f.get("robot") == rid and f.get("t", 0) <= lv["t"]
-                     and f.get("signal") in ("KILL", "STOP", "TERM", "SIGKILL", "SIGSTOP",
-                                             "SIGTERM")]
-            if prior:
+            prior = [f for f in kills if f.get("robot") == rid and f.get("t", 0) <= lv["t"]]
+            if prior and prior[-1].get("signal") in ("KILL", "STOP", "TERM", "INT"):
                 det = (lv["t"] - prior[-1]["t"]) * 1000.0
         if data.t0 is not None and lv["t"] < data.t0 and kind == "alive":
             continue  # start-up

@@ -30,7 +30,7 @@ from agents.service import Service
 from agents.shaping import ShapeState
 from cluster.control import Gains
 from cluster.exceptions import SpecificationError
-from cluster.formation import RepairedTree, effective_tree
+from cluster.formation import RepairedTree, effective_tree, formation_poses
 from cluster.law import FollowerBlocks, LeaderBlock, PotentialBlock
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
@@ -62,6 +62,15 @@ FloatArray = NDArray[np.float64]
 PLANT_STEP = 0.01
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
+#: A gap this long (s) between two control steps means the process was hung (SIGSTOP).
+HANG_GAP = 1.0
+#: After a hang the robot base keeps its last command this long (s), then brakes to rest,
+#: as a base's command watchdog would.
+BASE_WATCHDOG = 0.5
+#: A rejoining robot is back in its place when within this distance (m) ...
+REJOIN_TOLERANCE = 0.05
+#: ... for this long (s).
+REJOIN_HOLD = 1.0
 
 
 def parse_duration(text: str) -> float:
@@ -134,13 +143,18 @@ class RobotAgent(Service):
         Overrides the scenario's control rate (Hz).
     link : LinkImpairment, optional
         Injected delay and loss on received states.
+    rejoin : bool
+        The robot is restarted into a running fleet: it places itself in its slot relative to
+        the robot it follows (its last physical pose is unknown to a fresh process) and stays
+        "rejoining", ignored by its followers, until it holds its place; then the repair that
+        covered for it is undone.
     """
 
     name = "agent"
 
     def __init__(self, scenario: Scenario, robot_id: int, settings: SessionSettings, *,
                  control_mode: str | None = None, rate: float | None = None,
-                 link: LinkImpairment | None = None) -> None:
+                 link: LinkImpairment | None = None, rejoin: bool = False) -> None:
         super().__init__()
         self.sc = scenario
         self.id = int(robot_id)
@@ -199,6 +213,13 @@ class RobotAgent(Service):
         self._trigger: asyncio.Event | None = None
         self._subscribed: set[int] = set()
         self.stale_after = max(0.5, STALE_PERIODS / self.rate)
+        self.lead_follower = isinstance(d, LeadFollower) and self.role != "member"
+        self.rejoining = rejoin and self.lead_follower
+        self.placed = not self.rejoining
+        self.rejoin_ok_since: float | None = None
+        self.pending: set[int] = set()  # came back, not yet holding their place
+        self.lost_ever: set[int] = set()
+        self._tree_initialized = False
 
     # ------------------------------------------------------------------------------- setup
     async def main(self) -> None:
@@ -268,6 +289,14 @@ class RobotAgent(Service):
         if old is not None and msg.seq <= old.state.seq and msg.t <= old.state.t:
             return  # reordered or duplicated
         self.heard[j] = _Heard(msg, time.time())
+        if self.lead_follower:
+            back = msg.role != "rejoining"
+            if j in self.pending and back:
+                self.pending.discard(j)
+                self._update_tree(time.time())
+            elif not back and j not in self.pending and j in self.alive:
+                self.pending.add(j)
+                self._update_tree(time.time())
         if j == self.current_leader and self.mode == "event" and self._trigger is not None:
             self._trigger.set()
 
@@ -333,9 +362,13 @@ class RobotAgent(Service):
             return
         j = self.sc.ids.index(rid)
         if alive:
+            if j in self.lost_ever and j not in self.alive:
+                self.pending.add(j)  # back, but not in its place yet
             self.alive.add(j)
         else:
             self.alive.discard(j)
+            self.pending.discard(j)
+            self.lost_ever.add(j)
             self.heard.pop(j, None)
         self._update_tree(t)
 
@@ -343,7 +376,8 @@ class RobotAgent(Service):
     def _tree(self, now: float) -> RepairedTree:
         assert isinstance(self.definition, LeadFollower)
         values = self.shape.values(now)
-        key = (frozenset(self.alive | {self.index}), tuple(sorted(values.items())))
+        key = (frozenset((self.alive - self.pending) | {self.index}),
+               tuple(sorted(values.items())))
         flat = tuple(v for _, v in key[1])
         if self._tree_cache is None or self._tree_cache[0] != (key[0], flat):
             self._tree_cache = ((key[0], flat),
@@ -363,7 +397,9 @@ class RobotAgent(Service):
             self._listen(lead)
         original = self.definition.leader_of(self.index)
         self.role = "leader" if lead is None else "follower"
-        if old is not None or lead != original:
+        first = not self._tree_initialized
+        self._tree_initialized = True
+        if not first or lead != original:
             detect_ms = max(0.0, (time.time() - t) * 1000.0)
             self._event("repair", {
                 "old_leader": None if old is None else self.sc.ids[old],
@@ -392,6 +428,7 @@ class RobotAgent(Service):
         if self.role == "leader":
             if self.traj_t0 is None:
                 return np.zeros(3), None
+            ref = self._slot_reference(now, ref)
             return self.leader_block.command(pose, ref, rate, dt), None
         if self.role == "follower":
             return self._follow(now, pose, ref, rate, dt)
@@ -445,14 +482,82 @@ class RobotAgent(Service):
         origin = best.src.origin if best.src is not None else best.t
         return u, Provenance(best.id, best.seq, origin)
 
+    def _slot_reference(self, now: float, ref: FloatArray) -> FloatArray:
+        """The trajectory reference moved to this robot's slot: a promoted leader keeps its
+        place in the formation instead of jumping onto the lost root's path."""
+        d = self.definition
+        if not isinstance(d, LeadFollower) or self.index == d.root:
+            return ref
+        P = formation_poses(d, np.array([0.0, 0.0, ref[2]]), self.shape.values(now))
+        out = ref.copy()
+        out[:2] += P[self.index, :2] - P[d.root, :2]
+        return out
+
+    def _slot(self, now: float) -> FloatArray | None:
+        """Where this robot belongs now (x, y), relative to the robot it follows."""
+        if self.role == "leader":
+            if self.traj_t0 is None:
+                return None
+            return self._slot_reference(now, self._ref(now)[0])[:2]
+        lead = self.current_leader
+        heard = None if lead is None else self.heard.get(lead)
+        if lead is None or heard is None:
+            return None
+        lab = self.sc.ids[self.index]
+        tree = self._tree(now)
+        ang = tree.shape[f"psi{lab}"]
+        if isinstance(self.definition, LeadFollower) and self.definition.body:
+            ang += heard.state.pose[2]
+        L = np.asarray(heard.state.pose[:2])
+        return L + tree.shape[f"d{lab}"] * np.array([math.cos(ang), math.sin(ang)])
+
+    def _rejoin_progress(self, now: float) -> None:
+        """Place a restarted robot in its slot, then hold it there before rejoining."""
+        slot = self._slot(now)
+        if slot is None:
+            return
+        if not self.placed:
+            pose = self.robot.pose[0]
+            pose[:2] = slot
+            self.robot.reset(pose[None])
+            self.placed = True
+            self._event("placed", {"x": float(slot[0]), "y": float(slot[1])})
+        err = float(np.hypot(*(self.robot.pose[0, :2] - slot)))
+        if err > REJOIN_TOLERANCE:
+            self.rejoin_ok_since = None
+        elif self.rejoin_ok_since is None:
+            self.rejoin_ok_since = now
+        elif now - self.rejoin_ok_since >= REJOIN_HOLD:
+            self.rejoining = False
+            self._event("rejoined", {"error_m": err})
+
+    def _advance_plant(self, dt: float) -> None:
+        """Integrate the robot over dt under the last command (a hung process's base keeps
+        the command for BASE_WATCHDOG s, then brakes under its acceleration limits)."""
+        if dt <= 0:
+            return
+        moving = min(dt, BASE_WATCHDOG) if dt > HANG_GAP else dt
+        k = max(1, math.ceil(moving / PLANT_STEP))
+        for _ in range(k):
+            self.robot.step(self.u[None], moving / k)
+        if dt > HANG_GAP:
+            rest = min(dt - moving, 3.0)
+            k = max(1, math.ceil(rest / PLANT_STEP))
+            for _ in range(k):
+                self.robot.step(np.zeros((1, 3)), rest / k)
+            self.u = np.zeros(3)
+
     def _step(self) -> None:
         now = time.time()
         dt = min(max(now - self.last_step, 0.0), 30.0)
         self.last_step = now
-        if dt > 0:
-            k = max(1, math.ceil(dt / PLANT_STEP))
-            for _ in range(k):
-                self.robot.step(self.u[None], dt / k)
+        self._advance_plant(dt)
+        if dt > HANG_GAP:
+            self._event("resumed", {"gap_s": dt})
+            if self.lead_follower:
+                self.rejoining, self.rejoin_ok_since = True, None
+        if self.rejoining:
+            self._rejoin_progress(now)
         pose, vel = self.robot.pose[0], self.robot.velocity[0]
         u, src = self._command(now, pose, vel, max(dt, 1e-3))
         if not np.all(np.isfinite(u)):
@@ -462,7 +567,8 @@ class RobotAgent(Service):
         self.seq += 1
         state = State(id=self.id, seq=self.seq, t=time.time(),
                       pose=(float(pose[0]), float(pose[1]), float(pose[2])),
-                      vel=(float(vel[0]), float(vel[1]), float(vel[2])), src=src, role=self.role)
+                      vel=(float(vel[0]), float(vel[1]), float(vel[2])), src=src,
+                      role="rejoining" if self.rejoining else self.role)
         if self.node is not None:
             self.node.publish(self.keys.state(self.id), encode(state))
             self.sent += 1

@@ -43,7 +43,7 @@ from transport.config import SessionSettings
 from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 
-__all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor"]
+__all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "recording_path", "recordings"]
 
 _log = logging.getLogger(__name__)
 
@@ -65,6 +65,27 @@ _SUPERVISOR_SCHEMA: dict[str, Any] = {
     "type": "object", "title": "clusterspace.SupervisorEvent",
     "properties": {"what": {"type": "string"}, "detail": {"type": "object"}},
 }
+
+
+def recording_path(run_dir: Path) -> Path:
+    """``recording.mcap``, or ``recording-<k>.mcap`` when a restarted supervisor finds
+    earlier recordings in the run folder (nothing recorded is ever overwritten)."""
+    path, k = run_dir / "recording.mcap", 1
+    while path.exists():
+        k += 1
+        path = run_dir / f"recording-{k}.mcap"
+    return path
+
+
+def recordings(run_dir: Path) -> list[Path]:
+    """Every recording of a run folder, oldest first."""
+    found = [p for p in Path(run_dir).glob("recording*.mcap")]
+
+    def order(p: Path) -> int:
+        stem = p.stem.removeprefix("recording")
+        return int(stem[1:]) if stem.startswith("-") and stem[1:].isdigit() else 1
+
+    return sorted(found, key=order)
 
 
 class Supervisor(Service):
@@ -339,7 +360,7 @@ class Supervisor(Service):
 
     async def main(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
-        with Recorder(self.run_dir / "recording.mcap", profile="clusterspace") as rec:
+        with Recorder(recording_path(self.run_dir), profile="clusterspace") as rec:
             self.recorder = rec
             rec.add_metadata("scenario", self._scenario_metadata())
             async with Node(self.settings, name=self.name) as node:

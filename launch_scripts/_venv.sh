@@ -16,4 +16,4 @@ if [ ! -f "$STAMP" ] || [ "$ROOT/pyproject.toml" -nt "$STAMP" ]; then
 fi
 # shellcheck disable=SC1091
 source "$VENV/bin/activate"
-cd "$ROOT"
+

@@ -3,6 +3,7 @@
 # Creates .venv and installs the project on first use. Extra arguments go to pytest.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/_venv.sh"
+cd "$ROOT"
 echo "== ruff"
 ruff check cluster agents transport tests bench
 echo "== mypy"

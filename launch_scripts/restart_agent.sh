@@ -1,0 +1,7 @@
+#!/usr/bin/env bash
+# Start a killed process of the running fleet again, with the same command line.
+#   launch_scripts/restart_agent.sh ID        ID: robot id, controller or supervisor
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/_venv.sh" >&2
+if [ $# -lt 1 ]; then echo "usage: $0 ID" >&2; exit 2; fi
+exec python -m agents.cli fleet restart --run-dir "${RUN_DIR:-runs/current}" "$1"
