@@ -28,7 +28,7 @@ from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
 from cluster.simulator import simulate
 
-__all__ = ["RunData", "build_report", "load_run", "write_report"]
+__all__ = ["RunData", "build_report", "clock_offsets", "load_run", "write_report"]
 
 FloatArray = NDArray[np.float64]
 
@@ -93,7 +93,9 @@ def load_run(run_dir: Path, scenario: Scenario | None = None) -> RunData:
             if data.t0 is None or int(d.get("rev", 0)) == 1:
                 data.t0 = float(d["t0"]) if data.t0 is None else min(data.t0, float(d["t0"]))
         elif m.topic == prefix + "events":
-            data.events.append(dict(d))
+            ev = dict(d)
+            ev["recv"] = m.log_time
+            data.events.append(ev)
         elif m.topic == "liveliness":
             data.liveliness.append(dict(d))
         elif m.topic == "supervisor":
@@ -110,6 +112,36 @@ def load_run(run_dir: Path, scenario: Scenario | None = None) -> RunData:
                 except json.JSONDecodeError:
                     continue
     return data
+
+
+def clock_offsets(data: RunData) -> dict[int, dict[str, float]]:
+    """Each robot's clock offset from the supervisor's, NTP-style, from ping/pong events.
+
+    For a probe sent at t1 (supervisor clock), received at t2 and answered at t3 (robot
+    clock) and recorded at t4 (supervisor clock): offset = ((t2 - t1) + (t3 - t4)) / 2,
+    round trip = (t4 - t1) - (t3 - t2). The estimate is the median offset of the quarter of
+    probes with the shortest round trips (the least queued ones).
+    """
+    samples: dict[int, list[tuple[float, float]]] = {}
+    for ev in data.events:
+        if ev.get("what") != "pong" or ev.get("robot") is None:
+            continue
+        det = ev.get("detail", {})
+        try:
+            t1, t2, t3 = float(det["t1"]), float(det["t2"]), float(det["t3"])
+        except (KeyError, TypeError, ValueError):
+            continue
+        t4 = float(ev["recv"])
+        samples.setdefault(int(ev["robot"]), []).append(
+            ((t4 - t1) - (t3 - t2), ((t2 - t1) + (t3 - t4)) / 2.0))
+    out: dict[int, dict[str, float]] = {}
+    for rid, rows in samples.items():
+        rows.sort()
+        best = rows[: max(1, len(rows) // 4)]
+        out[rid] = {"offset_ms": float(np.median([o for _, o in best])) * 1000.0,
+                    "rtt_ms": float(np.median([r for r, _ in best])) * 1000.0,
+                    "probes": float(len(rows))}
+    return out
 
 
 def _pct(values: list[float], q: float) -> float | None:
@@ -235,10 +267,17 @@ def build_report(data: RunData, *, with_reference: bool = True) -> dict[str, Any
         return sc.shape.at(float(rel[k]))[0]
 
     err = _formation_series(sc, poses, present, shape_at) if grid.size else np.zeros((0, n))
+    clocks = clock_offsets(data)
+
+    def corrected(rid: int, t: float) -> float:
+        """A robot's timestamp on the supervisor's clock."""
+        return t - clocks.get(rid, {}).get("offset_ms", 0.0) / 1000.0
+
+    root_id = sc.ids[d.root] if isinstance(d, LeadFollower) else None
     by_seq: dict[tuple[int, int], float] = {}
     for rid, rows in data.states.items():
         for r in rows:
-            by_seq[(rid, int(r["seq"]))] = float(r["t"])
+            by_seq[(rid, int(r["seq"]))] = corrected(rid, float(r["t"]))
     stats: dict[int, dict[str, Any]] = {}
     for ev in data.events:
         if ev.get("what") == "stats" and ev.get("robot") is not None:
@@ -258,10 +297,12 @@ def build_report(data: RunData, *, with_reference: bool = True) -> dict[str, Any
                     ages.append(0.0)  # the root's state is its own origin
                 continue
             leaders[int(src["leader"])] += 1
-            ages.append((r["t"] - src["origin"]) * 1000.0)
+            t_me = corrected(rid, float(r["t"]))
+            origin_clock = root_id if root_id is not None else int(src["leader"])
+            ages.append((t_me - corrected(origin_clock, float(src["origin"]))) * 1000.0)
             lt = by_seq.get((int(src["leader"]), int(src["leader_seq"])))
             if lt is not None:
-                hops.append((r["t"] - lt) * 1000.0)
+                hops.append((t_me - lt) * 1000.0)
         orig_leader = None
         if isinstance(d, LeadFollower) and d.leader_of(j) is not None:
             orig_leader = sc.ids[int(d.parents[j])]
@@ -311,6 +352,7 @@ def build_report(data: RunData, *, with_reference: bool = True) -> dict[str, Any
         "recording_complete": data.complete, "transient_s": transient,
         "robots": robots, "events": _events(data, sc),
         "rejected_at_supervisor": dict(data.rejected),
+        "clock_offsets": {str(k): v for k, v in sorted(clocks.items())},
         "link": _link(data),
     }
     run_final = _final(err, rel, max(transient, 0.8 * float(rel[-1]))) if rel.size else None
@@ -357,7 +399,7 @@ def _events(data: RunData, sc: Scenario) -> list[dict[str, Any]]:
                     "detail": {"key": lv.get("key")}})
     for ev in data.events:
         what = ev.get("what")
-        if what in ("stats", "started", "trajectory", "shape"):
+        if what in ("stats", "started", "trajectory", "shape", "pong"):
             continue
         det = ev.get("detail", {})
         out.append({"t": ev.get("t", 0.0) - t0, "kind": what, "robot": ev.get("robot"),
@@ -423,6 +465,20 @@ def _markdown(rep: dict[str, Any]) -> str:
             f"{_fmt(r['motion_lag_behind_root_s'], 1, 3)} "
             f"| {_fmt(e['rms'], 100, 2)} / {_fmt(e['max'], 100, 2)} | {m['published']} "
             f"| {m['received'] if m['received'] is not None else '-'} | {m['rejected']} |")
+    hops = [r["hop_latency_ms"]["p50"] for r in rep["robots"]
+            if r["hop_latency_ms"]["p50"] is not None]
+    if hops:
+        period = 1000.0 / rep["rate_hz"]
+        if rep["control_mode"] == "periodic":
+            expect = (f"periodic control at {rep['rate_hz']:g} Hz: a follower uses its "
+                      f"leader's newest state at its own next tick, so a hop adds between 0 and "
+                      f"one period ({period:.0f} ms), {period / 2:.0f} ms on average over "
+                      "random phases (each pair of processes keeps one phase for the run)")
+        else:
+            expect = ("event-driven control: a follower steps as soon as its leader's state "
+                      "arrives, so a hop adds transport and compute time only")
+        lines += ["", f"Expected per hop with {expect}. Measured per-hop p50: "
+                  f"{min(hops):.1f} to {max(hops):.1f} ms across followers."]
     lines += ["", "Information age: a state's send time minus the root's origin time carried by "
               "its provenance. Hop: its send time minus the send time of the leader state it "
               "used. Motion lag: delay of the robot's y(t) behind its leader's (the root's: "
@@ -438,6 +494,13 @@ def _markdown(rep: dict[str, Any]) -> str:
             who = e["robot"] if e["robot"] is not None else "-"
             lines.append(f"| {e['t']:.2f} | {e['kind']} | {who} | {_fmt(e['detection_ms'])} "
                          f"| {json.dumps(det, default=str)[:120]} |")
+    if rep["clock_offsets"]:
+        offs = rep["clock_offsets"].values()
+        worst = max(abs(v["offset_ms"]) for v in offs)
+        rtt = max(v["rtt_ms"] for v in offs)
+        lines += ["", f"Clocks: every robot's offset from the supervisor's clock was estimated "
+                  f"NTP-style from ping/pong probes and removed from the latencies above; the "
+                  f"largest offset was {worst:.3f} ms (round trips up to {rtt:.2f} ms)."]
     if rep["rejected_at_supervisor"]:
         lines += ["", f"Messages the supervisor could not decode: {rep['rejected_at_supervisor']}"]
     lines += ["", "Plots: `paths.png` (run solid, reference dashed), `error.png`, `lag.png`.", ""]

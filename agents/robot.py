@@ -229,6 +229,7 @@ class RobotAgent(Service):
             node.declare_token(self.keys.alive(self.id))
             node.subscribe(self.keys.trajectory, self._on_trajectory)
             node.subscribe(self.keys.shape, self._on_shape)
+            node.subscribe(self.keys.clock, self._on_ping)
             if self.role == "member":
                 node.subscribe(self.keys.cmd(self.id), self._on_command, latest_only=True)
             elif self.role == "potential":
@@ -355,6 +356,19 @@ class RobotAgent(Service):
             return
         if applied:
             self._event("shape", {"rev": msg.rev, "values": dict(msg.values), "ramp": msg.ramp})
+
+    def _on_ping(self, key: str, payload: bytes, t_recv: float) -> None:
+        """Answer a supervisor's clock probe (NTP-style: t1 sent, t2 received, t3 answered)."""
+        try:
+            msg = decode(payload, Event)
+        except MessageError as exc:
+            self._reject(exc.reason, key, str(exc))
+            return
+        t1 = msg.detail.get("t1")
+        if msg.what != "ping" or isinstance(t1, bool) or not isinstance(t1, int | float):
+            self._reject("value", key, "not a ping")
+            return
+        self._event("pong", {"t1": float(t1), "t2": t_recv, "t3": time.time()})
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         rid = self.keys.robot_id_from_key(key)

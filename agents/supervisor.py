@@ -345,8 +345,13 @@ class Supervisor(Service):
 
     async def _ticker(self) -> None:
         await self._start()
+        ticks = 0
         while not await self.sleep(1.0):
+            ticks += 1
             self._publish_trajectory()
+            if ticks % 2 == 1 and self.node is not None:  # clock probe every 2 s
+                self.node.publish(self.keys.clock, encode(
+                    Event(t=time.time(), what="ping", robot=None, detail={"t1": time.time()})))
             err = self.formation_error()
             t = None if self.traj_t0 is None else time.time() - self.traj_t0
             self._say(f"alive {len(self.alive)}/{self.sc.n}  formation error max "

@@ -12,6 +12,10 @@ fleet::
     clusterspace/<fleet>/trajectory          Trajectory (supervisor -> leaders)
     clusterspace/<fleet>/shape               Shape (supervisor -> controllers)
     clusterspace/<fleet>/events              Event (anyone -> supervisor / recorder)
+    clusterspace/<fleet>/clock               Event "ping" (supervisor -> all; answered by
+                                             "pong" events, NTP-style clock offsets)
+    clusterspace/<fleet>/inject              Trajectory or Shape to validate and apply
+                                             (clusterspace inject -> supervisor)
     clusterspace/<fleet>/inject              run-time injection requests (-> supervisor)
 
 Robot ids are integers >= 0, written in plain decimal (no sign, no leading zeros).
@@ -196,6 +200,11 @@ class FleetKeys:
     def events(self) -> str:
         """Key of events (faults, mode changes, notes), ``.../events``."""
         return f"{self._prefix}/events"
+
+    @property
+    def clock(self) -> str:
+        """Key of clock probes (supervisor ``ping`` events agents answer), ``.../clock``."""
+        return f"{self._prefix}/clock"
 
     @property
     def inject(self) -> str:
