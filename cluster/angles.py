@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["rot2", "wrap"]
+__all__ = ["rot2", "wrap", "wrap1"]
 
 _TWO_PI = 2.0 * np.pi
 
@@ -28,6 +30,12 @@ def wrap(angle: ArrayLike) -> NDArray[np.float64]:
     # np.mod can round up to exactly 2 pi for arguments a rounding error beyond pi (for
     # example nextafter(pi, 4)), which would give -pi, outside the interval
     return np.asarray(np.where(w <= -np.pi, np.pi, w), dtype=np.float64)
+
+
+def wrap1(angle: float) -> float:
+    """:func:`wrap` for one Python float, without numpy's per-call overhead (same result)."""
+    w = math.pi - (math.pi - angle) % _TWO_PI
+    return math.pi if w <= -math.pi else w
 
 
 def rot2(theta: float) -> NDArray[np.float64]:

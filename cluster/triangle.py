@@ -13,12 +13,13 @@ of the direction from robot 1 to the centroid.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cluster.angles import wrap
+from cluster.angles import wrap, wrap1
 from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
 from cluster.exceptions import SingularityError, SpecificationError
 
@@ -99,19 +100,20 @@ class TriangleCentroid(ClusterDefinition):
             )
 
     # ----------------------------------------------------------------------------- forward
+    # kin and inverse_jacobian run in every centralized control step: they work on Python
+    # floats (math) rather than on 2-vectors, whose numpy overhead dominated the step's time.
     def kin(self, r: ArrayLike) -> FloatArray:
-        v = as_robot_vector(r, 3)
-        P = v.reshape(3, 3)
-        cen = P[:, :2].mean(axis=0)
-        u = P[0, :2] - cen
-        a = P[1, :2] - P[0, :2]
-        b = P[2, :2] - P[0, :2]
-        p, q = float(np.hypot(*a)), float(np.hypot(*b))
-        self._check(p, q, 3.0 * float(np.hypot(*u)), "kin")
-        thc = float(np.arctan2(-u[0], u[1]))
-        beta = float(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
-        phi = wrap(P[:, 2] - thc)
-        return np.array([cen[0], cen[1], thc, *phi, p, q, beta])
+        x1, y1, t1, x2, y2, t2, x3, y3, t3 = as_robot_vector(r, 3).tolist()
+        cx, cy = (x1 + x2 + x3) / 3.0, (y1 + y2 + y3) / 3.0
+        ux, uy = x1 - cx, y1 - cy
+        ax, ay = x2 - x1, y2 - y1
+        bx, by = x3 - x1, y3 - y1
+        p, q = math.hypot(ax, ay), math.hypot(bx, by)
+        self._check(p, q, 3.0 * math.hypot(ux, uy), "kin")
+        thc = math.atan2(-ux, uy)
+        beta = math.atan2(ax * by - ay * bx, ax * bx + ay * by)
+        return np.array([cx, cy, thc, wrap1(t1 - thc), wrap1(t2 - thc), wrap1(t3 - thc),
+                         p, q, beta])
 
     def jacobian(self, r: ArrayLike) -> FloatArray:
         v = as_robot_vector(r, 3)
@@ -163,42 +165,40 @@ class TriangleCentroid(ClusterDefinition):
         return np.array([*r1, th[0], *r2, th[1], *r3, th[2]])
 
     def inverse_jacobian(self, c: ArrayLike) -> FloatArray:
-        cv = as_cluster_vector(c, _NAMES, "TriangleCentroid.inverse_jacobian")
-        p, q, beta, rho, g2 = self._geometry(cv)
-        thc = float(cv[2])
-        alpha = thc - np.pi / 2.0
-        X, Y = p + q * np.cos(beta), q * np.sin(beta)
+        _, _, thc, _, _, _, p, q, beta = as_cluster_vector(
+            c, _NAMES, "TriangleCentroid.inverse_jacobian").tolist()
+        cb, sb = math.cos(beta), math.sin(beta)
+        X, Y = p + q * cb, q * sb
+        rho = math.hypot(X, Y)
+        self._check(p, q, rho, "inverse_jacobian")
+        g2 = math.atan2(Y, X)
+        alpha = thc - math.pi / 2.0
         rho2 = rho * rho
-        # partial derivatives of rho and g2 w.r.t. (p, q, beta)
-        drho = np.array([X, q + p * np.cos(beta), -p * q * np.sin(beta)]) / rho
-        dg2 = np.array([-Y, p * np.sin(beta), q * (q + p * np.cos(beta))]) / rho2
-        dg3 = np.array([0.0, 0.0, 1.0]) - dg2
-        e1 = np.array([-np.sin(thc), np.cos(thc)])  # +Y_c in the world frame
-        ua = np.array([np.cos(alpha - g2), np.sin(alpha - g2)])
-        ub = np.array([np.cos(alpha + beta - g2), np.sin(alpha + beta - g2)])
-        na, nb = _perp(ua), _perp(ub)
-        # columns: xc yc thc phi1 phi2 phi3 p q beta
-        D1 = np.zeros((2, 9))
-        D1[:, 0] = (1.0, 0.0)
-        D1[:, 1] = (0.0, 1.0)
-        D1[:, 2] = rho / 3.0 * _perp(e1)
-        D1[:, 6:9] = np.outer(e1, drho) / 3.0
-        Da = np.zeros((2, 9))
-        Da[:, 2] = p * na
-        Da[:, 6:9] = -p * np.outer(na, dg2)
-        Da[:, 6] += ua
-        Db = np.zeros((2, 9))
-        Db[:, 2] = q * nb
-        Db[:, 6:9] = q * np.outer(nb, dg3)
-        Db[:, 7] += ub
-        Ji = np.zeros((9, 9))
-        Ji[0:2] = D1
-        Ji[3:5] = D1 + Da
-        Ji[6:8] = D1 + Db
-        for i in range(3):
-            Ji[3 * i + 2, 2] = 1.0
-            Ji[3 * i + 2, 3 + i] = 1.0
-        return Ji
+        # partial derivatives of rho and g2 w.r.t. (p, q, beta); g3 = beta - g2
+        drp, drq, drb = X / rho, (q + p * cb) / rho, -p * q * sb / rho
+        dgp, dgq, dgb = -Y / rho2, p * sb / rho2, q * (q + p * cb) / rho2
+        ex, ey = -math.sin(thc), math.cos(thc)  # +Y_c in the world frame
+        uax, uay = math.cos(alpha - g2), math.sin(alpha - g2)  # direction r1 -> r2
+        ubx, uby = math.cos(alpha + beta - g2), math.sin(alpha + beta - g2)  # r1 -> r3
+        nax, nay, nbx, nby = -uay, uax, -uby, ubx
+        # columns: xc yc thc phi1 phi2 phi3 p q beta; rows of r1's position
+        k = rho / 3.0
+        r1x = [1.0, 0.0, -k * ey, 0.0, 0.0, 0.0, ex * drp / 3.0, ex * drq / 3.0, ex * drb / 3.0]
+        r1y = [0.0, 1.0, k * ex, 0.0, 0.0, 0.0, ey * drp / 3.0, ey * drq / 3.0, ey * drb / 3.0]
+        # r2 = r1 + p ua(thc, g2); r3 = r1 + q ub(thc, g3)
+        da = ((p * nax, uax - p * nax * dgp, -p * nax * dgq, -p * nax * dgb),
+              (p * nay, uay - p * nay * dgp, -p * nay * dgq, -p * nay * dgb))
+        db = ((q * nbx, -q * nbx * dgp, ubx - q * nbx * dgq, q * nbx * (1.0 - dgb)),
+              (q * nby, -q * nby * dgp, uby - q * nby * dgq, q * nby * (1.0 - dgb)))
+        rows = [r1x, r1y, [0.0, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+        for d, heading in ((da, 4), (db, 5)):
+            for base, (t, dp, dq, dbeta) in zip((r1x, r1y), d, strict=True):
+                rows.append([base[0], base[1], base[2] + t, 0.0, 0.0, 0.0,
+                             base[6] + dp, base[7] + dq, base[8] + dbeta])
+            head = [0.0] * 9
+            head[2] = head[heading] = 1.0
+            rows.append(head)
+        return np.array(rows)
 
     # ---------------------------------------------------------------------------- control
     def check_shape(self, shape: Mapping[str, float]) -> dict[str, float]:
