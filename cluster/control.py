@@ -112,7 +112,9 @@ class VelocityLimits:
         return cls(**values)  # type: ignore[arg-type]
 
 
-def scale_to_limits(rdot: ArrayLike, limits: VelocityLimits) -> tuple[FloatArray, float]:
+def scale_to_limits(
+    rdot: ArrayLike, limits: VelocityLimits, *, turn: bool = True
+) -> tuple[FloatArray, float]:
     """Scale a block of robot velocity commands uniformly so every robot is within limits.
 
     Parameters
@@ -120,6 +122,10 @@ def scale_to_limits(rdot: ArrayLike, limits: VelocityLimits) -> tuple[FloatArray
     rdot : array_like, shape (k, 3)
         World-frame commands (vx, vy, w) of the robots in the block.
     limits : VelocityLimits
+    turn : bool
+        Whether the turn-rate commands count. Pass False for robots that do not track heading
+        commands (differential drive): their ignored heading command must not slow down the
+        formation's translation.
 
     Returns
     -------
@@ -129,9 +135,9 @@ def scale_to_limits(rdot: ArrayLike, limits: VelocityLimits) -> tuple[FloatArray
     """
     v = np.asarray(rdot, dtype=np.float64).reshape(-1, 3)
     speed = float(np.hypot(v[:, 0], v[:, 1]).max(initial=0.0))
-    turn = float(np.abs(v[:, 2]).max(initial=0.0))
+    rate = float(np.abs(v[:, 2]).max(initial=0.0)) if turn else 0.0
     factor = min(1.0, limits.v_max / speed if speed > 0 else 1.0,
-                 limits.w_max / turn if turn > 0 else 1.0)
+                 limits.w_max / rate if rate > 0 else 1.0)
     return v * factor, factor
 
 
@@ -181,8 +187,11 @@ def centralized_command(
     controller: ClusterController,
     dt: float,
     limits: VelocityLimits | None = None,
+    *,
+    turn: bool = True,
 ) -> FloatArray:
-    """One full-cluster step: ``rdot = J^-1(c) cdot_cmd``, scaled as a whole to the limits.
+    """One full-cluster step: ``rdot = J^-1(c) cdot_cmd``, scaled as a whole to the limits
+    (``turn`` as in :func:`scale_to_limits`).
 
     Returns
     -------
@@ -197,7 +206,7 @@ def centralized_command(
     cdot = controller.rate(c, c_des, cdot_des, dt)
     rdot = (definition.inverse_jacobian(c) @ cdot).reshape(-1, 3)
     if limits is not None:
-        rdot, _ = scale_to_limits(rdot, limits)
+        rdot, _ = scale_to_limits(rdot, limits, turn=turn)
     return rdot
 
 

@@ -10,6 +10,10 @@
 
 The simulator uses the fleet forms; a robot agent builds the block of its own index. Both run
 the same code, so the distributed run can be compared with the reference simulator exactly.
+
+Every law takes ``controls_heading``: for robots that ignore heading commands (differential
+drive), the turn-rate limit does not take part in scaling the commands, so an unreachable
+heading target cannot throttle the formation's motion.
 """
 
 from __future__ import annotations
@@ -74,34 +78,38 @@ class CentralizedLaw(FormationLaw):
     """Full-cluster kinematic control through the dense inverse Jacobian."""
 
     def __init__(
-        self, definition: ClusterDefinition, gains: Gains, limits: VelocityLimits | None
+        self, definition: ClusterDefinition, gains: Gains, limits: VelocityLimits | None,
+        *, controls_heading: bool = True,
     ) -> None:
         if isinstance(definition, PotentialField):
             raise SpecificationError("potential fields use the gradient law (PotentialBlock)")
         self.definition = definition
         self.controller = ClusterController(definition.angular, gains)
         self.limits = limits
+        self.controls_heading = controls_heading
 
     def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
                 ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
         c_des, cd_des = self.definition.desired(ref, ref_rate, shape, shape_rate)
         return centralized_command(self.definition, poses.reshape(-1), c_des, cd_des,
-                                   self.controller, dt, self.limits)
+                                   self.controller, dt, self.limits, turn=self.controls_heading)
 
 
 class LeaderBlock:
     """The lead robot's block: track the trajectory's pose directly (``J = I``)."""
 
-    def __init__(self, gains: Gains, limits: VelocityLimits | None) -> None:
+    def __init__(self, gains: Gains, limits: VelocityLimits | None, *,
+                 controls_heading: bool = True) -> None:
         self.controller = ClusterController(np.array([False, False, True]), gains)
         self.limits = limits
+        self.controls_heading = controls_heading
 
     def command(self, pose: ArrayLike, ref: ArrayLike, ref_rate: ArrayLike,
                 dt: float) -> FloatArray:
         """Command (3,) of the lead robot."""
         u = self.controller.rate(pose, ref, ref_rate, dt)
         if self.limits is not None:
-            u = scale_to_limits(u, self.limits)[0].reshape(3)
+            u = scale_to_limits(u, self.limits, turn=self.controls_heading)[0].reshape(3)
         return u
 
 
@@ -118,8 +126,9 @@ class FollowerBlocks:
     """
 
     def __init__(self, definition: LeadFollower, indices: Sequence[int], gains: Gains,
-                 limits: VelocityLimits | None) -> None:
+                 limits: VelocityLimits | None, *, controls_heading: bool = True) -> None:
         self.definition = definition
+        self.controls_heading = controls_heading
         self.indices = np.asarray(indices, dtype=np.int64)
         if np.any(definition.parents[self.indices] < 0):
             raise SpecificationError("FollowerBlocks: the root has no follower block")
@@ -149,7 +158,8 @@ class FollowerBlocks:
         cdot = self.controller.rate(cb.reshape(-1), c_des.reshape(-1), cd_des.reshape(-1), dt)
         u = follower_command(own, leader, leader_vel, cdot.reshape(-1, 3), body)
         if self.limits is not None:
-            u = np.vstack([scale_to_limits(row, self.limits)[0] for row in u])
+            u = np.vstack([scale_to_limits(row, self.limits, turn=self.controls_heading)[0]
+                           for row in u])
         return u
 
 
@@ -159,11 +169,12 @@ class DistributedLeadFollowerLaw(FormationLaw):
     definition: LeadFollower
 
     def __init__(self, definition: LeadFollower, gains: Gains,
-                 limits: VelocityLimits | None) -> None:
+                 limits: VelocityLimits | None, *, controls_heading: bool = True) -> None:
         self.definition = definition
-        self.leader = LeaderBlock(gains, limits)
+        self.leader = LeaderBlock(gains, limits, controls_heading=controls_heading)
         fol = [i for i in range(definition.n) if i != definition.root]
-        self.followers = FollowerBlocks(definition, fol, gains, limits) if fol else None
+        self.followers = (FollowerBlocks(definition, fol, gains, limits,
+                                         controls_heading=controls_heading) if fol else None)
 
     def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
                 ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
@@ -185,42 +196,49 @@ class PotentialBlock(FormationLaw):
     definition: PotentialField
 
     def __init__(self, definition: PotentialField, robots: Sequence[int] | None,
-                 limits: VelocityLimits | None) -> None:
+                 limits: VelocityLimits | None, *, controls_heading: bool = True) -> None:
         self.definition = definition
         self.robots = list(range(definition.n)) if robots is None else list(robots)
         self.limits = limits
+        self.controls_heading = controls_heading
 
     def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
                 ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
         u = self.definition.velocity(poses.reshape(-1), ref, ref_rate, shape, self.robots)
         if self.limits is not None:
-            u = np.vstack([scale_to_limits(row, self.limits)[0] for row in u])
+            u = np.vstack([scale_to_limits(row, self.limits, turn=self.controls_heading)[0]
+                           for row in u])
         out = np.zeros_like(poses)
         out[self.robots] = u
         return out
 
 
 def make_law(definition: ClusterDefinition, gains: Gains | None = None,
-             limits: VelocityLimits | None = None, mode: str = "auto") -> FormationLaw:
+             limits: VelocityLimits | None = None, mode: str = "auto", *,
+             controls_heading: bool = True) -> FormationLaw:
     """The fleet law for a definition.
 
     Parameters
     ----------
     mode : {"auto", "centralized", "distributed"}
         "auto" runs lead-follower and potential fields distributed and the others centrally.
+    controls_heading : bool
+        Whether the robots track heading commands (False for differential drive: the
+        turn-rate limit then does not scale the commands).
     """
+    h = controls_heading
     if mode not in MODES:
         raise SpecificationError(f"mode must be one of {MODES}, got {mode!r}")
     g = gains or Gains()
     if isinstance(definition, PotentialField):
         if mode == "centralized":
             raise SpecificationError("potential fields run with the gradient law only")
-        return PotentialBlock(definition, None, limits)
+        return PotentialBlock(definition, None, limits, controls_heading=h)
     if isinstance(definition, LeadFollower) and mode != "centralized":
-        return DistributedLeadFollowerLaw(definition, g, limits)
+        return DistributedLeadFollowerLaw(definition, g, limits, controls_heading=h)
     if mode == "distributed":
         raise SpecificationError(
             f"{type(definition).__name__} is a centralized definition (every cluster variable "
             "depends on every robot); it cannot run distributed"
         )
-    return CentralizedLaw(definition, g, limits)
+    return CentralizedLaw(definition, g, limits, controls_heading=h)

@@ -102,7 +102,7 @@ def simulate(
         raise SpecificationError(
             f"simulate: {robots.pose.shape[0]} initial poses for a {definition.n}-robot cluster"
         )
-    law = make_law(definition, gains, lim, mode)
+    law = make_law(definition, gains, lim, mode, controls_heading=robots.controls_heading)
     steps = round(duration / control_period)
     h = control_period / substeps
     ts, P, V, R, E = [], [], [], [], []
