@@ -1,0 +1,43 @@
+"""Information age and per-hop latency along a real 4-deep leader chain on loopback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.fleet import FleetHarness
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+
+@pytest.mark.parametrize("mode", ["event", "periodic"])
+async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
+    h = FleetHarness("chain:5", tmp_path, agent_args=["--control", mode])
+    try:
+        await h.start()
+        await h.wait_for(h.running, 30, "the trajectory to reach all agents")
+        start = {r: len(h.states.get(r, [])) for r in h.sc.ids}
+        await h.wait_for(lambda: all(len(h.states.get(r, [])) - start[r] >= 60
+                                     for r in h.sc.ids), 30, "60 more states from each robot")
+    finally:
+        codes = await h.close()
+    assert all(c == 0 for c in codes.values()), codes
+    sent = {(s.id, s.seq): s.t for rows in h.states.values() for s in rows}
+    ages, hops = {}, {}
+    for depth, rid in enumerate(h.sc.ids):
+        rows = h.states[rid][start[rid]:]
+        if depth == 0:
+            assert all(s.src is None for s in rows)
+            continue
+        assert all(s.src is not None and s.src.leader == rid - 1 for s in rows)
+        ages[depth] = float(np.median([s.t - s.src.origin for s in rows if s.src]))
+        hop = [s.t - sent[(s.src.leader, s.src.leader_seq)] for s in rows
+               if s.src and (s.src.leader, s.src.leader_seq) in sent]
+        assert len(hop) > 30
+        hops[depth] = float(np.median(hop))
+    # information age grows with depth, one positive hop at a time, each under 50 ms
+    assert all(ages[k + 1] > ages[k] for k in range(1, 4)), ages
+    assert all(0.0 < v < 0.050 for v in hops.values()), hops
+    assert abs(ages[4] - sum(hops.values())) < 0.010, (ages, hops)
+    if mode == "event":
+        assert max(hops.values()) < 0.010, hops  # no control-period wait in event mode
