@@ -62,7 +62,8 @@ class ClusterController(Service):
         self.settings = settings
         self.keys = FleetKeys(scenario.fleet)
         self.rate = float(rate or scenario.rate)
-        self.law = CentralizedLaw(scenario.definition, scenario.gains, scenario.limits)
+        self.law = CentralizedLaw(scenario.definition, scenario.gains, scenario.limits,
+                                  controls_heading=scenario.model != "diffdrive")
         self.states: dict[int, tuple[State, float]] = {}
         self.alive: set[int] = set()
         self.trajectory: Trajectory = scenario.trajectory

@@ -186,11 +186,15 @@ class RobotAgent(Service):
                                  scenario.limits, scenario.lookahead)
         self.u = np.zeros(3)
         self.gains: Gains = scenario.gains
-        self.leader_block = LeaderBlock(self.gains, scenario.limits)
+        # differential-drive robots ignore heading commands: do not let those scale the rest
+        self.turns = scenario.model != "diffdrive"
+        self.leader_block = LeaderBlock(self.gains, scenario.limits, controls_heading=self.turns)
         self.follower_block: FollowerBlocks | None = None
         if isinstance(d, LeadFollower) and self.index != d.root:
-            self.follower_block = FollowerBlocks(d, [self.index], self.gains, scenario.limits)
-        self.potential_block = (PotentialBlock(d, [self.index], scenario.limits)
+            self.follower_block = FollowerBlocks(d, [self.index], self.gains, scenario.limits,
+                                                 controls_heading=self.turns)
+        self.potential_block = (PotentialBlock(d, [self.index], scenario.limits,
+                                               controls_heading=self.turns)
                                 if isinstance(d, PotentialField) else None)
         self.trajectory: Trajectory = scenario.trajectory
         self.traj_t0: float | None = None
@@ -457,7 +461,7 @@ class RobotAgent(Service):
             return np.zeros(3), None
         if self.follower_block is None:
             self.follower_block = FollowerBlocks(self.definition, [self.index], self.gains,
-                                                 self.sc.limits)
+                                                 self.sc.limits, controls_heading=self.turns)
         tree = self._tree(now)
         c_des, cd_des = self.follower_block.targets(tree.shape, self.shape.rates(now), ref, rate)
         L = heard.state
