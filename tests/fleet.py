@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -70,6 +71,7 @@ class FleetHarness:
         self.states: dict[int, list[State]] = {}
         self.events: list[Event] = []
         self.alive: dict[str, bool] = {}
+        self.alive_log: list[tuple[str, bool, float]] = []
         self.node: Node | None = None
         self.changed: asyncio.Event | None = None
 
@@ -175,6 +177,7 @@ class FleetHarness:
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         self.alive[key] = alive
+        self.alive_log.append((key, alive, t))
         self._poke()
 
     async def wait_for(self, cond: Callable[[], object], timeout: float, what: str) -> None:
@@ -189,6 +192,13 @@ class FleetHarness:
             self.changed.clear()
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self.changed.wait(), timeout=min(left, 0.5))
+
+    def changed_at(self, key: str, alive: bool, after: float) -> float | None:
+        """Observer's detection time of a liveliness change of ``key`` after ``after``."""
+        for k, a, t in self.alive_log:
+            if k == key and a == alive and t >= after:
+                return t
+        return None
 
     def latest(self, rid: int) -> State | None:
         rows = self.states.get(rid)
@@ -205,3 +215,67 @@ class FleetHarness:
         if self.node is not None:
             await self.node.close()
         return codes
+
+
+SCRIPTS = REPO / "launch_scripts"
+
+
+@dataclass
+class ScriptFleet(FleetHarness):
+    """A fleet started and driven through launch_scripts/ (start_fleet.sh, kill_agent.sh,
+    restart_agent.sh, stop_fleet.sh), observed the same way."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.run_dir = self.tmp / "runs" / "current"
+        self.pids: dict[str, int] = {}
+
+    def script(self, name: str, *args: str) -> subprocess.CompletedProcess[str]:
+        env = dict(os.environ, RUN_DIR=str(self.run_dir))
+        res = subprocess.run(["bash", str(SCRIPTS / name), *args], cwd=self.tmp, env=env,
+                             capture_output=True, text=True, timeout=60)
+        if res.returncode != 0:
+            raise AssertionError(f"{name} {args} failed ({res.returncode}):\n{res.stdout}\n"
+                                 f"{res.stderr}")
+        return res
+
+    async def start(self) -> None:
+        """start_fleet.sh, then the observer on the fleet's seed endpoint."""
+        self.script("start_fleet.sh", self.scenario_ref, "--runs-dir", str(self.tmp / "runs"))
+        doc = json.loads((self.run_dir / "pids.json").read_text())
+        self.seed = doc["seed"]
+        self.pids = {name: int(p["pid"]) for name, p in doc["procs"].items()}
+        await self.observe()
+
+    def kill(self, who: str, sig: str = "KILL") -> float:
+        """kill_agent.sh WHO SIG; returns the fault's wall-clock time from faults.jsonl."""
+        self.script("kill_agent.sh", who, sig)
+        last = (self.run_dir / "faults.jsonl").read_text().strip().splitlines()[-1]
+        return float(json.loads(last)["t"])
+
+    def restart(self, who: str) -> None:
+        self.script("restart_agent.sh", who)
+        doc = json.loads((self.run_dir / "pids.json").read_text())
+        self.pids = {name: int(p["pid"]) for name, p in doc["procs"].items()}
+
+    def running_pids(self) -> dict[str, bool]:
+        out = {}
+        for name, pid in self.pids.items():
+            try:
+                os.kill(pid, 0)
+                stat = Path(f"/proc/{pid}/stat").read_text()
+                out[name] = stat.split(") ", 1)[1][0] != "Z"
+            except (ProcessLookupError, FileNotFoundError):
+                out[name] = False
+        return out
+
+    async def close(self) -> dict[str, int]:  # type: ignore[override]
+        try:
+            self.script("stop_fleet.sh")
+        finally:
+            for name, pid in self.pids.items():  # never leave a process behind
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+            if self.node is not None:
+                await self.node.close()
+        return {}
