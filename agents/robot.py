@@ -629,6 +629,8 @@ class RobotAgent(Service):
         self._event("stats", {
             "sent": self.sent, "received": self.received, "rejected": self.rejects.total,
             "rejected_by_reason": dict(self.rejects.by_reason), "dropped_link": self.dropped_link,
+            # state samples replaced by a newer one before they were looked at
+            "superseded": self.node.stats.coalesced if self.node else 0,
             "role": self.role, "leader": None if leader is None else self.sc.ids[leader],
             "traj_rev": self.traj_rev, "traj_t0": self.traj_t0,
             "traj_spec": self.trajectory.to_spec() if self.traj_rev else None,

@@ -273,7 +273,7 @@ class ScriptFleet(FleetHarness):
         try:
             self.script("stop_fleet.sh")
         finally:
-            for name, pid in self.pids.items():  # never leave a process behind
+            for pid in self.pids.values():  # never leave a process behind
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGKILL)
             if self.node is not None:
