@@ -107,7 +107,6 @@ class ClusterController(Service):
         except MessageError as exc:
             self._reject(exc.reason, key)
             return
-        assert isinstance(msg, State)
         rid = self.keys.robot_id_from_key(key)
         if rid is None or rid != msg.id:
             self._reject("id_mismatch", key)
@@ -124,7 +123,6 @@ class ClusterController(Service):
         except MessageError as exc:
             self._reject(exc.reason, key)
             return
-        assert isinstance(msg, TrajectoryMsg)
         if msg.rev <= self.traj_rev:
             return
         try:
@@ -139,7 +137,6 @@ class ClusterController(Service):
     def _on_shape(self, key: str, payload: bytes, t_recv: float) -> None:
         try:
             msg = decode(payload, Shape)
-            assert isinstance(msg, Shape)
             self.shape.apply(msg)
         except MessageError as exc:
             self._reject(exc.reason, key)

@@ -8,12 +8,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from agents.scenario import Scenario
+from cluster.leadfollower import LeadFollower
+from cluster.potential import PotentialField
 from cluster.simulator import SimResult
 
-__all__ = ["plot_reference"]
+__all__ = ["plot_reference", "snapshot_links"]
+
+
+def snapshot_links(sc: Scenario) -> list[tuple[int, int]]:
+    """Robot index pairs drawn in formation snapshots: leader links of a lead-follower tree,
+    the edges of a potential field's graph, the outline of the others."""
+    d = sc.definition
+    if isinstance(d, LeadFollower):
+        return [(i, int(p)) for i, p in enumerate(d.parents) if p >= 0]
+    if isinstance(d, PotentialField):
+        return [(int(a), int(b)) for a, b in d.edges]
+    return [(i, (i + 1) % d.n) for i in range(d.n)]
 
 
 def plot_reference(res: SimResult, sc: Scenario, path: Path, snapshot_every: float = 10.0) -> Path:
@@ -31,10 +42,11 @@ def plot_reference(res: SimResult, sc: Scenario, path: Path, snapshot_every: flo
                 label=f"robot {rid}")
     dt = float(res.t[1] - res.t[0]) if res.t.size > 1 else 1.0
     step = max(1, round(snapshot_every / dt))
+    links = snapshot_links(sc)
     for k in range(0, res.t.size, step):
         P = res.poses[k, :, :2]
-        ring = np.vstack([P, P[:1]])
-        ax.plot(ring[:, 0], ring[:, 1], color="0.4", lw=0.6)
+        for a, b in links:
+            ax.plot(P[[a, b], 0], P[[a, b], 1], color="0.4", lw=0.6)
         ax.scatter(P[:, 0], P[:, 1], c=[colors[j % len(colors)] for j in range(sc.n)], s=14,
                    zorder=3)
     ax.set_aspect("equal")

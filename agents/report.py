@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.plots import snapshot_links
 from agents.recording import read_metadata, read_recording, recording_complete
 from agents.scenario import Scenario, ScenarioError, parse_scenario_text, resolve_scenario
 from cluster.exceptions import SpecificationError
@@ -537,9 +538,10 @@ def _plots(run_dir: Path, rep: dict[str, Any], data: RunData) -> None:
             k = np.searchsorted([r["t"] for r in rows], t0 + ts)
             if rows and k < len(rows):
                 pts.append(rows[k]["pose"][:2])
-        if len(pts) >= 2:
-            P = np.array([*pts, pts[0]])
-            ax.plot(P[:, 0], P[:, 1], color="0.5", lw=0.6, marker="o", ms=3)
+        if len(pts) == sc.n:
+            P = np.array(pts)
+            for a, b in snapshot_links(sc):
+                ax.plot(P[[a, b], 0], P[[a, b], 1], color="0.5", lw=0.6, marker="o", ms=3)
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

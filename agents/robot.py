@@ -271,7 +271,6 @@ class RobotAgent(Service):
         except MessageError as exc:
             self._reject(exc.reason, key, str(exc))
             return
-        assert isinstance(msg, State)
         rid = self.keys.robot_id_from_key(key)
         if rid is None or rid != msg.id:
             self._reject("id_mismatch", key, f"claims id {msg.id}")
@@ -311,7 +310,6 @@ class RobotAgent(Service):
         except MessageError as exc:
             self._reject(exc.reason, key, str(exc))
             return
-        assert isinstance(msg, Command)
         if msg.id != self.id:
             self._reject("id_mismatch", key, f"command for id {msg.id}")
             return
@@ -330,7 +328,6 @@ class RobotAgent(Service):
         except MessageError as exc:
             self._reject(exc.reason, key, str(exc))
             return
-        assert isinstance(msg, TrajectoryMsg)
         if msg.rev <= self.traj_rev:
             return
         try:
@@ -351,7 +348,6 @@ class RobotAgent(Service):
         except MessageError as exc:
             self._reject(exc.reason, key, str(exc))
             return
-        assert isinstance(msg, Shape)
         try:
             applied = self.shape.apply(msg)
         except SpecificationError as exc:

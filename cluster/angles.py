@@ -26,6 +26,8 @@ def wrap(angle: ArrayLike) -> NDArray[np.float64]:
         Same shape, each value in (-pi, pi].
     """
     a = np.asarray(angle, dtype=np.float64)
+    if a.size and -np.pi < a.min() and a.max() <= np.pi:
+        return a.copy()  # already wrapped (atan2 results, most errors): two reductions only
     w = np.pi - np.mod(np.pi - a, _TWO_PI)
     # np.mod can round up to exactly 2 pi for arguments a rounding error beyond pi (for
     # example nextafter(pi, 4)), which would give -pi, outside the interval
