@@ -28,6 +28,8 @@ __all__ = ["Fleet", "new_run_dir", "run_fleet"]
 
 #: Seconds a process gets to exit after SIGTERM before it is killed.
 STOP_GRACE = 5.0
+#: The supervisor also closes the recording and writes the report (reference run, plots).
+SUPERVISOR_GRACE = 120.0
 
 
 def new_run_dir(runs_dir: Path, name: str) -> Path:
@@ -77,7 +79,8 @@ class Fleet:
             f.close()
 
 
-def _terminate(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int | None]:
+def _terminate(procs: dict[str, subprocess.Popen[bytes]],
+               grace: float = STOP_GRACE) -> dict[str, int | None]:
     for p in procs.values():
         if p.poll() is None:
             try:
@@ -85,7 +88,7 @@ def _terminate(procs: dict[str, subprocess.Popen[bytes]]) -> dict[str, int | Non
                 p.send_signal(signal.SIGTERM)
             except ProcessLookupError:
                 pass
-    deadline = time.monotonic() + STOP_GRACE
+    deadline = time.monotonic() + grace
     codes: dict[str, int | None] = {}
     for name, p in procs.items():
         try:
@@ -181,7 +184,8 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
     finally:
         signal.signal(signal.SIGINT, previous)
         codes = fleet.stop_agents()
-        sup_code = _terminate({"supervisor": fleet.supervisor})["supervisor"]  # type: ignore[dict-item]
+        sup_code = _terminate({"supervisor": fleet.supervisor},  # type: ignore[dict-item]
+                              SUPERVISOR_GRACE)["supervisor"]
         while True:  # relay what the supervisor printed while writing the report
             try:
                 line = lines.get(timeout=2.0)
@@ -196,6 +200,9 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
     if bad:
         out.write(f"[run] processes that did not exit cleanly: {bad}\n")
     out.write(f"[run] run folder: {run_dir}\n")
+    if sup_code is not None and sup_code < 0:
+        out.write(f"[run] the supervisor was killed (signal {-sup_code}) before it finished\n")
+        sup_code = 1
     code = 130 if interrupted else (sup_code or 0)
     if bad or failed:
         code = code or 1
