@@ -55,8 +55,10 @@ from cluster.control import (
 from cluster.leadfollower import (
     lf_blocks,
     lf_invkin,
+    lf_jacobian_apply,
     lf_kin,
     lf_local_inverse,
+    lf_local_inverse_apply,
 )
 from cluster.triangle import TriangleCentroid
 
@@ -107,6 +109,17 @@ def vectorized_step(f: Fleet) -> tuple[FloatArray, FloatArray]:
     M, C = lf_local_inverse(cb[fol], f.poses[par, 2])
     lv = f.vels[par]
     rdot = np.einsum("kij,kj->ki", M, lv) + np.einsum("kij,kj->ki", C, cdot)
+    return rdot, cdot_meas
+
+
+def vectorized_closed_step(f: Fleet) -> tuple[FloatArray, FloatArray]:
+    """Steps 1-5 at once with the closed-form Jacobian products (no 3x3 blocks formed)."""
+    cb = lf_kin(f.poses, f.parents)
+    fol, par = f.fol, f.par
+    cdot_meas = lf_jacobian_apply(f.poses, f.parents, f.vels)[fol]
+    cdot = f.controller.rate(cb[fol].reshape(-1), f.c_des.reshape(-1), f.cd_des.reshape(-1),
+                             0.05).reshape(-1, 3)
+    rdot = lf_local_inverse_apply(cb[fol], f.poses[par, 2], f.vels[par], cdot)
     return rdot, cdot_meas
 
 
@@ -234,22 +247,24 @@ def main() -> None:
     for line in machine():
         print(f"- {line}")
     print("\n## One lead-follower step for N followers (median, ms)\n")
-    print("| topology | N | vectorized | loop (numpy per robot) | loop (math per robot) "
-          "| speed-up vs numpy loop | speed-up vs math loop |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| topology | N | vectorized (blocks) | vectorized (closed form) "
+          "| loop (numpy per robot) | loop (math per robot) | speed-up vs numpy loop "
+          "(blocks / closed form) | speed-up vs math loop (blocks / closed form) |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for topology in ("star", "chain"):
         for N in sizes:
             f = Fleet(topology, N)
             ref = vectorized_step(f)
-            for other in (loop_numpy_step(f), loop_math_step(f)):
+            for other in (vectorized_closed_step(f), loop_numpy_step(f), loop_math_step(f)):
                 for a, b in zip(ref, other, strict=True):
                     np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
             repeats = 5 if args.quick else {10: 200, 100: 50, 1000: 15, 10000: 7}[N]
-            tv, tn, tm = median_side_by_side(
-                [lambda f=f: vectorized_step(f), lambda f=f: loop_numpy_step(f),
-                 lambda f=f: loop_math_step(f)], repeats)
-            print(f"| {topology} | {N} | {tv * 1e3:.3f} | {tn * 1e3:.2f} | {tm * 1e3:.2f} "
-                  f"| {tn / tv:.0f}x | {tm / tv:.1f}x |")
+            tv, tc, tn, tm = median_side_by_side(
+                [lambda f=f: vectorized_step(f), lambda f=f: vectorized_closed_step(f),
+                 lambda f=f: loop_numpy_step(f), lambda f=f: loop_math_step(f)], repeats)
+            print(f"| {topology} | {N} | {tv * 1e3:.3f} | {tc * 1e3:.3f} | {tn * 1e3:.2f} "
+                  f"| {tm * 1e3:.2f} | {tn / tv:.0f}x / {tn / tc:.0f}x "
+                  f"| {tm / tv:.1f}x / {tm / tc:.1f}x |")
 
     print("\n## One centralized 3-robot TriangleCentroid step (median, us)\n")
     print("| part | us |")

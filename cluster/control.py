@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from cluster.angles import wrap
 from cluster.base import ClusterDefinition
 from cluster.exceptions import SpecificationError
-from cluster.leadfollower import lf_local_inverse
+from cluster.leadfollower import lf_local_inverse_apply
 from cluster.potential import PotentialField
 
 __all__ = [
@@ -134,7 +134,7 @@ def scale_to_limits(
         The common factor in (0, 1] that was applied.
     """
     v = np.asarray(rdot, dtype=np.float64).reshape(-1, 3)
-    speed = float(np.hypot(v[:, 0], v[:, 1]).max(initial=0.0))
+    speed = float(np.sqrt(v[:, 0] ** 2 + v[:, 1] ** 2).max(initial=0.0))
     rate = float(np.abs(v[:, 2]).max(initial=0.0)) if turn else 0.0
     factor = min(1.0, limits.v_max / speed if speed > 0 else 1.0,
                  limits.w_max / rate if rate > 0 else 1.0)
@@ -238,16 +238,16 @@ def follower_command(
     own_a = np.atleast_2d(np.asarray(own, dtype=np.float64))
     lead_a = np.atleast_2d(np.asarray(leader, dtype=np.float64))
     cb = follower_blocks(own_a, lead_a, body)
-    M, C = lf_local_inverse(cb, lead_a[:, 2], body)
     lv = np.atleast_2d(np.asarray(leader_vel, dtype=np.float64))
     cd = np.atleast_2d(np.asarray(cdot_cmd, dtype=np.float64))
-    return np.asarray(np.einsum("kij,kj->ki", M, lv) + np.einsum("kij,kj->ki", C, cd))
+    return lf_local_inverse_apply(cb, lead_a[:, 2], lv, cd, body)
 
 
 def follower_blocks(own: FloatArray, leader: FloatArray, body: bool = False) -> FloatArray:
     """Cluster blocks ``(d, psi, phi)`` of followers, shape (k, 3), from their poses and their
     leaders' poses (both (k, 3))."""
-    delta = own[:, :2] - leader[:, :2]
-    d = np.hypot(delta[:, 0], delta[:, 1])
-    psi = np.arctan2(delta[:, 1], delta[:, 0]) - (leader[:, 2] if body else 0.0)
+    dx = own[:, 0] - leader[:, 0]
+    dy = own[:, 1] - leader[:, 1]
+    d = np.sqrt(dx * dx + dy * dy)
+    psi = np.arctan2(dy, dx) - (leader[:, 2] if body else 0.0)
     return np.column_stack([d, wrap(psi), wrap(own[:, 2])])

@@ -31,8 +31,10 @@ __all__ = [
     "lf_blocks",
     "lf_depths",
     "lf_invkin",
+    "lf_jacobian_apply",
     "lf_kin",
     "lf_local_inverse",
+    "lf_local_inverse_apply",
     "lf_order",
     "validate_parents",
 ]
@@ -110,11 +112,13 @@ def lf_kin(poses: FloatArray, parents: IntArray, body: bool = False) -> FloatArr
         Cluster blocks: the root's pose, then ``(d, psi, phi)`` for each follower.
     """
     lead = np.where(parents < 0, np.arange(parents.size), parents)
-    delta = poses[:, :2] - poses[lead, :2]
-    d = np.hypot(delta[:, 0], delta[:, 1])
-    psi = np.arctan2(delta[:, 1], delta[:, 0])
+    # column gathers and sqrt: several times faster than row fancy-indexing and np.hypot
+    dx = poses[:, 0] - poses[:, 0].take(lead)
+    dy = poses[:, 1] - poses[:, 1].take(lead)
+    d = np.sqrt(dx * dx + dy * dy)
+    psi = np.arctan2(dy, dx)
     if body:
-        psi = psi - poses[lead, 2]
+        psi = psi - poses[:, 2].take(lead)
     out = np.column_stack([d, wrap(psi), wrap(poses[:, 2])])
     root = parents < 0
     out[root] = poses[root]
@@ -166,8 +170,9 @@ def lf_blocks(
     """
     n = parents.size
     lead = np.where(parents < 0, np.arange(n), parents)
-    delta = poses[:, :2] - poses[lead, :2]
-    d2 = delta[:, 0] ** 2 + delta[:, 1] ** 2
+    dx = poses[:, 0] - poses[:, 0].take(lead)
+    dy = poses[:, 1] - poses[:, 1].take(lead)
+    d2 = dx * dx + dy * dy
     d = np.sqrt(d2)
     fol = parents >= 0
     close = fol & (d < min_distance)
@@ -180,7 +185,6 @@ def lf_blocks(
         )
     dsafe = np.where(fol, d, 1.0)
     d2safe = np.where(fol, d2, 1.0)
-    dx, dy = delta[:, 0], delta[:, 1]
     B = np.zeros((n, 3, 3))
     B[:, 0, 0], B[:, 0, 1] = dx / dsafe, dy / dsafe
     B[:, 1, 0], B[:, 1, 1] = -dy / d2safe, dx / d2safe
@@ -193,6 +197,78 @@ def lf_blocks(
     A[~fol] = 0.0
     B[~fol] = np.eye(3)
     return A, B
+
+
+def lf_jacobian_apply(poses: FloatArray, parents: IntArray, vels: FloatArray,
+                      body: bool = False) -> FloatArray:
+    """``J(r) @ rdot`` block by block in closed form, without forming the blocks.
+
+    The same numbers as ``A_i rdot_l + B_i rdot_i`` from :func:`lf_blocks` (checked in the
+    tests), for all robots at once; the root's rows are its velocity.
+
+    Parameters
+    ----------
+    poses, vels : ndarray, shape (n, 3)
+        Robot poses and world-frame velocities.
+    parents : ndarray of int, shape (n,)
+    body : bool
+        Body-frame bearings.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+        Cluster rates ``(d, psi, phi)`` per follower (the root's pose rate in its row).
+    """
+    n = parents.size
+    lead = np.where(parents < 0, np.arange(n), parents)
+    dx = poses[:, 0] - poses[:, 0].take(lead)
+    dy = poses[:, 1] - poses[:, 1].take(lead)
+    rvx = vels[:, 0] - vels[:, 0].take(lead)
+    rvy = vels[:, 1] - vels[:, 1].take(lead)
+    d2 = dx * dx + dy * dy
+    fol = parents >= 0
+    d2 = np.where(fol, d2, 1.0)
+    out = np.empty((n, 3))
+    out[:, 0] = (dx * rvx + dy * rvy) / np.sqrt(d2)
+    out[:, 1] = (dx * rvy - dy * rvx) / d2
+    if body:
+        out[:, 1] -= vels[:, 2].take(lead)
+    out[:, 2] = vels[:, 2]
+    root = ~fol
+    out[root] = vels[root]
+    return out
+
+
+def lf_local_inverse_apply(cb: FloatArray, leader_heading: FloatArray, leader_vel: FloatArray,
+                           cdot: FloatArray, body: bool = False) -> FloatArray:
+    """``M_i rdot_l + C_i cdot_i`` of :func:`lf_local_inverse` in closed form, vectorized.
+
+    Parameters
+    ----------
+    cb : ndarray, shape (k, 3)
+        Follower blocks ``(d, psi, phi)``.
+    leader_heading : ndarray, shape (k,)
+    leader_vel : ndarray, shape (k, 3)
+        Leaders' world-frame velocities.
+    cdot : ndarray, shape (k, 3)
+        Commanded (or measured) follower block rates.
+
+    Returns
+    -------
+    ndarray, shape (k, 3)
+        Followers' world-frame velocities.
+    """
+    ang = cb[:, 1] + leader_heading if body else cb[:, 1]
+    ca, sa = np.cos(ang), np.sin(ang)
+    d = cb[:, 0]
+    turn = d * cdot[:, 1]
+    if body:
+        turn = turn + d * leader_vel[:, 2]
+    out = np.empty_like(cdot)
+    out[:, 0] = leader_vel[:, 0] + ca * cdot[:, 0] - sa * turn
+    out[:, 1] = leader_vel[:, 1] + sa * cdot[:, 0] + ca * turn
+    out[:, 2] = cdot[:, 2]
+    return out
 
 
 def lf_local_inverse(
