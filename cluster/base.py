@@ -226,9 +226,45 @@ class ClusterDefinition(ABC):
     def check_shape(self, shape: Mapping[str, float]) -> dict[str, float]:
         """Validate and complete a shape; raise SpecificationError for unreachable ones."""
 
-    @abstractmethod
     def formation_error(self, r: ArrayLike, shape: Mapping[str, float]) -> FloatArray:
-        """Per-robot distance (m) from where the desired shape would put it, shape (n,)."""
+        """Per-robot distance (m) from where the desired shape would put it, shape (n,).
+
+        The default keeps the cluster's pose and headings as they are, sets the shape
+        variables to their desired values and measures how far ``invkin`` moves each robot.
+        """
+        c = self.kin(r)
+        mask = self.shape_mask
+        c[mask] = self.desired(np.zeros(3), np.zeros(3), shape)[0][mask]
+        target = self.invkin(c).reshape(self.n, 3)
+        P = as_robot_vector(r, self.n).reshape(self.n, 3)
+        d = P[:, :2] - target[:, :2]
+        return np.asarray(np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2), dtype=np.float64)
+
+    def complete_shape(self, shape: Mapping[str, float], defaults: Mapping[str, float],
+                       hint: str = "") -> dict[str, float]:
+        """Shape values by name with defaults filled in.
+
+        Raises
+        ------
+        SpecificationError
+            Naming unknown variables (with ``hint`` or the known names) and values that are not
+            finite numbers.
+        """
+        who = type(self).__name__
+        unknown = sorted(set(shape) - set(defaults))
+        if unknown:
+            raise SpecificationError(f"{who}: unknown shape variable(s) {unknown}; "
+                                     f"{hint or f'expected some of {sorted(defaults)}'}")
+        out = dict(defaults)
+        for k, v in shape.items():
+            try:
+                out[k] = float(v)
+            except (TypeError, ValueError):
+                raise SpecificationError(f"{who}: shape {k} must be a number, got {v!r}") from None
+        for k, v in out.items():
+            if not np.isfinite(v):
+                raise SpecificationError(f"{who}: shape {k} must be finite, got {v}")
+        return out
 
     # ------------------------------------------------------------------------------ derived
     @property

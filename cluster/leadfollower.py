@@ -446,30 +446,18 @@ class LeadFollower(ClusterDefinition):
 
     # ---------------------------------------------------------------------------- control
     def check_shape(self, shape: Mapping[str, float]) -> dict[str, float]:
-        names = set(self.shape_names)
-        unknown = sorted(set(shape) - names)
-        if unknown:
-            raise SpecificationError(
-                f"LeadFollower: unknown shape variable(s) {unknown}; expected names like "
-                f"d<id>, psi<id>, phi<id> for follower ids "
-                f"{[lab for i, lab in enumerate(self.labels) if i != self.root]}"
-            )
-        out: dict[str, float] = {}
-        for i, lab in enumerate(self.labels):
-            if i == self.root:
-                continue
-            d = float(shape.get(f"d{lab}", 1.0))
-            psi = float(shape.get(f"psi{lab}", 0.0))
-            phi = float(shape.get(f"phi{lab}", 0.0))
-            for k, v in ((f"d{lab}", d), (f"psi{lab}", psi), (f"phi{lab}", phi)):
-                if not np.isfinite(v):
-                    raise SpecificationError(f"LeadFollower: shape {k} must be finite, got {v}")
+        followers = [lab for i, lab in enumerate(self.labels) if i != self.root]
+        defaults = {f"{k}{lab}": (1.0 if k == "d" else 0.0)
+                    for lab in followers for k in ("d", "psi", "phi")}
+        out = self.complete_shape(shape, defaults, "expected names like d<id>, psi<id>, "
+                                  f"phi<id> for follower ids {followers}")
+        for lab in followers:
+            d = out[f"d{lab}"]
             if d < self.min_distance:
                 raise SpecificationError(
                     f"LeadFollower: shape d{lab}={d} m; a follower's distance to its leader "
                     f"must be > {self.min_distance} m"
                 )
-            out[f"d{lab}"], out[f"psi{lab}"], out[f"phi{lab}"] = d, psi, phi
         return out
 
     def desired(

@@ -386,18 +386,10 @@ class PotentialField(ClusterDefinition):
     # ---------------------------------------------------------------------------- control
     def check_shape(self, shape: Mapping[str, float]) -> dict[str, float]:
         names = self.names
-        unknown = sorted(set(shape) - set(names))
-        if unknown:
-            raise SpecificationError(
-                f"PotentialField: unknown shape variable(s) {unknown}; expected {list(names)}"
-            )
+        out = self.complete_shape(shape, dict.fromkeys(names, 0.0), f"expected {list(names)}")
         missing = [k for k in names[: self.m - self.n] if k not in shape]
         if missing:
             raise SpecificationError(f"PotentialField: shape is missing {missing}")
-        out = {k: float(shape.get(k, 0.0)) for k in names}
-        bad = [k for k, v in out.items() if not np.isfinite(v)]
-        if bad:
-            raise SpecificationError(f"PotentialField: non-finite shape values {bad}")
         vals = np.array([out[k] for k in names])
         if self._k == 1:
             neg = [k for k, v in zip(names[: self.m - self.n], vals, strict=False) if v <= 0]

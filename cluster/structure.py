@@ -199,17 +199,9 @@ class VirtualStructure(ClusterDefinition):
 
     # ---------------------------------------------------------------------------- control
     def check_shape(self, shape: Mapping[str, float]) -> dict[str, float]:
-        unknown = sorted(set(shape) - set(self.shape_names))
-        if unknown:
-            raise SpecificationError(
-                f"VirtualStructure: unknown shape variable(s) {unknown}; the structure is rigid, "
-                f"only heading offsets {list(self.shape_names)} can be set"
-            )
-        out = {k: float(shape.get(k, 0.0)) for k in self.shape_names}
-        bad = [k for k, v in out.items() if not np.isfinite(v)]
-        if bad:
-            raise SpecificationError(f"VirtualStructure: non-finite shape values {bad}")
-        return out
+        return self.complete_shape(
+            shape, dict.fromkeys(self.shape_names, 0.0),
+            f"the structure is rigid, only heading offsets {list(self.shape_names)} can be set")
 
     def desired(
         self,
@@ -229,13 +221,6 @@ class VirtualStructure(ClusterDefinition):
         cd = np.concatenate([xd[:3], np.zeros(self._ns),
                              [rate.get(k, 0.0) for k in self.shape_names]])
         return c, cd
-
-    def formation_error(self, r: ArrayLike, shape: Mapping[str, float]) -> FloatArray:
-        c = self.kin(r)
-        c[3 : 3 + self._ns] = 0.0
-        target = self.invkin(c).reshape(self.n, 3)
-        P = as_robot_vector(r, self.n).reshape(self.n, 3)
-        return np.asarray(np.hypot(*(P[:, :2] - target[:, :2]).T), dtype=np.float64)
 
     def random_configuration(self, rng: np.random.Generator) -> FloatArray:
         while True:

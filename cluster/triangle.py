@@ -202,16 +202,7 @@ class TriangleCentroid(ClusterDefinition):
 
     # ---------------------------------------------------------------------------- control
     def check_shape(self, shape: Mapping[str, float]) -> dict[str, float]:
-        unknown = sorted(set(shape) - set(_SHAPE_DEFAULTS))
-        if unknown:
-            raise SpecificationError(
-                f"TriangleCentroid: unknown shape variable(s) {unknown}; "
-                f"expected some of {sorted(_SHAPE_DEFAULTS)}"
-            )
-        out = {**_SHAPE_DEFAULTS, **{k: float(v) for k, v in shape.items()}}
-        for k, v in out.items():
-            if not np.isfinite(v):
-                raise SpecificationError(f"TriangleCentroid: shape {k} must be finite, got {v}")
+        out = self.complete_shape(shape, _SHAPE_DEFAULTS)
         if out["p"] <= 0 or out["q"] <= 0:
             raise SpecificationError(
                 f"TriangleCentroid: p and q are distances and must be > 0, got "
@@ -247,14 +238,6 @@ class TriangleCentroid(ClusterDefinition):
              rate.get("beta", 0.0)]
         )
         return c, cd
-
-    def formation_error(self, r: ArrayLike, shape: Mapping[str, float]) -> FloatArray:
-        s = self.check_shape(shape)
-        c = self.kin(r)
-        c[6:9] = (s["p"], s["q"], s["beta"])
-        target = self.invkin(c).reshape(3, 3)
-        pos = as_robot_vector(r, 3).reshape(3, 3)
-        return np.asarray(np.hypot(*(pos[:, :2] - target[:, :2]).T), dtype=np.float64)
 
     def random_configuration(self, rng: np.random.Generator) -> FloatArray:
         while True:

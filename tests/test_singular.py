@@ -203,13 +203,14 @@ SHAPE_REFUSALS: list[tuple[str, Callable[[], ClusterDefinition], dict[str, float
     ("pf-missing", lambda: PotentialField(2, [(0, 1)]), {"x1_2": 1.0, "y1_2": 0.0},
      r"missing \['gx1_0', 'gy1_0'\]"),
     ("pf-nan", lambda: PotentialField(2, [(0, 1)]),
-     {"x1_2": float("nan"), "y1_2": 0.0, "gx1_0": 0.0, "gy1_0": 0.0}, "'x1_2'"),
+     {"x1_2": float("nan"), "y1_2": 0.0, "gx1_0": 0.0, "gy1_0": 0.0}, "x1_2 must be finite"),
     ("pf-distance-negative", lambda: PotentialField(2, [(0, 1)], metric="distance"),
      {"d1_2": -2.0, "g1_0": 1.0}, r"> 0: \['d1_2'\]"),
     ("pf-distance-zero-goal", lambda: PotentialField(2, [(0, 1)], metric="distance"),
      {"d1_2": 2.0, "g1_0": 0.0}, "'g1_0'"),
     ("vs-unknown", lambda: VirtualStructure([(0, 0), (1, 0)]), {"sigma0": 0.1}, "'sigma0'"),
-    ("vs-nan", lambda: VirtualStructure([(0, 0), (1, 0)]), {"phi1": float("nan")}, "'phi1'"),
+    ("vs-nan", lambda: VirtualStructure([(0, 0), (1, 0)]), {"phi1": float("nan")},
+     "phi1 must be finite"),
 ]
 
 
