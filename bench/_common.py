@@ -1,0 +1,234 @@
+"""Shared helpers of the runtime benchmarks (bench/hop_latency.py, bench/scale.py).
+
+Process bookkeeping that always cleans up (SIGTERM, wait, SIGKILL the stragglers), readers of
+``/proc`` (CPU time, RSS, machine-wide CPU), percentiles and a description of the machine.
+Nothing here imports project code, so the bare Zenoh relay of ``hop_latency.py`` stays free of
+it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import math
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+
+REPO = Path(__file__).resolve().parent.parent
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+# ------------------------------------------------------------------------------ statistics
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile (0..100) with linear interpolation; NaN when empty."""
+    if not values:
+        return math.nan
+    xs = sorted(values)
+    pos = (len(xs) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(xs) - 1)
+    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
+
+
+def fmt(x: float, digits: int = 2) -> str:
+    """A number for a table; ``-`` for NaN."""
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+
+
+def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """A Markdown table (right-aligned columns), as one string."""
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+              for i, h in enumerate(header)]
+    line = "| " + " | ".join(h.rjust(w) for h, w in zip(header, widths, strict=True)) + " |"
+    sep = "|" + "|".join("-" * (w + 1) + ":" for w in widths) + "|"
+    body = ["| " + " | ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) + " |"
+            for r in rows]
+    return "\n".join([line, sep, *body])
+
+
+# --------------------------------------------------------------------------------- machine
+def machine_info() -> dict[str, str]:
+    """nproc, CPU model, Python, zenoh and kernel versions, load average now."""
+    model = "unknown"
+    with contextlib.suppress(OSError):
+        for ln in Path("/proc/cpuinfo").read_text().splitlines():
+            if ln.startswith("model name"):
+                model = ln.split(":", 1)[1].strip()
+                break
+    try:
+        zv = importlib.metadata.version("eclipse-zenoh")
+    except importlib.metadata.PackageNotFoundError:
+        zv = "not installed"
+    load = ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    return {"nproc": str(os.cpu_count()), "cpu": model,
+            "python": platform.python_version(), "zenoh": f"eclipse-zenoh {zv}",
+            "kernel": platform.release(), "loadavg": load}
+
+
+def print_machine() -> None:
+    info = machine_info()
+    print(f"machine: {info['nproc']} x {info['cpu']}; Python {info['python']}, "
+          f"{info['zenoh']}, Linux {info['kernel']}; load average {info['loadavg']}",
+          flush=True)
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port free right now on ``host``."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
+def wait_port(port: int, timeout: float, host: str = "127.0.0.1") -> bool:
+    """Wait until something accepts TCP connections on ``host:port``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.2)
+            if s.connect_ex((host, port)) == 0:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+# ------------------------------------------------------------------------------------ /proc
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of ``pid`` (all its threads), seconds; None if gone."""
+    try:
+        text = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2 :].split()
+    # fields[0] is field 3 (state); utime and stime are fields 14 and 15
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK
+
+
+def rss_mb(pid: int) -> float | None:
+    """Resident set size (VmRSS) of ``pid`` in MB (2**20 bytes); None if gone."""
+    try:
+        for ln in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if ln.startswith("VmRSS:"):
+                return int(ln.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def machine_cpu() -> tuple[float, float]:
+    """(busy, total) CPU seconds of the whole machine since boot, from /proc/stat."""
+    parts = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    vals = [int(x) / CLK_TCK for x in parts[:8]]
+    idle = vals[3] + vals[4]  # idle + iowait
+    total = sum(vals)
+    return total - idle, total
+
+
+# -------------------------------------------------------------------------------- processes
+@dataclass
+class Proc:
+    """One started process and its log file."""
+
+    name: str
+    popen: subprocess.Popen[bytes]
+    log: Path
+    started: float  # time.time() right after Popen returned
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def tail(self, chars: int = 1500) -> str:
+        with contextlib.suppress(OSError):
+            return self.log.read_text(errors="replace")[-chars:]
+        return ""
+
+
+@dataclass
+class ProcGroup:
+    """The processes one benchmark configuration started; :meth:`stop_all` ends every one.
+
+    Use it as a context manager, so every exit path (exception, Ctrl-C, SIGTERM turned into
+    SystemExit by :func:`exit_on_signals`) stops whatever was started.
+    """
+
+    log_dir: Path
+    procs: list[Proc] = field(default_factory=list)
+    stragglers: list[str] = field(default_factory=list)
+    codes: dict[str, int] = field(default_factory=dict)
+
+    def spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Proc:
+        """Start ``argv`` with stdout and stderr in ``<log_dir>/<name>.log``."""
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        log = self.log_dir / f"{name}.log"
+        full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
+        with open(log, "ab") as fh:
+            p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
+                                 stdin=subprocess.DEVNULL, cwd=REPO, env=full_env)
+        proc = Proc(name, p, log, time.time())
+        self.procs.append(proc)
+        return proc
+
+    def alive(self) -> list[Proc]:
+        return [p for p in self.procs if p.popen.poll() is None]
+
+    def stop_all(self, timeout: float = 10.0) -> dict[str, int]:
+        """SIGCONT + SIGTERM every live process, wait up to ``timeout`` s in all, then SIGKILL
+        the ones left (recorded in :attr:`stragglers`). Idempotent. Exit codes by name."""
+        for p in self.procs:
+            if p.popen.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    p.popen.send_signal(signal.SIGCONT)
+                    p.popen.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + timeout
+        pending = [p for p in self.procs if p.name not in self.codes]
+        while pending:
+            for p in list(pending):
+                code = p.popen.poll()
+                if code is not None:
+                    self.codes[p.name] = code
+                    pending.remove(p)
+            if not pending or time.monotonic() >= deadline:
+                break
+            time.sleep(0.05)
+        for p in pending:  # SIGKILL every straggler at once, then reap them
+            self.stragglers.append(p.name)
+            with contextlib.suppress(ProcessLookupError):
+                p.popen.kill()
+        for p in pending:
+            p.popen.wait()
+            self.codes[p.name] = -9
+        return self.codes
+
+    def bad_exits(self) -> dict[str, int]:
+        """Processes that exited with a code other than 0 (or were killed)."""
+        return {n: c for n, c in self.codes.items() if c != 0}
+
+    def __enter__(self) -> ProcGroup:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop_all()
+
+
+def exit_on_signals() -> None:
+    """Turn SIGTERM (and SIGHUP) into SystemExit, so ``finally`` blocks stop the children."""
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise SystemExit(128 + signum)
+
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, handler)
+
+
+def agent_cli() -> list[str]:
+    """``python -m agents.cli`` with this interpreter."""
+    return [sys.executable, "-m", "agents.cli"]
