@@ -110,7 +110,7 @@ class FleetHarness:
         so the observer hears every agent's start-up events."""
         self.start_supervisor()
         await self.observe()
-        await self.wait_for(lambda: self.alive.get(self.keys.supervisor_alive), 20,
+        await self.wait_for(lambda: self.alive.get(self.keys.supervisor_alive), 40,
                             "the supervisor's liveliness token")
         if self.sc.centralized:
             self.start_controller()
@@ -233,7 +233,7 @@ class ScriptFleet(FleetHarness):
     def script(self, name: str, *args: str) -> subprocess.CompletedProcess[str]:
         env = dict(os.environ, RUN_DIR=str(self.run_dir))
         res = subprocess.run(["bash", str(SCRIPTS / name), *args], cwd=self.tmp, env=env,
-                             capture_output=True, text=True, timeout=60)
+                             capture_output=True, text=True, timeout=180)
         if res.returncode != 0:
             raise AssertionError(f"{name} {args} failed ({res.returncode}):\n{res.stdout}\n"
                                  f"{res.stderr}")

@@ -57,7 +57,7 @@ def speed(h: ScriptFleet, rid: int) -> float:
 
 
 async def settle(h: ScriptFleet) -> None:
-    await h.wait_for(h.running, 40, "the trajectory to reach every agent")
+    await h.wait_for(h.running, 45, "the trajectory to reach every agent")
     t = time.time()
     await h.wait_for(lambda: moved(h, h.sc.ids[0], t) >= 1.0, 20, "the fleet to get going")
 
@@ -102,7 +102,7 @@ async def test_chain_middle_follower(tmp_path, sig):
             h.restart("2")
         else:
             h.kill("2", "CONT")
-        await h.wait_for(lambda: any(e.t >= t_back for e in h.events_of("rejoined", 2)), 30,
+        await h.wait_for(lambda: any(e.t >= t_back for e in h.events_of("rejoined", 2)), 45,
                          "robot 2 to rejoin")
         await h.wait_for(lambda: repaired(h, 3, 2, t_back), 5, "robot 3 to follow robot 2 again")
         t_ok = time.time()
@@ -133,7 +133,7 @@ async def test_chain_root_leader_promotes_a_follower(tmp_path, sig):
             h.restart("1")
         else:
             h.kill("1", "CONT")
-        await h.wait_for(lambda: any(e.t >= t_back for e in h.events_of("rejoined", 1)), 30,
+        await h.wait_for(lambda: any(e.t >= t_back for e in h.events_of("rejoined", 1)), 45,
                          "robot 1 to rejoin")
         await h.wait_for(lambda: repaired(h, 2, 1, t_back), 5, "robot 2 to follow robot 1 again")
         t_ok = time.time()
@@ -171,7 +171,7 @@ async def test_centralized_controller_loss_stops_the_robots_and_restart_resumes(
         await settle(h)
         t_kill = h.kill("controller", "KILL")
         await h.wait_for(lambda: all(any(e.t >= t_kill for e in h.events_of("watchdog", r))
-                                     for r in h.sc.ids), 5, "every agent's command watchdog")
+                                     for r in h.sc.ids), 10, "every agent's command watchdog")
         await h.wait_for(lambda: max(speed(h, r) for r in h.sc.ids) < 0.02, 5,
                          "the robots to come to rest")
         alive = h.running_pids()

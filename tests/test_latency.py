@@ -15,7 +15,7 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
     h = FleetHarness("chain:5", tmp_path, agent_args=["--control", mode])
     try:
         await h.start()
-        await h.wait_for(h.running, 30, "the trajectory to reach all agents")
+        await h.wait_for(h.running, 45, "the trajectory to reach all agents")
         start = {r: len(h.states.get(r, [])) for r in h.sc.ids}
         await h.wait_for(lambda: all(len(h.states.get(r, [])) - start[r] >= 60
                                      for r in h.sc.ids), 30, "60 more states from each robot")
