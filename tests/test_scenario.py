@@ -1,0 +1,127 @@
+"""Scenario files: every shipped one loads, generated ones work, and bad files are refused with
+the file, the key and what was expected named (exit status 2 at the command line)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.scenario import (
+    ScenarioError,
+    generated_scenario,
+    load_scenario,
+    resolve_scenario,
+    scenario_names,
+)
+from cluster.leadfollower import LeadFollower
+from tests.fleet import REPO
+
+GOOD = """
+name = "t"
+[definition]
+type = "lead_follower"
+parents = { "2" = 1, "3" = 2 }
+[robots]
+ids = [1, 2, 3]
+[shape]
+d2 = 2.0
+psi2 = 1.5
+d3 = 2.0
+psi3 = 1.5
+"""
+
+
+def test_every_shipped_scenario_loads_and_its_initial_poses_fit():
+    names = scenario_names()
+    assert {"paper_centralized_line", "paper_star", "paper_chain", "paper_potential_triangle",
+            "virtual_structure"} <= set(names)
+    for name in names:
+        sc = resolve_scenario(name)
+        assert sc.initial.shape == (sc.n, 3) and np.all(np.isfinite(sc.initial))
+        assert sc.centralized == (type(sc.definition).__name__ in
+                                  ("TriangleCentroid", "VirtualStructure"))
+
+
+@pytest.mark.parametrize("kind", ["chain", "star", "potential"])
+def test_generated_scenarios(kind):
+    sc = resolve_scenario(f"{kind}:7")
+    assert sc.n == 7 and sc.ids == tuple(range(1, 8))
+    deps = sc.definition.dependencies()
+    if kind == "chain":
+        assert isinstance(sc.definition, LeadFollower)
+        assert all(deps[i] == {i - 1, i} for i in range(1, 7))
+    with pytest.raises(ScenarioError, match="n must be between"):
+        generated_scenario(kind, 1)
+
+
+BAD = [
+    ("unknown top key", "colour = 'red'\n" + GOOD, ["top level", "colour"]),
+    ("missing robots", GOOD.replace("[robots]\nids = [1, 2, 3]\n", ""), ["[robots]"]),
+    ("missing ids", GOOD.replace("ids = [1, 2, 3]", "model = 'holonomic'"), ["robots.ids"]),
+    ("bad model", GOOD.replace("ids = [1, 2, 3]", "ids = [1, 2, 3]\nmodel = 'tank'"),
+     ["robots.model", "holonomic"]),
+    ("unknown robots key", GOOD.replace("ids = [1, 2, 3]", "ids = [1, 2, 3]\nspeed = 2"),
+     ["[robots]", "speed"]),
+    ("bad definition type", GOOD.replace('"lead_follower"', '"swarm"'), ["definition.type"]),
+    ("unknown definition key", GOOD.replace('bearing', 'x').replace(
+        'parents = {', 'wheels = 4\nparents = {'), ["[definition]", "wheels"]),
+    ("leader not a robot", GOOD.replace('"3" = 2', '"3" = 9'),
+     ["definition.parents.3", "robot id 9"]),
+    ("two roots", GOOD.replace(', "3" = 2', ''), ["exactly one robot"]),
+    ("triangle needs 3", GOOD.replace('"lead_follower"', '"triangle"').replace(
+        'parents = { "2" = 1, "3" = 2 }\n', "").replace("ids = [1, 2, 3]", "ids = [1, 2]"),
+     ["robots.ids", "exactly 3"]),
+    ("negative distance", GOOD.replace("d2 = 2.0", "d2 = -2.0"), ["[shape]", "d2"]),
+    ("unknown shape", GOOD.replace("d2 = 2.0", "d2 = 2.0\nd9 = 1.0"), ["[shape]", "d9"]),
+    ("shape not a number", GOOD.replace("d2 = 2.0", "d2 = 'far'"), ["shape.d2", "number"]),
+    ("bad trajectory", GOOD + "[trajectory]\ntype = 'spiral'\n", ["[trajectory]", "spiral"]),
+    ("bad trajectory key", GOOD + "[trajectory]\ntype = 'sine'\nwobble = 1\n",
+     ["wobble", "expected"]),
+    ("bad gain", GOOD + "[gains]\nkp = -1.0\n", ["gains.kp"]),
+    ("unknown gain", GOOD + "[gains]\nkd = 1.0\n", ["[gains]", "kd"]),
+    ("bad control mode", GOOD + "[control]\nmode = 'sometimes'\n", ["control.mode"]),
+    ("centralized cannot be distributed", GOOD.replace('"lead_follower"', '"triangle"').replace(
+        'parents = { "2" = 1, "3" = 2 }\n', "").replace(
+        "d2 = 2.0\npsi2 = 1.5\nd3 = 2.0\npsi3 = 1.5\n", "") + "[control]\nlaw = 'distributed'\n",
+     ["control.law", "centralized"]),
+    ("bad lease", GOOD + "[transport]\nlease_ms = 5\n", ["transport.lease_ms"]),
+    ("bad initial", GOOD.replace("ids = [1, 2, 3]", "ids = [1, 2, 3]\ninitial = [[0, 0]]"),
+     ["robots.initial", "3 poses"]),
+    ("not toml", "name = \n", ["not valid TOML"]),
+]
+
+
+@pytest.mark.parametrize("text,expect", [pytest.param(t, e, id=i) for i, t, e in BAD])
+def test_bad_scenarios_are_refused_naming_file_and_key(tmp_path, text, expect):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    msg = str(err.value)
+    assert str(path) in msg, msg
+    for part in expect:
+        assert part in msg, (part, msg)
+
+
+def test_good_scenario_loads(tmp_path):
+    path = tmp_path / "good.toml"
+    path.write_text(GOOD)
+    sc = load_scenario(path)
+    assert sc.name == "t" and sc.fleet == "t" and not sc.centralized
+
+
+def test_command_line_exits_2_with_the_message(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(GOOD.replace("d2 = 2.0", "d2 = -2.0"))
+    res = subprocess.run([sys.executable, "-m", "agents.cli", "agent", "--scenario", str(path),
+                          "--id", "2"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    assert str(path) in res.stderr and "d2" in res.stderr
+    res = subprocess.run([sys.executable, "-m", "agents.cli", "run", "no_such_scenario"],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2 and "paper_chain" in res.stderr  # lists the shipped ones
+    assert not Path(REPO / "runs" / "no_such_scenario").exists()
