@@ -190,3 +190,27 @@ async def test_every_process_exits_cleanly_on_sigterm_within_2s(tmp_path):
     for name, (dt, code) in times.items():
         assert code == 0, (name, code)
         assert dt < 2.0, (name, dt)
+
+
+async def test_fleet_through_a_router_with_clients(tmp_path):
+    """The across-machines setup on loopback: one router, everything else a client."""
+    h = FleetHarness("chain:3", tmp_path)
+    client = ["--mode", "client", "--connect", h.seed]
+    try:
+        h.spawn("router", ["router", "--listen", h.seed])
+        h.spawn("supervisor", ["supervisor", *h.common(), "--run-dir", str(h.run_dir),
+                               "--duration", "0", "--adopt-wait", "0.2", "--lead-in", "0.5",
+                               "--no-report", "--start-timeout", "60", *client])
+        await h.observe()
+        await h.wait_for(lambda: h.alive.get(h.keys.supervisor_alive), 40, "the supervisor")
+        for rid in h.sc.ids:
+            h.spawn(f"agent{rid}", ["agent", *h.common(), "--id", str(rid), *client])
+        await h.wait_for(h.running, 45, "the trajectory to reach all three agents")
+        t = time.time()
+        await h.wait_for(lambda: moved(h, 1, t) >= 1.0, 20, "the leader to travel 1 m")
+        t_settled = time.time()
+        await h.wait_for(lambda: moved(h, 1, t_settled) >= 1.0, 20, "1 m more")
+        assert max(follower_errors(h, t_settled).values()) < 0.05
+    finally:
+        codes = await h.close()
+    assert all(c == 0 for c in codes.values()), codes
