@@ -3,7 +3,7 @@ information age and start-up time, for a peer mesh and for clients of one router
 
 Run from the repository root::
 
-    .venv/bin/python bench/scale.py                         # N = 10, 25, 50, 100; ~6.5 minutes
+    .venv/bin/python bench/scale.py                         # N = 10, 25, 50, 100; about 6 minutes
     .venv/bin/python bench/scale.py --sizes 10,25 --window 10
     .venv/bin/python bench/scale.py --topologies router --sizes 100 --keep-logs /tmp/scale
 
