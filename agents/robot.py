@@ -15,7 +15,6 @@ or impersonating messages are dropped and counted, never crash or steer the agen
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import logging
 import math
 import random
@@ -214,7 +213,6 @@ class RobotAgent(Service):
         self.dropped_link = 0
         self.seq = 0
         self.node: Node | None = None
-        self._trigger: asyncio.Event | None = None
         self._subscribed: set[int] = set()
         self.stale_after = max(0.5, STALE_PERIODS / self.rate)
         self.lead_follower = isinstance(d, LeadFollower) and self.role != "member"
@@ -224,10 +222,10 @@ class RobotAgent(Service):
         self.pending: set[int] = set()  # came back, not yet holding their place
         self.lost_ever: set[int] = set()
         self._tree_initialized = False
+        self.last_step = time.time()
 
     # ------------------------------------------------------------------------------- setup
     async def main(self) -> None:
-        self._trigger = asyncio.Event()
         async with Node(self.settings, name=self.name) as node:
             self.node = node
             node.declare_token(self.keys.alive(self.id))
@@ -301,8 +299,8 @@ class RobotAgent(Service):
             elif not back and j not in self.pending and j in self.alive:
                 self.pending.add(j)
                 self._update_tree(time.time())
-        if j == self.current_leader and self.mode == "event" and self._trigger is not None:
-            self._trigger.set()
+        if j == self.current_leader and self.mode == "event" and self.role == "follower":
+            self._step()  # event-driven: act on the new leader state right away
 
     def _on_command(self, key: str, payload: bytes, t_recv: float) -> None:
         try:
@@ -591,14 +589,15 @@ class RobotAgent(Service):
         period = 1.0 / self.rate
         loop = asyncio.get_running_loop()
         next_tick = loop.time()
-        assert self._trigger is not None
         while not self.stopping:
             if self.mode == "event" and self.role == "follower":
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._trigger.wait(), timeout=2 * period)
-                self._trigger.clear()
-                if self.stopping:
-                    break
+                # leader states step the robot (see _accept_state); step here only when none
+                # came for two periods, so a silent leader still gets the stale-state stop
+                wait = 2 * period - (time.time() - self.last_step)
+                if wait > 0:
+                    if await self.sleep(wait):
+                        break
+                    continue
                 self._step()
                 continue
             self._step()

@@ -30,6 +30,11 @@ FloatArray = NDArray[np.float64]
 MODELS = ("holonomic", "diffdrive")
 
 
+def _clip(x: FloatArray, bound: float) -> FloatArray:
+    """``np.clip(x, -bound, bound)`` without np.clip's per-call overhead (hot loop)."""
+    return np.minimum(np.maximum(x, -bound), bound)
+
+
 def _first_order(current: FloatArray, target: FloatArray, dt: float, tau: float) -> FloatArray:
     if tau <= 0:
         return target.copy()
@@ -100,12 +105,15 @@ class HolonomicRobots(Robots):
         norm = np.hypot(dv[:, 0], dv[:, 1])
         cap = lim.a_max * dt
         dv *= np.where(norm > cap, cap / np.maximum(norm, 1e-300), 1.0)[:, None]
-        dw = np.clip(target[:, 2] - self._vel[:, 2], -lim.alpha_max * dt, lim.alpha_max * dt)
+        dw = _clip(target[:, 2] - self._vel[:, 2], lim.alpha_max * dt)
         v = self._vel[:, :2] + dv
         speed = np.hypot(v[:, 0], v[:, 1])
         v *= np.where(speed > lim.v_max, lim.v_max / np.maximum(speed, 1e-300), 1.0)[:, None]
-        w = np.clip(self._vel[:, 2] + dw, -lim.w_max, lim.w_max)
-        self._vel = np.column_stack([v, w])
+        w = _clip(self._vel[:, 2] + dw, lim.w_max)
+        vel = np.empty_like(self._vel)
+        vel[:, :2] = v
+        vel[:, 2] = w
+        self._vel = vel
         self._pose += self._vel * dt
         self._pose[:, 2] = wrap(self._pose[:, 2])
 
@@ -167,15 +175,18 @@ class DifferentialDriveRobots(Robots):
         u = np.asarray(cmd, dtype=np.float64).reshape(-1, 3)
         th = self._axle[:, 2]
         c, s = np.cos(th), np.sin(th)
-        target = np.column_stack(
-            [c * u[:, 0] + s * u[:, 1], (-s * u[:, 0] + c * u[:, 1]) / self.lookahead]
-        )
+        target = np.empty((u.shape[0], 2))
+        target[:, 0] = c * u[:, 0] + s * u[:, 1]
+        target[:, 1] = (-s * u[:, 0] + c * u[:, 1]) / self.lookahead
         target = _first_order(self._vw, target, dt, lim.tau)
-        dv = np.clip(target[:, 0] - self._vw[:, 0], -lim.a_max * dt, lim.a_max * dt)
-        dw = np.clip(target[:, 1] - self._vw[:, 1], -lim.alpha_max * dt, lim.alpha_max * dt)
-        v = np.clip(self._vw[:, 0] + dv, -lim.v_max, lim.v_max)
-        w = np.clip(self._vw[:, 1] + dw, -lim.w_max, lim.w_max)
-        self._vw = np.column_stack([v, w])
+        dv = _clip(target[:, 0] - self._vw[:, 0], lim.a_max * dt)
+        dw = _clip(target[:, 1] - self._vw[:, 1], lim.alpha_max * dt)
+        v = _clip(self._vw[:, 0] + dv, lim.v_max)
+        w = _clip(self._vw[:, 1] + dw, lim.w_max)
+        vw = np.empty_like(self._vw)
+        vw[:, 0] = v
+        vw[:, 1] = w
+        self._vw = vw
         # exact unicycle integration over the step
         dth = w * dt
         small = np.abs(dth) < 1e-9

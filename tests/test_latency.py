@@ -29,7 +29,8 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
         if depth == 0:
             assert all(s.src is None for s in rows)
             continue
-        assert all(s.src is not None and s.src.leader == rid - 1 for s in rows)
+        odd = [s for s in rows if s.src is None or s.src.leader != rid - 1]
+        assert not odd, (rid, odd[:3], len(odd), len(rows))
         ages[depth] = float(np.median([s.t - s.src.origin for s in rows if s.src]))
         hop = [s.t - sent[(s.src.leader, s.src.leader_seq)] for s in rows
                if s.src and (s.src.leader, s.src.leader_seq) in sent]
