@@ -28,10 +28,10 @@ def wrap(angle: ArrayLike) -> NDArray[np.float64]:
     a = np.asarray(angle, dtype=np.float64)
     if a.size and -np.pi < a.min() and a.max() <= np.pi:
         return a.copy()  # already wrapped (atan2 results, most errors): two reductions only
-    w = np.pi - np.mod(np.pi - a, _TWO_PI)
-    # np.mod can round up to exactly 2 pi for arguments a rounding error beyond pi (for
-    # example nextafter(pi, 4)), which would give -pi, outside the interval
-    return np.asarray(np.where(w <= -np.pi, np.pi, w), dtype=np.float64)
+    # subtracting the nearest multiple of 2 pi is several times faster than np.mod; it gives
+    # [-pi, pi] (ties round to even), and the one value outside (-pi, pi] is moved up
+    w = a - _TWO_PI * np.round(a / _TWO_PI)
+    return np.asarray(np.where(w <= -np.pi, w + _TWO_PI, w), dtype=np.float64)
 
 
 def wrap1(angle: float) -> float:

@@ -161,6 +161,7 @@ class ClusterController:
 
     def __post_init__(self) -> None:
         self.angular = np.asarray(self.angular, dtype=bool)
+        self._angular_idx = np.flatnonzero(self.angular)
         self.integral = np.zeros(self.angular.size)
 
     def reset(self) -> None:
@@ -170,7 +171,7 @@ class ClusterController:
     def rate(self, c: ArrayLike, c_des: ArrayLike, cdot_des: ArrayLike, dt: float) -> FloatArray:
         """Commanded cluster rates ``cdot_des + Kp e + Ki int(e)`` for one step of length dt."""
         e = np.asarray(c_des, dtype=np.float64) - np.asarray(c, dtype=np.float64)
-        e[self.angular] = wrap(e[self.angular])
+        e.put(self._angular_idx, wrap(e.take(self._angular_idx)))  # faster than a bool mask
         out = np.asarray(cdot_des, dtype=np.float64) + self.gains.kp * e
         if self.gains.ki > 0:
             lim = self.gains.i_limit
