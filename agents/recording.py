@@ -156,6 +156,9 @@ class Recorder:
         self.path: Final[Path] = Path(path)
         self._flush_interval = flush_interval
         self._lock = threading.Lock()
+        self._flushed = threading.Condition(self._lock)
+        #: Number of flushes so far (the file holds everything written before the last one).
+        self.flush_count = 0
         self._channels: dict[str, _ChannelInfo] = {}
         self._schemas: dict[tuple[str, str], int] = {}
         self._dirty = False
@@ -385,6 +388,13 @@ class Recorder:
         self._flush_writer()
         self._dirty = False
         self._last_flush = time.monotonic()
+        self.flush_count += 1
+        self._flushed.notify_all()
+
+    def wait_for_flush(self, after: int, timeout: float) -> bool:
+        """Wait until a flush after the ``after``-th has happened; False on timeout."""
+        with self._flushed:
+            return self._flushed.wait_for(lambda: self.flush_count > after, timeout)
 
     def _flush_periodically(self) -> None:
         while not self._stop.wait(self._flush_interval):

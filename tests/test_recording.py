@@ -330,11 +330,10 @@ def test_timer_hands_messages_to_the_os_within_the_flush_interval(tmp_path: Path
         for i in range(20):
             rec.write("/a", {"seq": i}, log_time=EPOCH + i)
         written = time.monotonic()
-        count = 0
-        while count < 20 and time.monotonic() - written < 0.5:
-            count = len(list(read_recording(path)))
-            time.sleep(0.005)
+        before = rec.flush_count
+        assert rec.wait_for_flush(before, timeout=DEFAULT_FLUSH_INTERVAL + 0.3)
         delay = time.monotonic() - written
+        count = len(list(read_recording(path)))
         assert count == 20, f"only {count} of 20 messages in the file after {delay:.3f} s"
         assert delay < DEFAULT_FLUSH_INTERVAL + 0.3
 
@@ -362,7 +361,6 @@ with Recorder(path) as rec:
                 print(i, flush=True)
         else:
             print(i, time.monotonic(), flush=True)
-            time.sleep(0.0005)
 """
 
 

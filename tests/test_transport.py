@@ -114,7 +114,9 @@ from transport import Node, SessionSettings
 async def main() -> None:
     node = Node(SessionSettings(connect=("tcp/127.0.0.1:9",)), name="opening")
     task = asyncio.ensure_future(node.open())
-    await asyncio.sleep(0)
+    started = asyncio.Event()
+    asyncio.get_running_loop().call_soon(started.set)
+    await started.wait()  # one turn of the loop: open() has begun
     task.cancel()
     print("READY", flush=True)
     try:
