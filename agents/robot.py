@@ -577,7 +577,8 @@ class RobotAgent(Service):
             u = np.zeros(3)
         self.u = u
         self.seq += 1
-        state = State(id=self.id, seq=self.seq, t=time.time(),
+        # t is when pose and velocity are valid (a stall after this must not skew it)
+        state = State(id=self.id, seq=self.seq, t=now,
                       pose=(float(pose[0]), float(pose[1]), float(pose[2])),
                       vel=(float(vel[0]), float(vel[1]), float(vel[2])), src=src,
                       role="rejoining" if self.rejoining else self.role)

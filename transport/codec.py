@@ -103,7 +103,8 @@ class State:
     seq : int
         Sequence number (>= 0), incremented by one per published state.
     t : float
-        Sender's send time, ``time.time()`` in seconds.
+        Time at which ``pose`` and ``vel`` are valid, taken by the sender just before it
+        sends (its ``time.time()``, seconds).
     pose : tuple of 3 float
         ``(x, y, theta)`` in metres and radians.
     vel : tuple of 3 float
