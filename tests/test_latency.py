@@ -16,6 +16,9 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
     try:
         await h.start()
         await h.wait_for(h.running, 45, "the trajectory to reach all agents")
+        # measure from when every follower has heard its leader (before that it has no src)
+        await h.wait_for(lambda: all(h.latest(r) is not None and h.latest(r).src is not None
+                                     for r in h.sc.ids[1:]), 20, "every follower to hear")
         start = {r: len(h.states.get(r, [])) for r in h.sc.ids}
         await h.wait_for(lambda: all(len(h.states.get(r, [])) - start[r] >= 60
                                      for r in h.sc.ids), 30, "60 more states from each robot")
@@ -36,9 +39,11 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
                if s.src and (s.src.leader, s.src.leader_seq) in sent]
         assert len(hop) > 30
         hops[depth] = float(np.median(hop))
-    # information age grows with depth, one positive hop at a time, each under 50 ms
+    # information age grows with depth, one positive hop at a time; a periodic follower may
+    # wait up to one control period (50 ms at 20 Hz) for its next tick, plus the transport
     assert all(ages[k + 1] > ages[k] for k in range(1, 4)), ages
-    assert all(0.0 < v < 0.050 for v in hops.values()), hops
+    bound = 0.050 if mode == "event" else 1.0 / h.sc.rate + 0.010
+    assert all(0.0 < v < bound for v in hops.values()), hops
     assert abs(ages[4] - sum(hops.values())) < 0.010, (ages, hops)
     if mode == "event":
         assert max(hops.values()) < 0.010, hops  # no control-period wait in event mode
