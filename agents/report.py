@@ -224,17 +224,8 @@ def _formation_series(sc: Scenario, poses: FloatArray, present: NDArray[np.bool_
         shape = shape_at(k)
         try:
             if isinstance(d, LeadFollower):
-                tree = effective_tree(d, shape, live)
-                for j in live:
-                    lead = tree.leader_of(j)
-                    if lead is None:
-                        err[k, j] = 0.0
-                        continue
-                    lab = d.labels[j]
-                    ang = tree.shape[f"psi{lab}"] + (poses[k, lead, 2] if d.body else 0.0)
-                    tgt = poses[k, lead, :2] + tree.shape[f"d{lab}"] * np.array(
-                        [math.cos(ang), math.sin(ang)])
-                    err[k, j] = float(np.hypot(*(poses[k, j, :2] - tgt)))
+                for j, e in effective_tree(d, shape, live).errors(poses[k]).items():
+                    err[k, j] = e
             elif len(live) == n:
                 err[k] = d.formation_error(poses[k].reshape(-1), shape)
         except SpecificationError:

@@ -515,13 +515,7 @@ class RobotAgent(Service):
         heard = None if lead is None else self.heard.get(lead)
         if lead is None or heard is None:
             return None
-        lab = self.sc.ids[self.index]
-        tree = self._tree(now)
-        ang = tree.shape[f"psi{lab}"]
-        if isinstance(self.definition, LeadFollower) and self.definition.body:
-            ang += heard.state.pose[2]
-        L = np.asarray(heard.state.pose[:2])
-        return L + tree.shape[f"d{lab}"] * np.array([math.cos(ang), math.sin(ang)])
+        return self._tree(now).slot(self.index, heard.state.pose)
 
     def _rejoin_progress(self, now: float) -> None:
         """Place a restarted robot in its slot, then hold it there before rejoining."""

@@ -300,18 +300,7 @@ class Supervisor(Service):
                 live = set(self.states)
                 if not live:
                     return None
-                tree = effective_tree(d, shape, live)
-                errs = []
-                for j in live:
-                    lead = tree.leader_of(j)
-                    if lead is None:
-                        continue
-                    lab = d.labels[j]
-                    ang = tree.shape[f"psi{lab}"] + (poses[lead, 2] if d.body else 0.0)
-                    target = poses[lead, :2] + tree.shape[f"d{lab}"] * np.array(
-                        [np.cos(ang), np.sin(ang)])
-                    errs.append(float(np.hypot(*(poses[j, :2] - target))))
-                return max(errs, default=0.0)
+                return max(effective_tree(d, shape, live).errors(poses).values(), default=0.0)
             return float(d.formation_error(poses.reshape(-1), shape).max())
         except SpecificationError:
             return None

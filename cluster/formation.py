@@ -61,8 +61,9 @@ class RepairedTree:
         Effective root index (None when no robot is alive).
     """
 
-    def __init__(self, parents: dict[int, int | None], shape: dict[str, float],
-                 root: int | None) -> None:
+    def __init__(self, definition: LeadFollower, parents: dict[int, int | None],
+                 shape: dict[str, float], root: int | None) -> None:
+        self.definition = definition
         self.parents = parents
         self.shape = shape
         self.root = root
@@ -70,6 +71,24 @@ class RepairedTree:
     def leader_of(self, i: int) -> int | None:
         """Effective leader of robot index i (None for the root or a dead robot)."""
         return self.parents.get(i)
+
+    def slot(self, i: int, leader_pose: ArrayLike) -> FloatArray:
+        """Where follower index i belongs (x, y) given its effective leader's pose."""
+        L = np.asarray(leader_pose, dtype=np.float64)
+        lab = self.definition.labels[i]
+        ang = self.shape[f"psi{lab}"] + (float(L[2]) if self.definition.body else 0.0)
+        return np.asarray(L[:2] + self.shape[f"d{lab}"] * np.array([np.cos(ang), np.sin(ang)]),
+                          dtype=np.float64)
+
+    def errors(self, poses: ArrayLike) -> dict[int, float]:
+        """Distance (m) of every live robot from its slot next to its effective leader, given
+        all robots' poses (n, 3); 0 for the root."""
+        P = np.asarray(poses, dtype=np.float64)
+        out: dict[int, float] = {}
+        for i, lead in self.parents.items():
+            d = 0.0 if lead is None else P[i, :2] - self.slot(i, P[lead])
+            out[i] = float(np.sqrt(np.sum(np.square(d))))
+        return out
 
 
 def effective_tree(
@@ -97,7 +116,7 @@ def effective_tree(
             raise SpecificationError(f"effective_tree: robot index {i} out of range")
     s = definition.check_shape(shape)
     if not live:
-        return RepairedTree({}, {}, None)
+        return RepairedTree(definition, {}, {}, None)
     pos = formation_poses(definition, np.zeros(3), s)
     heading = pos[:, 2]
     par = definition.parents
@@ -133,4 +152,4 @@ def effective_tree(
         out[f"d{lab}"] = float(np.hypot(*delta))
         out[f"psi{lab}"] = float(wrap(np.arctan2(delta[1], delta[0])))
         out[f"phi{lab}"] = s[f"phi{lab}"]
-    return RepairedTree(parents, out, root)
+    return RepairedTree(definition, parents, out, root)
