@@ -145,10 +145,14 @@ class FleetHarness:
 
     # ----------------------------------------------------------------------------- observer
     async def observe(self) -> Node:
-        """Open the observer node (connected to the supervisor's seed)."""
+        """Open the observer node (connected to the supervisor's seed).
+
+        Its puts block rather than drop when Zenoh's queue is full, so a test that counts
+        what arrives can count on everything it sent arriving, however busy the machine.
+        """
         self.changed = asyncio.Event()
         node = Node(SessionSettings(connect=(self.seed,), lease_ms=self.lease_ms),
-                    name="observer")
+                    name="observer", congestion="block")
         await node.open()
         self.node = node
         node.subscribe(self.keys.all_states, self._on_state)

@@ -80,6 +80,9 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
         node = h.node
         assert node is not None
         key = h.keys.state(1)
+        started = time.monotonic()
+        # the observer's puts block instead of dropping when Zenoh's queue is full, so every
+        # payload reaches the agent however loaded the machine is, and the counts are exact
         # bursts of 1..20, each followed by one control period of robot 2 (its next state),
         # so the agent drains between bursts; within a burst only the newest sample of the key
         # is looked at (latest-only state streams), the others are counted as superseded
@@ -105,6 +108,7 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
             return d["rejected"] + d["superseded"] >= sent
 
         await h.wait_for(counted, 30, f"robot 2 to account for all {sent} bad messages")
+        elapsed = time.monotonic() - started
         d = h.events_of("stats", 2)[-1].detail
         assert d["rejected"] + d["superseded"] == sent, d
         assert d["rejected"] > 200, d  # the newest of every burst was looked at
@@ -118,9 +122,9 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
         assert math.hypot(now.pose[0] - still.pose[0], now.pose[1] - still.pose[1]) < 1e-6
         assert d["traj_rev"] == rev_before  # the bad trajectories were not taken
         assert h.procs["agent2"].popen.poll() is None
-        # rate-limited logging: a handful of lines for thousands of drops
+        # rate-limited logging: at most one line a second, not one per drop
         warnings = [ln for ln in h.procs["agent2"].text().splitlines() if "dropped message" in ln]
-        assert 0 < len(warnings) < 60, len(warnings)
+        assert 0 < len(warnings) <= elapsed + 2, (len(warnings), elapsed)
     finally:
         codes = await h.close()
     assert codes.get("agent2") == 0, codes

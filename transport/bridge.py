@@ -30,16 +30,21 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any
+from typing import Any, Literal
 
 import zenoh
 
 from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError, TransportError
 
-__all__ = ["DataHandler", "LivelinessHandler", "Node", "NodeStats"]
+__all__ = ["Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats"]
 
 _log = logging.getLogger(__name__)
+
+#: What a put does when Zenoh's transmit queue is full: ``"drop"`` the sample (Zenoh's
+#: default, right for state streams where a newer sample follows), or ``"block"`` until it
+#: is queued (nothing is lost, for senders whose every message must arrive).
+Congestion = Literal["drop", "block"]
 
 #: A data handler: ``handler(key, payload, receive_time)``, called on the event-loop thread.
 DataHandler = Callable[[str, bytes, float], None]
@@ -136,6 +141,8 @@ class Node:
         Session settings (mode, endpoints, lease...).
     name : str, default ""
         Name used in log messages.
+    congestion : {"drop", "block"}, default "drop"
+        Congestion control of this node's publishers (see :data:`Congestion`).
 
     Attributes
     ----------
@@ -151,10 +158,15 @@ class Node:
         Counters.
     """
 
-    def __init__(self, settings: SessionSettings, *, name: str = "") -> None:
+    def __init__(self, settings: SessionSettings, *, name: str = "",
+                 congestion: Congestion = "drop") -> None:
         if not isinstance(settings, SessionSettings):
             raise ConfigError(f"settings: expected SessionSettings, got {settings!r}")
+        if congestion not in ("drop", "block"):
+            raise ConfigError(f"congestion: expected 'drop' or 'block', got {congestion!r}")
         self._settings = settings
+        self._congestion = (zenoh.CongestionControl.BLOCK if congestion == "block"
+                            else zenoh.CongestionControl.DROP)
         self.name = name
         self.subscriptions: list[str] = []
         self.liveliness_watches: list[str] = []
@@ -336,7 +348,7 @@ class Node:
         publisher = self._publishers.get(key)
         if publisher is None:
             try:
-                publisher = session.declare_publisher(key)
+                publisher = session.declare_publisher(key, congestion_control=self._congestion)
             except Exception as exc:
                 if self._closed:
                     self.stats.dropped += 1
