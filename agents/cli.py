@@ -59,6 +59,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link-loss", type=float, default=0.0, help="share of received states lost")
     p.add_argument("--rejoin", action="store_true",
                    help="restarted into a running fleet: take its place, then rejoin")
+    timing = p.add_mutually_exclusive_group()
+    timing.add_argument("--phase-lock", dest="timing", action="store_const", const="locked",
+                        help="periodic followers tick just after their leader's state is due "
+                             "(the default)")
+    timing.add_argument("--free-run", dest="timing", action="store_const", const="free",
+                        help="periodic followers run their own free-running loop")
+    p.set_defaults(timing="locked")
     add_session_args(p)
 
     p = sub.add_parser("controller", help="run the centralized cluster controller")
@@ -123,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _link(ns: argparse.Namespace) -> Any:
-    from agents.robot import LinkImpairment, parse_duration
+    from agents.link import LinkImpairment, parse_duration
 
     try:
         return LinkImpairment(delay=parse_duration(ns.link_delay), loss=ns.link_loss)
@@ -304,7 +311,8 @@ def _dispatch(ns: argparse.Namespace) -> int:
 
         sc.index_of(ns.id)
         return run_service(RobotAgent(sc, ns.id, settings, control_mode=ns.control,
-                                      rate=ns.rate, link=_link(ns), rejoin=ns.rejoin))
+                                      rate=ns.rate, link=_link(ns), rejoin=ns.rejoin,
+                                      timing=ns.timing))
     if cmd == "controller":
         from agents.controller import ClusterController
         from agents.service import run_service

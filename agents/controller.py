@@ -10,39 +10,27 @@ the fleet is whole again. Agents stop by themselves when commands stop coming (w
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import time
+from collections.abc import Coroutine
+from typing import Any
 
 import numpy as np
 
+from agents.fleetservice import FleetService
 from agents.scenario import Scenario
-from agents.service import Service
-from agents.shaping import ShapeState
 from cluster.exceptions import SpecificationError
 from cluster.law import CentralizedLaw
-from cluster.trajectory import Trajectory, trajectory_from_spec
 from transport.bridge import Node
-from transport.codec import (
-    Command,
-    Event,
-    RejectCounter,
-    Shape,
-    State,
-    decode,
-    encode,
-)
-from transport.codec import Trajectory as TrajectoryMsg
+from transport.codec import Command, State, encode
 from transport.config import SessionSettings
-from transport.exceptions import MessageError
-from transport.keys import FleetKeys
 
 __all__ = ["ClusterController"]
 
 _log = logging.getLogger(__name__)
 
 
-class ClusterController(Service):
+class ClusterController(FleetService):
     """Central controller process of a fleet.
 
     Parameters
@@ -53,98 +41,49 @@ class ClusterController(Service):
         Control rate (Hz), default the scenario's.
     """
 
-    name = "controller"
-
     def __init__(self, scenario: Scenario, settings: SessionSettings,
                  rate: float | None = None) -> None:
-        super().__init__()
-        self.sc = scenario
-        self.settings = settings
-        self.keys = FleetKeys(scenario.fleet)
+        super().__init__(scenario, settings, "controller")
         self.rate = float(rate or scenario.rate)
         self.law = CentralizedLaw(scenario.definition, scenario.gains, scenario.limits,
                                   controls_heading=scenario.model != "diffdrive")
         self.states: dict[int, tuple[State, float]] = {}
         self.alive: set[int] = set()
-        self.trajectory: Trajectory = scenario.trajectory
-        self.traj_t0: float | None = None
-        self.traj_rev = 0
-        self.shape = ShapeState(scenario.definition, scenario.shape)
-        self.rejects = RejectCounter()
         self.seq = 0
         self.halted_reason: str | None = None
         self.complete_once = False
-        self.node: Node | None = None
-        self.sent = 0
-        self.received = 0
         self.stale_after = max(0.5, 10.0 / self.rate)
 
-    async def main(self) -> None:
-        async with Node(self.settings, name=self.name) as node:
-            self.node = node
-            node.declare_token(self.keys.controller_alive)
-            node.subscribe(self.keys.all_states, self._on_state, latest_only=True)
-            node.subscribe(self.keys.trajectory, self._on_trajectory)
-            node.subscribe(self.keys.shape, self._on_shape)
-            node.watch_liveliness(self.keys.all_alive, self._on_alive)
-            async with asyncio.TaskGroup() as tg:
-                self.spawn(tg, self._loop(), "control")
-                self.spawn(tg, self._stats(), "stats")
-            # leave the robots at rest when the controller stops cleanly
-            self._publish_all(np.zeros((self.sc.n, 3)), time.time())
-            self._event("stats", self._stats_detail(final=True))
+    @property
+    def token(self) -> str:
+        return self.keys.controller_alive
+
+    def setup(self, node: Node) -> None:
+        node.subscribe(self.keys.all_states, self._on_state, latest_only=True)
+        self.follow_plan(node)
+        node.watch_liveliness(self.keys.all_alive, self._on_alive)
+
+    def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
+        return [("control", self.every(1.0 / self.rate, self.step))]
+
+    def finish(self) -> None:
+        # leave the robots at rest when the controller stops cleanly
+        self._publish_all(np.zeros((self.sc.n, 3)), time.time())
 
     # ---------------------------------------------------------------------------- handlers
-    def _reject(self, reason: str, key: str) -> None:
-        self.rejects.add(reason)
-        if self.rejects.should_log(time.monotonic()):
-            _log.warning("controller: dropped message on %s (%s); %d rejected", key, reason,
-                         self.rejects.total)
-
     def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
-        try:
-            msg = decode(payload, State)
-        except MessageError as exc:
-            self._reject(exc.reason, key)
+        rid = self.robot_of(key)
+        if rid is None:
+            self.reject("id_mismatch", key, "not a robot key")
             return
-        rid = self.keys.robot_id_from_key(key)
-        if rid is None or rid != msg.id:
-            self._reject("id_mismatch", key)
-            return
-        if msg.id not in self.sc.ids:
-            self._reject("unknown_id", key)
+        msg = self.decode_or_reject(key, payload, State, rid=rid)
+        if msg is None:
             return
         self.received += 1
         self.states[self.sc.ids.index(msg.id)] = (msg, time.time())
 
-    def _on_trajectory(self, key: str, payload: bytes, t_recv: float) -> None:
-        try:
-            msg = decode(payload, TrajectoryMsg)
-        except MessageError as exc:
-            self._reject(exc.reason, key)
-            return
-        if msg.rev <= self.traj_rev:
-            return
-        try:
-            self.trajectory = trajectory_from_spec(msg.spec)
-        except SpecificationError:
-            self._reject("value", key)
-            return
-        if self.traj_t0 is None:
-            self.shape.anchor(msg.t0)
-        self.traj_t0, self.traj_rev = msg.t0, msg.rev
-
-    def _on_shape(self, key: str, payload: bytes, t_recv: float) -> None:
-        try:
-            msg = decode(payload, Shape)
-            self.shape.apply(msg)
-        except MessageError as exc:
-            self._reject(exc.reason, key)
-        except SpecificationError:
-            self._reject("value", key)
-
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
-        rid = self.keys.robot_id_from_key(key)
+        rid = self.robot_of(key)
         if rid is None or rid not in self.sc.ids:
             return
         j = self.sc.ids.index(rid)
@@ -155,11 +94,6 @@ class ClusterController(Service):
             self.states.pop(j, None)
 
     # ----------------------------------------------------------------------------- control
-    def _event(self, what: str, detail: dict[str, object]) -> None:
-        if self.node is not None:
-            self.node.publish(self.keys.events,
-                              encode(Event(t=time.time(), what=what, robot=None, detail=detail)))
-
     def _publish_all(self, cmds: np.ndarray, origin: float) -> None:
         if self.node is None:
             return
@@ -176,7 +110,7 @@ class ClusterController(Service):
         if self.halted_reason != reason:
             self.halted_reason = reason
             _log.warning("controller: stopping the fleet: %s", reason)
-            self._event("controller_halt", {"reason": reason})
+            self.event("controller_halt", {"reason": reason})
 
     def step(self) -> None:
         """One control step over the latest states."""
@@ -191,15 +125,16 @@ class ClusterController(Service):
             return
         self.complete_once = True
         if self.halted_reason is not None:
-            self._event("controller_resume", {"after": self.halted_reason})
+            self.event("controller_resume", {"after": self.halted_reason})
             self.halted_reason = None
         poses = np.array([self.states[j][0].pose for j in range(n)])
         vels = np.array([self.states[j][0].vel for j in range(n)])
         origin = min(self.states[j][0].t for j in range(n))
-        if self.traj_t0 is None:
+        if not self.track.started:
             self._publish_all(np.zeros((n, 3)), origin)
             return
-        ref, rate = self.trajectory.sample(now - self.traj_t0)
+        ref3, rate3 = self.track.sample(now)
+        ref, rate = np.array(ref3), np.array(rate3)
         try:
             cmds = self.law.command(poses, vels, ref, rate, self.shape.values(now),
                                     self.shape.rates(now), 1.0 / self.rate)
@@ -211,25 +146,5 @@ class ClusterController(Service):
             cmds = np.zeros((n, 3))
         self._publish_all(cmds, origin)
 
-    async def _loop(self) -> None:
-        period = 1.0 / self.rate
-        loop = asyncio.get_running_loop()
-        next_tick = loop.time()
-        while not self.stopping:
-            self.step()
-            next_tick += period
-            delay = next_tick - loop.time()
-            if delay < -period:
-                next_tick, delay = loop.time(), 0.0
-            if await self.sleep(delay):
-                break
-
-    def _stats_detail(self, final: bool = False) -> dict[str, object]:
-        return {"sent": self.sent, "received": self.received, "rejected": self.rejects.total,
-                "rejected_by_reason": dict(self.rejects.by_reason), "final": final,
-                "halted": self.halted_reason or "", "rate": self.rate}
-
-    async def _stats(self) -> None:
-        while not await self.sleep(2.0):
-            self._event("stats", self._stats_detail())
-
+    def stats_detail(self) -> dict[str, object]:
+        return {"halted": self.halted_reason or "", "rate": self.rate}

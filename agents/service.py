@@ -80,6 +80,8 @@ class Service(ABC):
                 raise
             except Exception:
                 _log.exception("%s: task %s failed", self.name, name)
+                # a crash is an error exit even when a stop was already under way
+                self.exit_code = 1
                 self.stop(f"task {name} failed", exit_code=1)
 
         tg.create_task(guarded(), name=f"{self.name}:{name}")

@@ -6,9 +6,14 @@ order: each change ramps from the values in force at the message's send time to 
 over ``ramp`` seconds. Since every process applies the same messages the same way, they agree
 on the shape at any time. A change the definition cannot reach is refused (SpecificationError)
 and the last good shape stays.
+
+:meth:`ShapeState.current` is what a control step calls: between ramps the shape is constant,
+and it hands back the same values, with the same version number, without recomputing them.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -39,11 +44,50 @@ class ShapeState:
         self.schedule = schedule
         self.origin: float | None = None
         self.rev = 0
+        self.version = 0
+        self._last: dict[str, float] | None = None
+        # (lo, hi, values, rates): schedule times [lo, hi) over which no ramp is in progress
+        self._steady: tuple[float, float, dict[str, float], dict[str, float]] | None = None
 
     def anchor(self, t0: float) -> None:
         """Fix wall-clock time ``t0`` (s since the epoch) as the schedule's time zero."""
         if self.origin is None:
             self.origin = float(t0)
+            self._steady = None
+
+    def current(self, now: float) -> tuple[dict[str, float], dict[str, float], int]:
+        """Shape values, rates and version at wall-clock time ``now``, for a control step.
+
+        The version changes exactly when the values do, so a caller can cache what it derives
+        from them. Between ramps the same dictionaries come back without being rebuilt: treat
+        them as read-only.
+        """
+        rel = self._rel(now)
+        st = self._steady
+        if st is not None and st[0] <= rel < st[1]:
+            return st[2], st[3], self.version
+        values, rates = self.schedule.at(rel)
+        if values != self._last:
+            self.version += 1
+            self._last = values
+        self._steady = self._window(rel, values, rates)
+        return values, rates, self.version
+
+    def _window(self, rel: float, values: dict[str, float],
+                rates: dict[str, float]) -> tuple[float, float, dict[str, float],
+                                                  dict[str, float]] | None:
+        """The steady interval around ``rel`` (no ramp in progress), or None inside a ramp."""
+        lo, hi = -math.inf, math.inf
+        for ramp in self.schedule.ramps:
+            a, b = ramp.start, ramp.start + ramp.duration
+            if a <= rel < b:  # in progress (a ramp of zero duration never is)
+                return None
+            for edge in (a, b):
+                if edge <= rel:
+                    lo = max(lo, edge)
+                else:
+                    hi = min(hi, edge)
+        return (lo, hi, values, rates)
 
     def _rel(self, now: float) -> float:
         return 0.0 if self.origin is None else now - self.origin
@@ -81,4 +125,5 @@ class ShapeState:
             return False
         self.schedule = self.check(msg)
         self.rev = msg.rev
+        self._steady = None
         return True

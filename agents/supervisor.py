@@ -13,24 +13,23 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 
+from agents.fleetservice import FleetService
 from agents.recording import Recorder
 from agents.scenario import Scenario
-from agents.service import Service
-from agents.shaping import ShapeState
 from cluster.exceptions import SpecificationError
 from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
-from cluster.trajectory import Trajectory, trajectory_from_spec
+from cluster.trajectory import trajectory_from_spec
 from transport.bridge import Node
 from transport.codec import (
     KINDS,
     Event,
-    RejectCounter,
     Shape,
     State,
     decode,
@@ -41,7 +40,6 @@ from transport.codec import (
 from transport.codec import Trajectory as TrajectoryMsg
 from transport.config import SessionSettings
 from transport.exceptions import MessageError
-from transport.keys import FleetKeys
 
 __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "recording_path", "recordings"]
 
@@ -88,7 +86,7 @@ def recordings(run_dir: Path) -> list[Path]:
     return sorted(found, key=order)
 
 
-class Supervisor(Service):
+class Supervisor(FleetService):
     """Supervisor process of one fleet.
 
     Parameters
@@ -113,17 +111,14 @@ class Supervisor(Service):
         Where progress lines go (stdout by default).
     """
 
-    name = "supervisor"
+    stats_period = None  # the supervisor reports in its recording, not in stats events
 
     def __init__(self, scenario: Scenario, settings: SessionSettings, run_dir: Path, *,
                  duration: float | None = None, start_timeout: float = 30.0,
                  lead_in: float = 1.0, adopt_wait: float = 2.5, write_report: bool = True,
                  progress: TextIO | None = sys.stdout, scenario_ref: str = "") -> None:
-        super().__init__()
-        self.sc = scenario
-        self.settings = settings
+        super().__init__(scenario, settings, "supervisor")
         self.run_dir = Path(run_dir)
-        self.keys = FleetKeys(scenario.fleet)
         self.duration = scenario.duration if duration is None else float(duration)
         self.start_timeout = start_timeout
         self.lead_in = lead_in
@@ -134,15 +129,8 @@ class Supervisor(Service):
         self.alive: set[int] = set()
         self.controller_alive = False
         self.states: dict[int, State] = {}
-        self.trajectory: Trajectory = scenario.trajectory
-        self.traj_spec: dict[str, Any] = scenario.trajectory.to_spec()
-        self.traj_rev = 0
-        self.traj_t0: float | None = None
-        self.shape = ShapeState(scenario.definition, scenario.shape)
         self.messages = 0
-        self.rejects = RejectCounter()
         self.recorder: Recorder | None = None
-        self.node: Node | None = None
         self.finished = False
         self._adopt: asyncio.Event | None = None
 
@@ -166,7 +154,8 @@ class Supervisor(Service):
 
     def _say(self, line: str) -> None:
         if self.progress is not None:
-            t = "" if self.traj_t0 is None else f" t={time.time() - self.traj_t0:+7.1f}s"
+            t0 = self.track.t0
+            t = "" if t0 is None else f" t={time.time() - t0:+7.1f}s"
             print(f"[supervisor{t}] {line}", file=self.progress, flush=True)
 
     def _on_any(self, key: str, payload: bytes, t_recv: float) -> None:
@@ -215,7 +204,7 @@ class Supervisor(Service):
         """A restarted supervisor takes over the trajectory the fleet runs."""
         d = ev.detail
         rev, t0, spec = d.get("traj_rev"), d.get("traj_t0"), d.get("traj_spec")
-        if not isinstance(rev, int) or rev <= self.traj_rev or not isinstance(t0, float):
+        if not isinstance(rev, int) or rev <= self.track.rev or not isinstance(t0, float):
             return
         if not isinstance(spec, dict):
             return
@@ -223,8 +212,8 @@ class Supervisor(Service):
             traj = trajectory_from_spec(spec)
         except SpecificationError:
             return
-        first = self.traj_t0 is None
-        self.trajectory, self.traj_spec, self.traj_rev, self.traj_t0 = traj, spec, rev, t0
+        first = not self.track.started
+        self.track.set(traj, t0, rev)
         if first:
             self.shape.anchor(t0)
         self._note("adopted_trajectory", {"rev": rev, "t0": t0, "from_robot": ev.robot})
@@ -232,32 +221,29 @@ class Supervisor(Service):
             self._adopt.set()
 
     def _publish_trajectory(self) -> None:
-        if self.node is None or self.traj_t0 is None:
-            return
-        self.node.publish(self.keys.trajectory, encode(
-            TrajectoryMsg(rev=self.traj_rev, t0=self.traj_t0, spec=self.traj_spec)))
+        msg = self.track.message()
+        if self.node is not None and msg is not None:
+            self.node.publish(self.keys.trajectory, encode(msg))
 
     def _on_inject(self, msg: object) -> None:
         now = time.time()
         if isinstance(msg, TrajectoryMsg):
             spec = dict(msg.spec)
             try:
-                if spec.get("type") in ("sine", "line", "still") and self.traj_t0 is not None:
-                    ref, _ = self.trajectory.sample(now + self.lead_in - self.traj_t0)
-                    spec.setdefault("x0", float(ref[0]))
-                    spec.setdefault("y0", float(ref[1]))
+                if spec.get("type") in ("sine", "line", "still") and self.track.started:
+                    ref, _ = self.track.sample(now + self.lead_in)
+                    spec.setdefault("x0", ref[0])
+                    spec.setdefault("y0", ref[1])
                 traj = trajectory_from_spec(spec, "injected trajectory")
             except SpecificationError as exc:
                 self._refuse("trajectory", str(exc))
                 return
-            first = self.traj_t0 is None
-            self.trajectory, self.traj_spec = traj, traj.to_spec()
-            self.traj_rev += 1
-            self.traj_t0 = now + self.lead_in
+            first = not self.track.started
+            self.track.set(traj, now + self.lead_in, self.track.rev + 1)
             if first:
-                self.shape.anchor(self.traj_t0)
+                self.shape.anchor(now + self.lead_in)
             self._publish_trajectory()
-            self._accept("trajectory", {"rev": self.traj_rev, "spec": self.traj_spec})
+            self._accept("trajectory", {"rev": self.track.rev, "spec": self.track.spec})
         elif isinstance(msg, Shape):
             out = Shape(rev=self.shape.rev + 1, t=now, values=dict(msg.values), ramp=msg.ramp)
             try:
@@ -278,9 +264,7 @@ class Supervisor(Service):
         self._publish_event("inject_refused", {"what": what, "reason": reason})
 
     def _publish_event(self, what: str, detail: dict[str, Any]) -> None:
-        if self.node is not None:
-            self.node.publish(self.keys.events,
-                              encode(Event(t=time.time(), what=what, robot=None, detail=detail)))
+        self.event(what, detail)
         self._say(f"{what} {json.dumps(detail, default=str)}")
 
     # -------------------------------------------------------------------------------- run
@@ -313,7 +297,7 @@ class Supervisor(Service):
         # a running fleet reports its trajectory within one stats period (2 s)
         adopt_wait = time.monotonic() + self.adopt_wait
         while not self.stopping:
-            if self.traj_t0 is not None:
+            if self.track.started:
                 return
             ready = len(self.alive) == self.sc.n and (self.controller_alive or not need_controller)
             if ready and time.monotonic() >= min(adopt_wait, deadline):
@@ -324,13 +308,12 @@ class Supervisor(Service):
                 break
             if await self.sleep(0.05):
                 return
-        if self.traj_t0 is None and not self.stopping:
-            self.traj_rev = 1
-            self.traj_t0 = time.time() + self.lead_in
-            self.shape.anchor(self.traj_t0)
+        if not self.track.started and not self.stopping:
+            t0 = time.time() + self.lead_in
+            self.track.set(self.track.trajectory, t0, 1)
+            self.shape.anchor(t0)
             self._publish_trajectory()
-            self._note("trajectory_start", {"rev": 1, "t0": self.traj_t0,
-                                            "spec": self.traj_spec})
+            self._note("trajectory_start", {"rev": 1, "t0": t0, "spec": self.track.spec})
 
     async def _ticker(self) -> None:
         await self._start()
@@ -342,7 +325,7 @@ class Supervisor(Service):
                 self.node.publish(self.keys.clock, encode(
                     Event(t=time.time(), what="ping", robot=None, detail={"t1": time.time()})))
             err = self.formation_error()
-            t = None if self.traj_t0 is None else time.time() - self.traj_t0
+            t = None if self.track.t0 is None else time.time() - self.track.t0
             self._say(f"alive {len(self.alive)}/{self.sc.n}  formation error max "
                       f"{'n/a' if err is None else f'{err * 100:.1f} cm'}  "
                       f"messages {self.messages}  rejected {self.rejects.total}")
@@ -352,20 +335,27 @@ class Supervisor(Service):
                 self._note("finished", {"duration": self.duration})
                 self._say("FINISHED")
 
+    @property
+    def token(self) -> str:
+        return self.keys.supervisor_alive
+
+    def setup(self, node: Node) -> None:
+        node.subscribe(self.keys.everything, self._on_any)
+        node.watch_liveliness(self.keys.all_alive, self._on_alive)
+        node.watch_liveliness(self.keys.controller_alive, self._on_alive)
+
+    def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
+        return [("ticker", self._ticker())]
+
+    def finish(self) -> None:
+        self._note("stopped", {"reason": self.stop_reason})
+
     async def main(self) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         with Recorder(recording_path(self.run_dir), profile="clusterspace") as rec:
             self.recorder = rec
             rec.add_metadata("scenario", self._scenario_metadata())
-            async with Node(self.settings, name=self.name) as node:
-                self.node = node
-                node.declare_token(self.keys.supervisor_alive)
-                node.subscribe(self.keys.everything, self._on_any)
-                node.watch_liveliness(self.keys.all_alive, self._on_alive)
-                node.watch_liveliness(self.keys.controller_alive, self._on_alive)
-                async with asyncio.TaskGroup() as tg:
-                    self.spawn(tg, self._ticker(), "ticker")
-                self._note("stopped", {"reason": self.stop_reason})
+            await super().main()
             self.recorder = None
         if self.write_report:
             from agents.report import write_report

@@ -6,8 +6,13 @@ zenoh-python has no asyncio API and runs subscriber callbacks on its own threads
 - the Zenoh callbacks only copy ``(key, payload bytes, receive time)`` out of the sample and
   hand them to the event loop with ``loop.call_soon_threadsafe``; they never block and never
   call Zenoh;
-- every handler runs on the event-loop thread, so agent code needs no locks; a handler that
+- every handler runs on the event-loop thread, holding :attr:`Node.lock`; a handler that
   raises is logged (rate-limited) and counted, and the stream goes on;
+- the one exception is a ``direct=True`` subscription, whose handler runs on the Zenoh thread
+  that received the sample, holding the same :attr:`Node.lock` (the bare-relay path of an
+  event-driven follower: no hand-over to the loop). Such a handler must not block, must not
+  touch asyncio objects, and must not declare anything; loop-side code that shares state with
+  it holds :attr:`Node.lock` too (:meth:`Node.locked`);
 - with ``latest_only=True`` only the newest sample per key is kept while the loop is busy, and
   at most one drain is scheduled per burst (for state streams, where old samples are useless);
 - :meth:`Node.close` (also run by ``async with``, and :meth:`Node.close_sync` for ``finally``
@@ -90,6 +95,13 @@ def _install_process_hooks() -> None:
                     _exit_hook_installed = True
                 except RuntimeError:  # interpreter already shutting down
                     pass
+
+
+def _copy_out(sample: Any) -> tuple[str, bytes, float] | None:
+    """``(key, payload, receive time)`` of a PUT sample; None for anything else."""
+    if sample.kind != zenoh.SampleKind.PUT:
+        return None
+    return str(sample.key_expr), sample.payload.to_bytes(), time.time()
 
 
 def _retrieve_exception(future: asyncio.Future[None]) -> None:
@@ -179,6 +191,8 @@ class Node:
         self._live_subscribers: list[Any] = []
         self._live_tokens: list[Any] = []
         self._lock = threading.Lock()
+        #: Held by every handler and by loop code that shares state with direct handlers.
+        self.lock = threading.RLock()
         self._opening = False
         self._abandoned = False
         self._closed = False
@@ -323,6 +337,42 @@ class Node:
 
     # --- publishing ---
 
+    def declare_publisher(self, key: str) -> None:
+        """Declare the publisher of ``key`` now rather than on its first :meth:`publish`.
+
+        Publishing from a ``direct`` handler (a Zenoh thread) must not declare anything, so a
+        process that does declares its publishers up front.
+
+        Raises
+        ------
+        TransportError
+            If the node is not open or Zenoh refuses the key.
+        """
+        session = self._require_open("declare_publisher")
+        if key in self._publishers:
+            return
+        try:
+            self._publishers[key] = session.declare_publisher(
+                key, congestion_control=self._congestion)
+        except Exception as exc:
+            raise TransportError(
+                f"node {self.name!r}: cannot declare a publisher on {key!r}: {exc}"
+            ) from exc
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run ``fn()`` on the event loop, holding :attr:`lock` (callable from any thread)."""
+        loop = self._loop
+        if loop is None or self._closed:
+            return
+
+        def run() -> None:
+            if not self._closed:
+                with self.lock:
+                    fn()
+
+        with contextlib.suppress(RuntimeError):  # loop closed: the node is going away
+            loop.call_soon_threadsafe(run)
+
     def publish(self, key: str, payload: bytes) -> None:
         """Publish ``payload`` on ``key`` (a publisher per key is declared on first use).
 
@@ -367,7 +417,8 @@ class Node:
 
     # --- subscribing ---
 
-    def subscribe(self, key_expr: str, handler: DataHandler, *, latest_only: bool = False) -> None:
+    def subscribe(self, key_expr: str, handler: DataHandler, *, latest_only: bool = False,
+                  direct: bool = False) -> None:
         """Subscribe ``handler`` to ``key_expr``.
 
         Parameters
@@ -383,6 +434,10 @@ class Node:
             Deliver only the newest sample per key among those that arrived while the loop
             was busy (older ones are counted in ``stats.coalesced``); else deliver every
             sample, in order.
+        direct : bool, default False
+            Run ``handler`` on the Zenoh thread that received the sample, holding
+            :attr:`lock`, instead of on the event loop (see the module docstring for what
+            such a handler may do). ``latest_only`` does not apply: every sample is handled.
 
         Raises
         ------
@@ -393,7 +448,9 @@ class Node:
         loop = self._loop
         if loop is None:
             raise TransportError(f"node {self.name!r}: subscribe: no event loop")
-        if latest_only:
+        if direct:
+            callback = self._direct_callback(handler)
+        elif latest_only:
             callback = self._latest_callback(loop, handler)
         else:
             callback = self._fifo_callback(loop, handler)
@@ -414,17 +471,41 @@ class Node:
 
         def on_sample(sample: Any) -> None:  # on a zenoh thread: copy out, hand over, return
             try:
-                if sample.kind != zenoh.SampleKind.PUT:
+                got = _copy_out(sample)
+                if got is None:
                     return
-                key = str(sample.key_expr)
-                payload = sample.payload.to_bytes()
-                now = time.time()
                 stats.received += 1
-                loop.call_soon_threadsafe(deliver, handler, key, payload, now)
+                loop.call_soon_threadsafe(deliver, handler, *got)
             except RuntimeError:  # event loop closed: the node is going away
                 pass
             except Exception as exc:
                 _log.debug("zenoh callback failed: %s", exc)
+
+        return on_sample
+
+    def _direct_callback(self, handler: DataHandler) -> Callable[[Any], None]:
+        stats = self.stats
+        lock = self.lock
+
+        def on_sample(sample: Any) -> None:  # on a zenoh thread: handle it here
+            try:
+                got = _copy_out(sample)
+            except Exception as exc:
+                _log.debug("zenoh callback failed: %s", exc)
+                return
+            if got is None:
+                return
+            key, payload, now = got
+            with lock:
+                if self._closed:
+                    return
+                stats.received += 1
+                stats.delivered += 1
+                try:
+                    handler(key, payload, now)
+                except Exception:
+                    stats.handler_errors += 1
+                    self._log_error("direct handler for %r raised", key, exc_info=True)
 
         return on_sample
 
@@ -449,11 +530,10 @@ class Node:
         def on_sample(sample: Any) -> None:  # on a zenoh thread
             nonlocal scheduled
             try:
-                if sample.kind != zenoh.SampleKind.PUT:
+                got = _copy_out(sample)
+                if got is None:
                     return
-                key = str(sample.key_expr)
-                payload = sample.payload.to_bytes()
-                now = time.time()
+                key, payload, now = got
                 with lock:
                     if key in pending:
                         stats.coalesced += 1
@@ -476,7 +556,8 @@ class Node:
             return
         self.stats.delivered += 1
         try:
-            handler(key, payload, now)
+            with self.lock:
+                handler(key, payload, now)
         except Exception:
             self.stats.handler_errors += 1
             self._log_error("handler for %r raised", key, exc_info=True)
@@ -559,7 +640,8 @@ class Node:
             return
         self.stats.liveliness_events += 1
         try:
-            on_change(key, alive, now)
+            with self.lock:
+                on_change(key, alive, now)
         except Exception:
             self.stats.handler_errors += 1
             self._log_error("liveliness handler for %r raised", key, exc_info=True)

@@ -1,0 +1,219 @@
+"""What every process of a fleet shares: :class:`FleetService`.
+
+The robot agent, the centralized controller and the supervisor are each a
+:class:`FleetService`. The base opens the Zenoh node and declares the process's liveliness
+token, keeps the fleet's keys, the trajectory and shape in force, and the reject counter,
+decodes messages or counts why not (:meth:`FleetService.decode_or_reject`), publishes events
+and periodic ``stats``, and runs supervised periodic tasks (:meth:`FleetService.every`). A
+process adds only its own subscriptions (:meth:`setup`), tasks (:meth:`tasks`) and statistics
+(:meth:`stats_detail`).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Callable, Coroutine
+from typing import Any, TypeVar
+
+from agents.scenario import Scenario
+from agents.service import Service
+from agents.shaping import ShapeState
+from agents.tracking import TrajectoryState
+from cluster.exceptions import SpecificationError
+from transport.bridge import Node
+from transport.codec import Command, Event, RejectCounter, Shape, State, decode, encode
+from transport.codec import Trajectory as TrajectoryMsg
+from transport.config import SessionSettings
+from transport.exceptions import MessageError
+from transport.keys import FleetKeys
+
+__all__ = ["STATS_PERIOD", "FleetService"]
+
+_log = logging.getLogger(__name__)
+
+_M = TypeVar("_M", State, Command, TrajectoryMsg, Shape, Event)
+
+#: Seconds between two ``stats`` events.
+STATS_PERIOD = 2.0
+
+
+class FleetService(Service):
+    """Base of a fleet's processes.
+
+    ``stats_period`` (class attribute): seconds between ``stats`` events, None for none.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    settings : SessionSettings
+        Zenoh session settings.
+    name : str
+        Process name in logs (``agent2``, ``controller``, ``supervisor``).
+    robot : int or None
+        The robot id events are published under (None for fleet-wide processes).
+    """
+
+    stats_period: float | None = STATS_PERIOD
+
+    def __init__(self, scenario: Scenario, settings: SessionSettings, name: str,
+                 robot: int | None = None) -> None:
+        super().__init__()
+        self.sc = scenario
+        self.settings = settings
+        self.name = name
+        self.robot = robot
+        self.keys = FleetKeys(scenario.fleet)
+        self.node: Node | None = None
+        self.rejects = RejectCounter()
+        self.track = TrajectoryState(scenario.trajectory)
+        self.shape = ShapeState(scenario.definition, scenario.shape)
+        self.sent = 0
+        self.received = 0
+
+    # ------------------------------------------------------------------ what a process adds
+    @property
+    def token(self) -> str:
+        """Key of this process's liveliness token."""
+        raise NotImplementedError
+
+    def setup(self, node: Node) -> None:
+        """Declare this process's subscriptions (the node is open, the token declared)."""
+
+    def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
+        """This process's long-running tasks, by name (the stats task is added)."""
+        return []
+
+    def finish(self) -> None:
+        """Last words before the node closes (after the tasks ended)."""
+
+    def stats_detail(self) -> dict[str, object]:
+        """This process's counters for its ``stats`` events."""
+        return {}
+
+    # ------------------------------------------------------------------------ life cycle
+    async def main(self) -> None:
+        async with Node(self.settings, name=self.name) as node:
+            self.node = node
+            node.declare_publisher(self.keys.events)
+            node.declare_token(self.token)
+            with node.lock:
+                self.setup(node)
+            async with asyncio.TaskGroup() as tg:
+                for name, coro in self.tasks():
+                    self.spawn(tg, coro, name)
+                if self.stats_period is not None:
+                    self.spawn(tg, self.every(self.stats_period, self.publish_stats,
+                                              first=self.stats_period), "stats")
+            with node.lock:
+                self.finish()
+                if self.stats_period is not None:
+                    self.publish_stats(final=True)
+        self.node = None
+
+    async def every(self, period: float, fn: Callable[[], None], *,
+                    first: float = 0.0) -> None:
+        """Call ``fn()`` every ``period`` s (holding the node's lock) until stopping.
+
+        Ticks keep a fixed schedule; after a stall longer than a period the schedule restarts
+        from now instead of firing the missed ticks back to back.
+        """
+        loop = asyncio.get_running_loop()
+        next_tick = loop.time() + first
+        while not await self.sleep(next_tick - loop.time()):
+            if self.node is not None:
+                with self.node.lock:
+                    fn()
+            else:
+                fn()
+            next_tick += period
+            if next_tick < loop.time() - period:
+                next_tick = loop.time()
+
+    # ------------------------------------------------------------------------- messages
+    def reject(self, reason: str, key: str, detail: str = "") -> None:
+        """Count a dropped message (and log it, at most once a second)."""
+        self.rejects.add(reason)
+        if self.rejects.should_log(time.monotonic()):
+            _log.warning("%s: dropped message on %s (%s %s); %d rejected so far", self.name,
+                         key, reason, detail, self.rejects.total)
+
+    def decode_or_reject(self, key: str, payload: bytes, expect: type[_M], *,
+                         rid: int | None = None) -> _M | None:
+        """Decode ``payload`` as ``expect`` or count why not and return None.
+
+        ``rid``: the robot id the key names; a State or Command claiming another is rejected
+        (``id_mismatch``), and so is an id outside the fleet (``unknown_id``).
+        """
+        try:
+            msg = decode(payload, expect, rid=rid)
+        except MessageError as exc:
+            self.reject(exc.reason, key, str(exc))
+            return None
+        if rid is not None and rid not in self.sc.ids:
+            self.reject("unknown_id", key, f"id {rid}")
+            return None
+        return msg
+
+    def robot_of(self, key: str) -> int | None:
+        """The robot id a state/command key names (None if it names none)."""
+        return self.keys.robot_id_from_key(key)
+
+    def event(self, what: str, detail: dict[str, object]) -> None:
+        """Publish an event on the fleet's ``events`` key."""
+        if self.node is None:
+            return
+        ev = Event(t=time.time(), what=what, robot=self.robot, detail=dict(detail))
+        try:
+            self.node.publish(self.keys.events, encode(ev))
+        except MessageError:
+            _log.exception("%s: could not encode event %s", self.name, what)
+
+    def publish_stats(self, final: bool = False) -> None:
+        """Publish a ``stats`` event: the common counters plus :meth:`stats_detail`."""
+        self.event("stats", {
+            "sent": self.sent, "received": self.received, "rejected": self.rejects.total,
+            "rejected_by_reason": self.rejects.by_reason, "final": final,
+            **self.stats_detail()})
+
+    # ------------------------------------------------------------ trajectory and shape
+    def follow_plan(self, node: Node) -> None:
+        """Subscribe to the fleet's trajectory and shape (what every controlling process
+        does)."""
+        node.subscribe(self.keys.trajectory, self.on_trajectory_message)
+        node.subscribe(self.keys.shape, self.on_shape_message)
+
+    def on_trajectory_message(self, key: str, payload: bytes, t_recv: float) -> None:
+        """Take a newer trajectory revision, or count and report why not."""
+        msg = self.decode_or_reject(key, payload, TrajectoryMsg)
+        if msg is None or msg.rev <= self.track.rev:
+            return
+        first = not self.track.started
+        try:
+            self.check_trajectory(msg)
+            self.track.apply(msg, "injected trajectory")
+        except SpecificationError as exc:
+            self.reject("value", key, str(exc))
+            self.event("refused", {"what": "trajectory", "rev": msg.rev, "reason": str(exc)})
+            return
+        if first:
+            self.shape.anchor(msg.t0)
+        self.event("trajectory", {"rev": msg.rev, "t0": msg.t0})
+
+    def check_trajectory(self, msg: TrajectoryMsg) -> None:
+        """Refuse a trajectory this process cannot follow (SpecificationError)."""
+
+    def on_shape_message(self, key: str, payload: bytes, t_recv: float) -> None:
+        """Take a newer reachable shape, or count and report why not."""
+        msg = self.decode_or_reject(key, payload, Shape)
+        if msg is None:
+            return
+        try:
+            applied = self.shape.apply(msg)
+        except SpecificationError as exc:
+            self.reject("value", key, str(exc))
+            self.event("refused", {"what": "shape", "rev": msg.rev, "reason": str(exc)})
+            return
+        if applied:
+            self.event("shape", {"rev": msg.rev, "values": dict(msg.values), "ramp": msg.ramp})

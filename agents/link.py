@@ -1,0 +1,57 @@
+"""Injected link impairment: the delay and loss an agent adds to what it receives, for
+wireless-like links (``--link-delay 20ms --link-loss 0.05``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+__all__ = ["LinkImpairment", "parse_duration"]
+
+
+def parse_duration(text: str) -> float:
+    """Parse ``20ms``, ``0.5s`` or a bare number of seconds into seconds.
+
+    Raises
+    ------
+    ValueError
+        Naming the text when it is not a non-negative duration.
+    """
+    t = text.strip().lower()
+    scale = 1.0
+    if t.endswith("ms"):
+        t, scale = t[:-2], 1e-3
+    elif t.endswith("s"):
+        t = t[:-1]
+    try:
+        v = float(t) * scale
+    except ValueError:
+        raise ValueError(f"not a duration: {text!r} (use e.g. 20ms or 0.5s)") from None
+    if not math.isfinite(v) or v < 0:
+        raise ValueError(f"duration must be >= 0, got {text!r}")
+    return v
+
+
+@dataclass(frozen=True)
+class LinkImpairment:
+    """Delay and loss injected on what an agent receives from its leader or neighbours.
+
+    Attributes
+    ----------
+    delay : float
+        Added delay (s) before a received state is used.
+    loss : float
+        Share of received states dropped, in [0, 1).
+    seed : int
+        Seed of the loss draw.
+    """
+
+    delay: float = 0.0
+    loss: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.delay) and self.delay >= 0):
+            raise ValueError(f"link delay must be >= 0 s, got {self.delay}")
+        if not (0.0 <= self.loss < 1.0):
+            raise ValueError(f"link loss must be in [0, 1), got {self.loss}")

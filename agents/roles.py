@@ -1,0 +1,204 @@
+"""What each kind of robot computes in its control step: the robot agent's role objects.
+
+A robot agent (:mod:`agents.robot`) runs exactly one role at a time:
+
+- :class:`Leader`: the root of a lead-follower tree tracks the trajectory (at its own slot
+  when it was promoted after the root was lost);
+- :class:`Follower`: regulates its ``(d, psi, phi)`` block relative to its effective leader,
+  feeding the leader's published velocity forward (the local inverse block), on floats;
+- :class:`PotentialMember`: a potential-field robot descends the potential of its graph
+  neighbours' positions;
+- :class:`Member`: a robot of a centralized cluster applies the controller's latest command,
+  and brakes when commands stop (its base's watchdog).
+
+A role only computes: ``command(now, pose, dt)`` returns the world-frame velocity command and
+the provenance of the leader state it used. Subscriptions, repair and publishing stay in the
+agent, which hands each role what it needs through the agent's attributes.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from cluster.formation import formation_poses
+from cluster.law import PotentialBlock
+from cluster.leadfollower import LeadFollower
+from cluster.potential import PotentialField
+from cluster.single import FollowerLaw, LeaderLaw, Vec3
+from transport.codec import Command, Provenance, State
+
+if TYPE_CHECKING:
+    from agents.robot import RobotAgent
+
+__all__ = ["Follower", "Leader", "Member", "PotentialMember", "Role", "RoleName"]
+
+#: The role a state announces (``rejoining`` overrides it while a robot earns its place).
+RoleName = Literal["leader", "follower", "potential", "member"]
+
+_ZERO: Vec3 = (0.0, 0.0, 0.0)
+
+
+def provenance(s: State) -> Provenance:
+    """The provenance a state computed from ``s`` carries (the chain's origin time)."""
+    return Provenance(s.id, s.seq, s.src.origin if s.src is not None else s.t)
+
+
+class Role(ABC):
+    """One kind of robot's control step."""
+
+    name: RoleName
+
+    def __init__(self, agent: RobotAgent) -> None:
+        self.agent = agent
+
+    @abstractmethod
+    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+        """World-frame command for the robot at ``pose`` and what it was computed from."""
+
+
+class Leader(Role):
+    """The tree's (effective) root: track the trajectory at this robot's slot."""
+
+    name: RoleName = "leader"
+
+    def __init__(self, agent: RobotAgent) -> None:
+        super().__init__(agent)
+        sc = agent.sc
+        self.law = LeaderLaw(sc.gains, sc.limits, controls_heading=agent.turns)
+        self._offset: tuple[int, tuple[float, float]] | None = None  # (shape version, dx dy)
+
+    def offset(self, now: float, heading: float) -> tuple[float, float]:
+        """This robot's place relative to the original root's (world frame, m) with the
+        reference at ``heading`` (0 for the root itself): a promoted leader keeps its slot
+        instead of jumping onto the lost root's path."""
+        d = self.agent.sc.definition
+        if not isinstance(d, LeadFollower) or self.agent.index == d.root:
+            return (0.0, 0.0)
+        values, _, version = self.agent.shape.current(now)
+        if d.body:  # offsets turn with the headings: no cache
+            return self._place(d, values, heading)
+        if self._offset is None or self._offset[0] != version:
+            # global bearings: the offsets do not depend on the reference heading
+            self._offset = (version, self._place(d, values, 0.0))
+        return self._offset[1]
+
+    def _place(self, d: LeadFollower, values: dict[str, float],
+               heading: float) -> tuple[float, float]:
+        P = formation_poses(d, np.array([0.0, 0.0, heading]), values)
+        i, r = self.agent.index, d.root
+        return (float(P[i, 0] - P[r, 0]), float(P[i, 1] - P[r, 1]))
+
+    def reference(self, now: float) -> tuple[Vec3, Vec3]:
+        """The trajectory's reference moved to this robot's slot, and its rate."""
+        (x, y, th), rate = self.agent.track.sample(now)
+        ox, oy = self.offset(now, th)
+        return (x + ox, y + oy, th), rate
+
+    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+        if not self.agent.track.started:
+            return _ZERO, None
+        ref, rate = self.reference(now)
+        return self.law.command(pose, ref, rate, dt), None
+
+
+class Follower(Role):
+    """A lead-follower follower: hold its block relative to its effective leader."""
+
+    name: RoleName = "follower"
+
+    def __init__(self, agent: RobotAgent) -> None:
+        super().__init__(agent)
+        sc = agent.sc
+        d = sc.definition
+        body = isinstance(d, LeadFollower) and d.body
+        self.law = FollowerLaw(sc.gains, sc.limits, body=body, controls_heading=agent.turns)
+        lab = sc.definition.labels[agent.index]
+        self.keys = (f"d{lab}", f"psi{lab}", f"phi{lab}")
+
+    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+        a = self.agent
+        heard = a.leader_state(now)
+        if heard is None:
+            return _ZERO, None
+        values, rates, version = a.shape.current(now)
+        tree = a.membership.tree(values, version) if a.membership else None
+        shape = tree.shape if tree is not None else values
+        kd, kp, kf = self.keys
+        (_, _, ref_th), (_, _, ref_w) = a.track.sample(now)
+        c_des, cd_des = self.law.targets(
+            shape[kd], shape[kp], shape[kf],
+            (rates.get(kd, 0.0), rates.get(kp, 0.0), rates.get(kf, 0.0)), ref_th, ref_w)
+        u = self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
+        return u, provenance(heard)
+
+
+class PotentialMember(Role):
+    """A potential-field robot: the gradient of its neighbours' potential (numpy law)."""
+
+    name: RoleName = "potential"
+
+    def __init__(self, agent: RobotAgent) -> None:
+        super().__init__(agent)
+        pf = agent.sc.definition
+        if not isinstance(pf, PotentialField):  # pragma: no cover - the agent checks
+            raise TypeError("PotentialMember needs a PotentialField")
+        self.pf = pf
+        self.block = PotentialBlock(pf, [agent.index], agent.sc.limits,
+                                    controls_heading=agent.turns)
+
+    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+        a, pf = self.agent, self.pf
+        values, rates, _ = a.shape.current(now)
+        ed, _ = pf.split_shape(values)
+        poses = np.tile(np.asarray(pose, dtype=np.float64), (pf.n, 1))
+        best: State | None = None
+        for j in a.dependencies:
+            s = a.fresh(j, now)
+            if s is not None:
+                poses[j] = s.pose
+                if best is None or provenance(s).origin < provenance(best).origin:
+                    best = s
+                continue
+            # a silent neighbour exerts no force: place it where its edge is satisfied
+            for e, (p, q) in enumerate(pf.edges):
+                if pf.metric == "vector" and p == a.index and q == j:
+                    poses[j, :2] = poses[a.index, :2] + ed[e]
+                elif pf.metric == "vector" and q == a.index and p == j:
+                    poses[j, :2] = poses[a.index, :2] - ed[e]
+        ref, rate = a.track.sample(now)
+        u = self.block.command(poses, np.zeros_like(poses), np.asarray(ref), np.asarray(rate),
+                               values, rates, dt)[a.index]
+        return (float(u[0]), float(u[1]), float(u[2])), (None if best is None
+                                                          else provenance(best))
+
+
+class Member(Role):
+    """A robot of a centralized cluster: apply the controller's latest command."""
+
+    name: RoleName = "member"
+
+    def __init__(self, agent: RobotAgent) -> None:
+        super().__init__(agent)
+        self.cmd: Command | None = None
+        self.received = 0.0
+        self.tripped = False
+
+    def take(self, msg: Command, now: float) -> None:
+        """A command for this robot arrived (duplicates and reordered ones are dropped)."""
+        if self.cmd is not None and msg.seq <= self.cmd.seq and msg.t <= self.cmd.t:
+            return
+        self.cmd, self.received = msg, now
+
+    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+        a = self.agent
+        if self.cmd is not None and now - self.received <= a.sc.command_timeout:
+            self.tripped = False
+            return self.cmd.vel, None
+        if not self.tripped and a.track.started:
+            self.tripped = True
+            a.event("watchdog", {"last_command_age_s":
+                                 None if self.cmd is None else now - self.received})
+        return _ZERO, None

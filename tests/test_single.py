@@ -1,0 +1,164 @@
+"""The single-robot fast path (cluster/single.py) equals the numpy fleet path within 1e-12:
+plants of both models, the leader law and the follower law in both bearing frames, with and
+without limits and integral action, over thousands of random configurations; and a settled
+plant's one-step integration equals the sub-stepped one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cluster.control import Gains, VelocityLimits
+from cluster.law import FollowerBlocks, LeaderBlock
+from cluster.leadfollower import LeadFollower
+from cluster.robots import DifferentialDriveRobots, HolonomicRobots
+from cluster.single import (
+    DiffDrivePlant,
+    FollowerLaw,
+    HolonomicPlant,
+    LeaderLaw,
+    advance,
+    make_plant,
+)
+
+TOL = 1e-12
+CASES = 2000
+
+
+def random_limits(rng: np.random.Generator) -> VelocityLimits:
+    return VelocityLimits(v_max=float(rng.uniform(0.2, 2.0)), w_max=float(rng.uniform(0.5, 4)),
+                          a_max=float(rng.uniform(0.5, 5)), alpha_max=float(rng.uniform(1, 10)),
+                          tau=float(rng.choice([0.0, rng.uniform(0.01, 0.3)])))
+
+
+def random_pose(rng: np.random.Generator) -> tuple[float, float, float]:
+    return (float(rng.uniform(-20, 20)), float(rng.uniform(-20, 20)),
+            float(rng.uniform(-np.pi, np.pi)))
+
+
+def close(a: object, b: object) -> bool:
+    return bool(np.allclose(np.asarray(a, dtype=float), np.asarray(b, dtype=float),
+                            rtol=TOL, atol=TOL))
+
+
+@pytest.mark.parametrize("model", ["holonomic", "diffdrive"])
+def test_plant_steps_equal_the_numpy_robots(model):
+    rng = np.random.default_rng(11 if model == "holonomic" else 12)
+    for case in range(CASES):
+        lim = random_limits(rng)
+        pose = random_pose(rng)
+        L = float(rng.uniform(0.05, 0.5))
+        ref = (HolonomicRobots(np.array([pose]), lim) if model == "holonomic"
+               else DifferentialDriveRobots(np.array([pose]), lim, L))
+        fast = make_plant(model, pose, lim, L)  # type: ignore[arg-type]
+        for _ in range(4):  # a few steps, so the velocity state is exercised too
+            u = tuple(float(v) for v in rng.normal(0, 1.5, 3))
+            dt = float(rng.uniform(1e-4, 0.1))
+            ref.step(np.array([u]), dt)
+            fast.step(u, dt)  # type: ignore[arg-type]
+            assert close(fast.pose, ref.pose[0]), (case, fast.pose, ref.pose[0])
+            assert close(fast.velocity, ref.velocity[0]), (case, fast.velocity, ref.velocity[0])
+
+
+def test_holonomic_plant_with_a_limit_binding_matches():
+    lim = VelocityLimits(v_max=0.5, a_max=1.0, tau=0.0)
+    ref = HolonomicRobots(np.zeros((1, 3)), lim)
+    fast = HolonomicPlant((0.0, 0.0, 0.0), lim)
+    for _ in range(50):
+        ref.step(np.array([[3.0, -2.0, 9.0]]), 0.02)
+        fast.step((3.0, -2.0, 9.0), 0.02)
+        assert close(fast.pose, ref.pose[0]) and close(fast.velocity, ref.velocity[0])
+    assert abs(np.hypot(*fast.velocity[:2]) - 0.5) < 1e-12  # the speed limit did bind
+
+
+@pytest.mark.parametrize("model", ["holonomic", "diffdrive"])
+def test_settled_plant_takes_one_exact_step(model):
+    rng = np.random.default_rng(3)
+    lim = VelocityLimits(tau=0.05)
+    for _ in range(200):
+        pose = random_pose(rng)
+        one = make_plant(model, pose, lim, 0.2)  # type: ignore[arg-type]
+        many = make_plant(model, pose, lim, 0.2)  # type: ignore[arg-type]
+        # settle both on a straight-line command (diffdrive: along its heading, no turning)
+        th = one.pose[2]
+        speed = float(rng.uniform(0.1, 0.9))
+        u = ((speed * np.cos(th), speed * np.sin(th), 0.0) if model == "diffdrive"
+             else (float(rng.uniform(-0.5, 0.5)), float(rng.uniform(-0.5, 0.5)), 0.0))
+        for p in (one, many):
+            for _ in range(400):
+                p.step(u, 0.01)  # type: ignore[arg-type]
+        assert one.settled(u)  # type: ignore[arg-type]
+        assert advance(one, u, 0.05, 0.01) == 1  # type: ignore[arg-type]
+        for _ in range(5):
+            many.step(u, 0.01)  # type: ignore[arg-type]
+        assert close(one.pose, many.pose) and close(one.velocity, many.velocity)
+
+
+def test_unsettled_plant_is_sub_stepped():
+    p = HolonomicPlant((0.0, 0.0, 0.0), VelocityLimits())
+    assert not p.settled((1.0, 0.0, 0.0))
+    assert advance(p, (1.0, 0.0, 0.0), 0.05, 0.01) == 5
+    assert advance(p, (1.0, 0.0, 0.0), 0.0, 0.01) == 0
+
+
+@pytest.mark.parametrize("ki", [0.0, 0.7])
+@pytest.mark.parametrize("limited", [False, True])
+def test_leader_law_equals_leader_block(ki, limited):
+    rng = np.random.default_rng(21)
+    for case in range(CASES // 4):
+        g = Gains(kp=float(rng.uniform(0.1, 3)), ki=ki, i_limit=float(rng.uniform(0.1, 2)))
+        lim = random_limits(rng) if limited else None
+        turn = bool(rng.integers(0, 2))
+        ref_block, fast = (LeaderBlock(g, lim, controls_heading=turn),
+                           LeaderLaw(g, lim, controls_heading=turn))
+        for _ in range(4):
+            pose, ref = random_pose(rng), random_pose(rng)
+            rate = tuple(float(v) for v in rng.normal(0, 1, 3))
+            dt = float(rng.uniform(1e-3, 0.1))
+            want = ref_block.command(np.array(pose), np.array(ref), np.array(rate), dt)
+            got = fast.command(pose, ref, rate, dt)  # type: ignore[arg-type]
+            assert close(got, want), (case, got, want)
+
+
+@pytest.mark.parametrize("bearing", ["global", "body"])
+@pytest.mark.parametrize("ki", [0.0, 0.5])
+@pytest.mark.parametrize("limited", [False, True])
+def test_follower_law_equals_follower_blocks(bearing, ki, limited):
+    rng = np.random.default_rng(31)
+    lf = LeadFollower.chain(2, bearing=bearing)
+    body = bearing == "body"
+    for case in range(CASES // 4):
+        g = Gains(kp=float(rng.uniform(0.1, 3)), ki=ki, i_limit=float(rng.uniform(0.1, 2)))
+        lim = random_limits(rng) if limited else None
+        turn = bool(rng.integers(0, 2))
+        blocks = FollowerBlocks(lf, [1], g, lim, controls_heading=turn)
+        fast = FollowerLaw(g, lim, body=body, controls_heading=turn)
+        lab = lf.labels[1]
+        for _ in range(4):
+            d = float(rng.uniform(0.3, 6))
+            psi, phi = (float(v) for v in rng.uniform(-4, 4, 2))
+            rates = tuple(float(v) for v in rng.normal(0, 0.3, 3))
+            ref, ref_rate = random_pose(rng), tuple(float(v) for v in rng.normal(0, 1, 3))
+            shape = {f"d{lab}": d, f"psi{lab}": psi, f"phi{lab}": phi}
+            shape_rate = {f"d{lab}": rates[0], f"psi{lab}": rates[1], f"phi{lab}": rates[2]}
+            c_des, cd_des = blocks.targets(shape, shape_rate, np.array(ref), np.array(ref_rate))
+            fc, fcd = fast.targets(d, psi, phi, rates, ref[2], ref_rate[2])  # type: ignore[arg-type]
+            assert close(fc, c_des[0]) and close(fcd, cd_des[0]), case
+            own, lead = random_pose(rng), random_pose(rng)
+            if np.hypot(own[0] - lead[0], own[1] - lead[1]) < 0.1:
+                continue
+            lvel = tuple(float(v) for v in rng.normal(0, 1, 3))
+            dt = float(rng.uniform(1e-3, 0.1))
+            want = blocks.command(np.array([own]), np.array([lead]), np.array([lvel]), c_des,
+                                  cd_des, dt)[0]
+            got = fast.command(own, lead, lvel, fc, fcd, dt)  # type: ignore[arg-type]
+            assert close(got, want), (case, got, want)
+
+
+def test_plants_refuse_bad_input():
+    with pytest.raises(ValueError, match="finite"):
+        HolonomicPlant((0.0, float("nan"), 0.0), VelocityLimits())
+    with pytest.raises(ValueError, match="lookahead"):
+        DiffDrivePlant((0.0, 0.0, 0.0), VelocityLimits(), 0.0)
+    with pytest.raises(ValueError, match="model"):
+        make_plant("tank", (0.0, 0.0, 0.0), VelocityLimits())  # type: ignore[arg-type]
