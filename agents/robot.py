@@ -33,7 +33,7 @@ from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
 from cluster.single import Vec3, advance, make_plant
 from transport.bridge import Node
-from transport.codec import Command, Event, State, encode
+from transport.codec import Command, Event, State, encode_state
 from transport.config import SessionSettings
 
 __all__ = ["LOCK_MARGIN", "RobotAgent", "Timing"]
@@ -289,17 +289,19 @@ class RobotAgent(FleetService):
         if self.rejoin.rejoining:
             self._rejoin_step(now)
         pose, vel = self.plant.pose, self.plant.velocity
-        u, src = self.role.command(now, pose, max(dt, 1e-3))
-        if not all(math.isfinite(v) for v in u):
-            u, src = _ZERO, None
-        self.u = u
-        self.seq += 1
+        # the state is published before the next command is computed: its pose and velocity
+        # do not depend on that command, only its provenance (the leader state the command
+        # is computed from) does, so the law's work stays off a chain's critical path.
         # t is when pose and velocity are valid (a stall after this must not skew it)
-        state = State(id=self.id, seq=self.seq, t=now, pose=pose, vel=vel, src=src,
+        self.seq += 1
+        state = State(id=self.id, seq=self.seq, t=now, pose=pose, vel=vel,
+                      src=self.role.source(now),
                       role="rejoining" if self.rejoin.rejoining else self.role.name)
         if self.node is not None:
-            self.node.publish(self.keys.state(self.id), encode(state))
+            self.node.publish(self.keys.state(self.id), encode_state(state))
             self.sent += 1
+        u = self.role.command(now, pose, max(dt, 1e-3))
+        self.u = u if all(math.isfinite(v) for v in u) else _ZERO
 
     def _rejoin_step(self, now: float) -> None:
         pose = self.plant.pose

@@ -11,8 +11,9 @@ A robot agent (:mod:`agents.robot`) runs exactly one role at a time:
 - :class:`Member`: a robot of a centralized cluster applies the controller's latest command,
   and brakes when commands stop (its base's watchdog).
 
-A role only computes: ``command(now, pose, dt)`` returns the world-frame velocity command and
-the provenance of the leader state it used. Subscriptions, repair and publishing stay in the
+A role only computes: ``source(now)`` names the leader state its next command is computed
+from (the provenance the agent publishes), and ``command(now, pose, dt)`` returns that
+world-frame velocity command. Subscriptions, repair and publishing stay in the
 agent, which hands each role what it needs through the agent's attributes.
 """
 
@@ -54,9 +55,13 @@ class Role(ABC):
     def __init__(self, agent: RobotAgent) -> None:
         self.agent = agent
 
+    def source(self, now: float) -> Provenance | None:
+        """Provenance of the state the next command is computed from (None: none)."""
+        return None
+
     @abstractmethod
-    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
-        """World-frame command for the robot at ``pose`` and what it was computed from."""
+    def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
+        """World-frame command for the robot at ``pose``."""
 
 
 class Leader(Role):
@@ -97,11 +102,11 @@ class Leader(Role):
         ox, oy = self.offset(now, th)
         return (x + ox, y + oy, th), rate
 
-    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+    def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         if not self.agent.track.started:
-            return _ZERO, None
+            return _ZERO
         ref, rate = self.reference(now)
-        return self.law.command(pose, ref, rate, dt), None
+        return self.law.command(pose, ref, rate, dt)
 
 
 class Follower(Role):
@@ -118,11 +123,15 @@ class Follower(Role):
         lab = sc.definition.labels[agent.index]
         self.keys = (f"d{lab}", f"psi{lab}", f"phi{lab}")
 
-    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+    def source(self, now: float) -> Provenance | None:
+        heard = self.agent.leader_state(now)
+        return None if heard is None else provenance(heard)
+
+    def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         a = self.agent
         heard = a.leader_state(now)
         if heard is None:
-            return _ZERO, None
+            return _ZERO
         values, rates, version = a.shape.current(now)
         tree = a.membership.tree(values, version) if a.membership else None
         shape = tree.shape if tree is not None else values
@@ -131,8 +140,7 @@ class Follower(Role):
         c_des, cd_des = self.law.targets(
             shape[kd], shape[kp], shape[kf],
             (rates.get(kd, 0.0), rates.get(kp, 0.0), rates.get(kf, 0.0)), ref_th, ref_w)
-        u = self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
-        return u, provenance(heard)
+        return self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
 
 
 class PotentialMember(Role):
@@ -149,18 +157,26 @@ class PotentialMember(Role):
         self.block = PotentialBlock(pf, [agent.index], agent.sc.limits,
                                     controls_heading=agent.turns)
 
-    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+    def source(self, now: float) -> Provenance | None:
+        """The oldest information among the fresh neighbours (the longest chain)."""
+        best: Provenance | None = None
+        for j in self.agent.dependencies:
+            s = self.agent.fresh(j, now)
+            if s is not None:
+                p = provenance(s)
+                if best is None or p.origin < best.origin:
+                    best = p
+        return best
+
+    def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         a, pf = self.agent, self.pf
         values, rates, _ = a.shape.current(now)
         ed, _ = pf.split_shape(values)
         poses = np.tile(np.asarray(pose, dtype=np.float64), (pf.n, 1))
-        best: State | None = None
         for j in a.dependencies:
             s = a.fresh(j, now)
             if s is not None:
                 poses[j] = s.pose
-                if best is None or provenance(s).origin < provenance(best).origin:
-                    best = s
                 continue
             # a silent neighbour exerts no force: place it where its edge is satisfied
             for e, (p, q) in enumerate(pf.edges):
@@ -171,8 +187,7 @@ class PotentialMember(Role):
         ref, rate = a.track.sample(now)
         u = self.block.command(poses, np.zeros_like(poses), np.asarray(ref), np.asarray(rate),
                                values, rates, dt)[a.index]
-        return (float(u[0]), float(u[1]), float(u[2])), (None if best is None
-                                                          else provenance(best))
+        return (float(u[0]), float(u[1]), float(u[2]))
 
 
 class Member(Role):
@@ -192,13 +207,13 @@ class Member(Role):
             return
         self.cmd, self.received = msg, now
 
-    def command(self, now: float, pose: Vec3, dt: float) -> tuple[Vec3, Provenance | None]:
+    def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         a = self.agent
         if self.cmd is not None and now - self.received <= a.sc.command_timeout:
             self.tripped = False
-            return self.cmd.vel, None
+            return self.cmd.vel
         if not self.tripped and a.track.started:
             self.tripped = True
             a.event("watchdog", {"last_command_age_s":
                                  None if self.cmd is None else now - self.received})
-        return _ZERO, None
+        return _ZERO

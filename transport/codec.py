@@ -51,6 +51,7 @@ __all__ = [
     "Vec3",
     "decode",
     "encode",
+    "encode_state",
     "json_schema",
     "kind_of",
     "to_jsonable",
@@ -532,6 +533,37 @@ def encode(msg: Message) -> bytes:
         raise MessageError("value", None, f"cannot encode: {exc}") from None
     if len(payload) > MAX_MESSAGE_BYTES:
         raise MessageError("too_large", None, f"{len(payload)} bytes, limit {MAX_MESSAGE_BYTES}")
+    return payload
+
+
+def encode_state(state: State) -> bytes:
+    """:func:`encode` for a :class:`State`, without re-validating every field.
+
+    The fast path of a robot agent, which builds its own states 20+ times a second. It gives
+    the same bytes as ``encode(state)`` (tests/test_codec.py holds them equal) and still
+    refuses what would make the state unreadable: a non-finite number or a negative id or
+    sequence number.
+
+    Raises
+    ------
+    MessageError
+        With reason ``"non_finite"`` or ``"value"``, naming the field.
+    """
+    pose, vel, src = state.pose, state.vel, state.src
+    for name, vec in (("pose", pose), ("vel", vel)):
+        if len(vec) != 3 or not all(math.isfinite(v) for v in vec):
+            raise MessageError("non_finite", name, f"expected 3 finite floats, got {vec!r}")
+    if not math.isfinite(state.t):
+        raise MessageError("non_finite", "t", f"got {state.t!r}")
+    if state.id < 0 or state.seq < 0:
+        raise MessageError("value", "id", f"id and seq must be >= 0, got {state.id}, {state.seq}")
+    wire = {"v": SCHEMA_VERSION, "k": "state", "id": state.id, "seq": state.seq,
+            "t": float(state.t), "pose": [float(v) for v in pose],
+            "vel": [float(v) for v in vel],
+            "src": None if src is None else {"leader": src.leader, "leader_seq": src.leader_seq,
+                                             "origin": float(src.origin)},
+            "role": state.role}
+    payload: bytes = msgpack.packb(wire, use_bin_type=True)
     return payload
 
 
