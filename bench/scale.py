@@ -1,43 +1,57 @@
-"""How a fleet of N agent processes at 20 Hz behaves on this machine: CPU, memory, delivery,
-information age and start-up time, for a peer mesh and for clients of one router.
+"""How a fleet of N agent processes at 20 Hz behaves on this machine, next to a bare fleet of
+plain zenoh-python processes doing the same Zenoh traffic: CPU, memory, delivery, information
+age, start-up and shutdown, with the ratios agents / bare measured side by side in one run.
 
 Run from the repository root::
 
-    .venv/bin/python bench/scale.py                         # N = 10, 25, 50, 100; about 6 minutes
-    .venv/bin/python bench/scale.py --sizes 10,25 --window 10
-    .venv/bin/python bench/scale.py --topologies router --sizes 100 --keep-logs /tmp/scale
+    .venv/bin/python bench/scale.py                   # N = 10, 50, 100; peer and router
+    .venv/bin/python bench/scale.py --sizes 10 --window 4 --topologies router
+    .venv/bin/python bench/scale.py --sizes 100,150,200 --topologies router --keep-logs /tmp/s
+    .venv/bin/python bench/scale.py --zenoh-runtime '(app: (worker_threads: 1))'
 
-For each N (sizes in order, the two topologies side by side):
+For each N (sizes in order), each topology and each fleet (the bare fleet first, then the
+agents, back to back):
 
-- **peer**: ``agent --scenario chain:N --connect SEED`` for every robot; the seed is the
-  observer in this process (a Zenoh peer listening on a loopback port), gossip forms the mesh.
-- **router**: ``python -m agents.cli router --listen tcp/127.0.0.1:PORT``, the agents and the
-  observer are ``--mode client`` connected to it.
+- **peer**: every process ``--connect``s to the seed, which is the observer in this process
+  (a Zenoh peer listening on a loopback port); gossip forms the mesh.
+- **router**: a Zenoh router on a loopback port (``python -m agents.cli router`` for the
+  agents, a plain zenoh-python router, ``bench/_bare.py --role router``, for the bare fleet);
+  the fleet and the observer are clients of it.
+- **agents**: ``agent --scenario chain:N --id K --control periodic --rate R`` for every robot:
+  robot k follows robot k-1, subscribes to its state, the trajectory, shape and clock keys,
+  declares a liveliness token and watches the fleet's tokens.
+- **bare**: ``bench/_bare.py --role robot`` for every robot: no project code, the same keys,
+  the same subscriptions and token, a State-sized msgpack payload (with the provenance of the
+  leader state it heard last) at the same rate, a stats event every 2 s, the same lease and
+  session configuration. It is the floor: what the Zenoh traffic alone costs.
 
-``chain:N`` (``--scenario``; ``potential`` also works) means robot k follows robot k-1: every
-agent subscribes to one other state stream and to the fleet's liveliness tokens. Agents run in
-periodic mode at ``--rate`` Hz. Once every token is seen, the observer publishes the scenario's
-trajectory once a second (as a supervisor would), so the leader moves. No supervisor runs (its
-MCAP recording of every message would dominate the load).
+Once every token is seen, the observer publishes the scenario's trajectory once a second (as a
+supervisor would), so the leader agent moves. No supervisor runs (its MCAP recording of every
+message would dominate the load). ``--zenoh-runtime`` sets ``ZENOH_RUNTIME`` (Zenoh's thread
+pools, a RON string) for every process of both fleets and their routers, not for the observer.
 
 Measured, per configuration:
 
 - start-up: from the spawn of the last process until the observer has seen all N liveliness
   tokens, and until it has seen a first state of every robot;
 - over a ``--window`` s window (after ``--settle`` s): CPU share = sum of the processes' CPU
-  time (``/proc/<pid>/stat``) / (wall time x cores), for the agents, the router and this
+  time (``/proc/<pid>/stat``) / (wall time x cores), for the fleet, its router and this
   observer process, and the whole machine's busy share from ``/proc/stat`` (other work on a
-  shared VM shows up there);
-- RSS per agent (``VmRSS``, median and max) and PSS (``Pss`` from ``smaps_rollup``: shared
-  library pages split between the processes that map them) at the end of the window;
+  shared VM shows up there); CPU per control step = a process's CPU time / the states it
+  published in the window (median over the fleet);
+- threads, RSS (``VmRSS``) and PSS (``Pss`` from ``smaps_rollup``: shared library pages split
+  between the processes that map them) per process at the end of the window;
 - share of states delivered to the observer (distinct sequence numbers received against the
-  span of sequence numbers of each robot in the window) and the achieved publish rate;
+  span of sequence numbers of each robot in the window) and each robot's publish rate;
 - delivery latency (observer receive time - ``State.t``), per-hop information age (a
   follower's ``State.t`` - send time of the leader state it used, from ``State.src``) and the
-  age at the end of the chain (``State.t - src.origin`` of robot N), p50/p99 in ms.
+  age at the end of the chain (``State.t - src.origin`` of robot N), p50/p99 in ms;
+- shutdown: SIGTERM to every fleet process at once (the router and the observer stay up), the
+  time until each exits, and how many still run 2 s after it; then the router's own time.
 
-Every process is stopped on every exit path (SIGTERM, then SIGKILL for those still running after
-``--stop-timeout``); stragglers and non-zero exit codes are printed. Nothing is asserted.
+Progress goes to stderr, the tables to stdout: one table per N and topology with the two
+fleets side by side, then the aims of issue #8 with "met" / "not met". Every process is stopped
+on every exit path (SIGTERM, then SIGKILL for those still running after ``--stop-timeout``).
 """
 
 from __future__ import annotations
@@ -48,11 +62,14 @@ import json
 import math
 import os
 import shutil
+import signal
 import statistics
+import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,6 +80,8 @@ import zenoh
 
 from agents.scenario import resolve_scenario
 from bench._common import (
+    REPO,
+    Proc,
     ProcGroup,
     agent_cli,
     cpu_seconds,
@@ -81,6 +100,10 @@ from transport.config import SessionSettings, build_config
 from transport.keys import FleetKeys
 
 TOPOLOGIES = ("peer", "router")
+FLEETS = ("agents", "bare")
+BARE = Path(__file__).resolve().parent / "_bare.py"
+#: "exits within this long of SIGTERM" (issue #8)
+EXIT_GRACE_S = 2.0
 
 
 def threads_of(pid: int) -> int | None:
@@ -107,17 +130,20 @@ def pss_mb(pid: int) -> float | None:
 
 @dataclass
 class Outcome:
-    """Everything measured in one configuration."""
+    """Everything measured in one configuration (one fleet, one topology, one N)."""
 
     n: int
     topology: str
+    fleet: str
     t_tokens: float = math.nan  # s from the last spawn until all N tokens were seen
     t_states: float = math.nan  # s from the last spawn until a state of every robot was seen
     tokens_seen: int = 0
-    cpu_agents: float = math.nan  # share of all cores, 0..1
+    cpu_fleet: float = math.nan  # share of all cores, 0..1
     cpu_router: float = math.nan
     cpu_observer: float = math.nan
     machine_busy: float = math.nan
+    cpu_s: dict[int, float] = field(default_factory=dict)  # robot id -> CPU s in the window
+    steps: dict[int, int] = field(default_factory=dict)  # robot id -> states published
     rss: list[float] = field(default_factory=list)
     threads: list[int] = field(default_factory=list)
     pss: list[float] = field(default_factory=list)
@@ -131,6 +157,10 @@ class Outcome:
     tail_age: list[float] = field(default_factory=list)
     stale: int = 0  # follower states in the window without provenance
     followers: int = 0
+    exit_s: list[float] = field(default_factory=list)  # SIGTERM -> exit, fleet processes
+    terminated: int = 0  # fleet processes sent SIGTERM
+    alive_after_grace: int = 0  # of those, still running EXIT_GRACE_S after it
+    router_exit_s: float = math.nan
     notes: list[str] = field(default_factory=list)
     stragglers: list[str] = field(default_factory=list)
     bad_exits: dict[str, int] = field(default_factory=dict)
@@ -141,6 +171,19 @@ class Outcome:
     @property
     def share(self) -> float:
         return self.delivered / self.expected if self.expected else math.nan
+
+    @property
+    def ms_per_step(self) -> list[float]:
+        """CPU ms per published state, one value per process that published."""
+        return [self.cpu_s[r] * 1000.0 / self.steps[r] for r in self.cpu_s
+                if self.steps.get(r, 0) > 0]
+
+    @property
+    def exit_max(self) -> float:
+        """Slowest exit after SIGTERM (inf when one never exited before the stop timeout)."""
+        if not self.terminated:
+            return math.nan
+        return max(self.exit_s) if len(self.exit_s) == self.terminated else math.inf
 
 
 class Observer:
@@ -187,23 +230,74 @@ class Observer:
             self.session.close()
 
 
-def run_config(n: int, topology: str, args: argparse.Namespace, logs: Path) -> Outcome:
-    """Start N agents (and a router), measure, stop everything."""
+def sigterm_and_time(procs: list[Proc], limit: float) -> tuple[dict[str, float], int]:
+    """SIGTERM every process of ``procs`` at once and poll until all exit or ``limit`` s pass.
+
+    Returns the seconds from its SIGTERM to its exit for every process that exited, and the
+    number still running :data:`EXIT_GRACE_S` after the SIGTERM. Nothing is killed here."""
+    sent: dict[str, float] = {}
+    for p in procs:
+        if p.popen.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                p.popen.send_signal(signal.SIGCONT)
+                p.popen.send_signal(signal.SIGTERM)
+        sent[p.name] = time.monotonic()
+    t0 = time.monotonic()
+    exited: dict[str, float] = {}
+    pending = list(procs)
+    alive_after: int | None = None
+    while pending:
+        now = time.monotonic()
+        for p in list(pending):
+            if p.popen.poll() is not None:
+                exited[p.name] = now - sent[p.name]
+                pending.remove(p)
+        if alive_after is None and now - t0 >= EXIT_GRACE_S:
+            alive_after = sum(1 for p in pending if now - sent[p.name] >= EXIT_GRACE_S)
+        if not pending or now - t0 >= limit:
+            break
+        time.sleep(0.01)
+    if alive_after is None:  # everything exited before the grace ran out
+        alive_after = len(pending)
+    return exited, alive_after
+
+
+def fleet_argv(fleet: str, sc: Any, ref: str, rid: int, follow: list[int],
+               mode_args: list[str], args: argparse.Namespace) -> list[str]:
+    """The command line of robot ``rid`` of ``fleet``."""
+    lease = ["--lease-ms", str(args.lease_ms)]
+    if fleet == "agents":
+        return [*agent_cli(), "agent", "--scenario", ref, "--id", str(rid), "--control",
+                "periodic", "--rate", str(args.rate), *mode_args, *lease]
+    keys = FleetKeys(sc.fleet)
+    return [sys.executable, str(BARE), "--role", "robot", "--prefix", keys.prefix,
+            "--id", str(rid), *[a for f in follow for a in ("--follow", str(f))],
+            "--rate", str(args.rate), *mode_args, *lease]
+
+
+def run_config(n: int, topology: str, fleet: str, args: argparse.Namespace,
+               logs: Path) -> Outcome:
+    """Start N robots of ``fleet`` (and a router), measure, stop everything."""
     t_begin = time.monotonic()
-    out = Outcome(n, topology)
+    out = Outcome(n, topology, fleet)
     ref = f"{args.scenario}:{n}"
     sc = resolve_scenario(ref)
     keys = FleetKeys(sc.fleet)
+    deps = sc.definition.dependencies()
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     lease = ["--lease-ms", str(args.lease_ms)]
+    env = {"ZENOH_RUNTIME": args.zenoh_runtime} if args.zenoh_runtime else None
     observer: Observer | None = None
-    with ProcGroup(logs / f"{topology}{n}") as group:
+    w0 = w1 = 0.0
+    window: list[tuple[float, bytes]] = []
+    with ProcGroup(logs / f"{fleet}-{topology}{n}") as group:
         try:
             router = None
             if topology == "router":
-                router = group.spawn("router", [*agent_cli(), "router", "--listen", endpoint,
-                                                *lease])
+                argv = ([*agent_cli(), "router", "--listen", endpoint] if fleet == "agents" else
+                        [sys.executable, str(BARE), "--role", "router", "--listen", endpoint])
+                router = group.spawn("router", [*argv, *lease], env=env)
                 if not wait_port(port, 20.0):
                     out.notes.append("router never listened")
                     return out
@@ -214,12 +308,13 @@ def run_config(n: int, topology: str, args: argparse.Namespace, logs: Path) -> O
                 settings = SessionSettings(listen=(endpoint,), lease_ms=args.lease_ms)
                 mode_args = ["--connect", endpoint]
             observer = Observer(settings, keys)
-            agents = []
-            for rid in sc.ids:
-                agents.append(group.spawn(f"agent{rid}", [
-                    *agent_cli(), "agent", "--scenario", ref, "--id", str(rid),
-                    "--control", "periodic", "--rate", str(args.rate), *mode_args, *lease]))
-            t_last = agents[-1].started
+            robots: dict[int, Proc] = {}
+            for i, rid in enumerate(sc.ids):
+                follow = [sc.ids[j] for j in sorted(deps[i] - {i})]
+                robots[rid] = group.spawn(f"{fleet}{rid}", fleet_argv(
+                    fleet, sc, ref, rid, follow, mode_args, args), env=env)
+            fleet_procs = list(robots.values())
+            t_last = fleet_procs[-1].started
             out.phases["spawn"] = time.monotonic() - t_begin
             t_phase = time.monotonic()
             # ---- start-up: all tokens, and a first state of every robot
@@ -285,7 +380,7 @@ def run_config(n: int, topology: str, args: argparse.Namespace, logs: Path) -> O
                 w1 = time.time()
                 m1 = machine_cpu()
                 cpu1 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
-                for p in agents:
+                for p in fleet_procs:
                     r, q, th = rss_mb(p.pid), pss_mb(p.pid), threads_of(p.pid)
                     if th is not None:
                         out.threads.append(th)
@@ -300,28 +395,40 @@ def run_config(n: int, topology: str, args: argparse.Namespace, logs: Path) -> O
                 announcer.join(timeout=2.0)
             cores = os.cpu_count() or 1
 
-            def used(names: list[str]) -> float:
-                tot = 0.0
-                for k in names:
-                    (ta, a), (tb, b) = cpu0[k], cpu1[k]
-                    if a is not None and b is not None and tb > ta:
-                        tot += (b - a) / (tb - ta)
-                return tot / cores
+            def rate_of(name: str) -> float:
+                (ta, a), (tb, b) = cpu0[name], cpu1[name]
+                if a is None or b is None or tb <= ta:
+                    return math.nan
+                return (b - a) / (tb - ta)
 
-            out.cpu_agents = used([p.name for p in agents])
+            def used(names: list[str]) -> float:
+                return sum(x for x in map(rate_of, names) if not math.isnan(x)) / cores
+
+            out.cpu_fleet = used([p.name for p in fleet_procs])
+            for rid, p in robots.items():
+                r = rate_of(p.name)
+                if not math.isnan(r):
+                    out.cpu_s[rid] = r * (w1 - w0)
             if router is not None:
                 out.cpu_router = used(["router"])
             out.cpu_observer = used(["observer"])
             out.machine_busy = (m1[0] - m0[0]) / max(m1[1] - m0[1], 1e-9)
             window = list(observer.samples[first_index:])
+            # ---- shutdown: the fleet first (its router and the observer stay up), timed
+            t_phase = time.monotonic()
+            exited, out.alive_after_grace = sigterm_and_time(fleet_procs, args.stop_timeout)
+            out.terminated = len(fleet_procs)
+            out.exit_s = sorted(exited.values())
+            if router is not None:
+                r_exit, _ = sigterm_and_time([router], args.stop_timeout)
+                out.router_exit_s = r_exit.get("router", math.inf)
+            out.phases["stop"] = time.monotonic() - t_phase
         finally:
             if observer is not None:
                 t_phase = time.monotonic()
                 observer.close()
                 out.phases["observer close"] = time.monotonic() - t_phase
-            t_phase = time.monotonic()
             group.stop_all(timeout=args.stop_timeout)
-            out.phases["stop"] = time.monotonic() - t_phase
             out.stragglers = list(group.stragglers)
             out.bad_exits = group.bad_exits()
     analyse(out, sc.ids, window, w0, w1)
@@ -357,6 +464,7 @@ def analyse(out: Outcome, ids: tuple[int, ...] | list[int],
         lo, hi = min(seqs), max(seqs)
         out.expected += hi - lo + 1
         out.delivered += len(seqs)
+        out.steps[rid] = hi - lo + 1
         ts = [s.t for s in rows]
         if hi > lo and max(ts) > min(ts):
             out.rates.append((hi - lo) / (max(ts) - min(ts)))
@@ -374,6 +482,7 @@ def analyse(out: Outcome, ids: tuple[int, ...] | list[int],
                 out.tail_age.append((s.t - s.src.origin) * 1000.0)
 
 
+# --------------------------------------------------------------------------------- options
 def _ints(text: str) -> list[int]:
     try:
         vals = [int(x) for x in text.split(",") if x.strip()]
@@ -385,14 +494,61 @@ def _ints(text: str) -> list[int]:
     return vals
 
 
-def _topologies(text: str) -> list[str]:
-    vals = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [v for v in vals if v not in TOPOLOGIES]
-    if not vals or bad:
-        raise argparse.ArgumentTypeError(f"topologies are {', '.join(TOPOLOGIES)}; got {text!r}")
-    return vals
+def _choices(allowed: tuple[str, ...], what: str) -> Callable[[str], list[str]]:
+    def parse(text: str) -> list[str]:
+        vals = [x.strip() for x in text.split(",") if x.strip()]
+        bad = [v for v in vals if v not in allowed]
+        if not vals or bad or len(set(vals)) != len(vals):
+            raise argparse.ArgumentTypeError(
+                f"{what} are a comma-separated subset of {','.join(allowed)}; got {text!r}")
+        return vals
+    return parse
 
 
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def _lease(text: str) -> int:
+    try:
+        v = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if not 100 <= v <= 60_000:
+        raise argparse.ArgumentTypeError(f"lease must be within 100..60000 ms, got {v}")
+    return v
+
+
+def check_runtime(spec: str) -> str | None:
+    """Open and close one Zenoh session with ``ZENOH_RUNTIME=spec``; the error, or None."""
+    try:
+        res = subprocess.run([sys.executable, str(BARE), "--role", "check"], cwd=REPO,
+                             env=dict(os.environ, ZENOH_RUNTIME=spec), capture_output=True,
+                             text=True, timeout=30)
+    except subprocess.TimeoutExpired:
+        return "a session with it did not open and close within 30 s"
+    if res.returncode != 0:
+        return (res.stdout + res.stderr).strip()[-600:] or f"exit code {res.returncode}"
+    return None
+
+
+# --------------------------------------------------------------------------------- printing
 def _ranges(ids: list[int]) -> str:
     """1,2,3,7 -> '1-3, 7'."""
     parts: list[str] = []
@@ -408,11 +564,23 @@ def _median(xs: list[float]) -> float:
     return statistics.median(xs) if xs else math.nan
 
 
-def summary_line(o: Outcome) -> str:
-    s = (f"  {o.topology:6s} N={o.n:3d}: tokens {fmt(o.t_tokens)} s, states {fmt(o.t_states)} s; "
-         f"CPU agents {fmt(o.cpu_agents * 100, 0)}% (machine {fmt(o.machine_busy * 100, 0)}%); "
-         f"delivered {o.delivered}/{o.expected}; hop age p99 {fmt(percentile(o.hop_age, 99), 1)} "
-         f"ms; {o.elapsed:.0f} s ("
+def _max(xs: list[float]) -> float:
+    return max(xs) if xs else math.nan
+
+
+def _min(xs: list[float]) -> float:
+    return min(xs) if xs else math.nan
+
+
+def _secs(x: float) -> str:
+    return "never" if x == math.inf else fmt(x, 2)
+
+
+def progress_line(o: Outcome) -> str:
+    s = (f"  {o.fleet:6s} {o.topology:6s} N={o.n:3d}: tokens {fmt(o.t_tokens)} s, states "
+         f"{fmt(o.t_states)} s; CPU {fmt(o.cpu_fleet * 100, 0)}% (machine "
+         f"{fmt(o.machine_busy * 100, 0)}%); delivered {o.delivered}/{o.expected}; exit max "
+         f"{_secs(o.exit_max)} s; {o.elapsed:.0f} s ("
          + ", ".join(f"{k} {v:.0f} s" for k, v in o.phases.items()) + ")")
     if o.silent_ids:
         s += f"\n    no state in the window from robots {_ranges(o.silent_ids)}"
@@ -426,58 +594,199 @@ def summary_line(o: Outcome) -> str:
     return s
 
 
+#: rows of the side-by-side table: label, value of an outcome, digits, show agents/bare ratio
+ROWS: list[tuple[str, Callable[[Outcome], float], int, bool]] = [
+    ("CPU fleet, % of all cores", lambda o: o.cpu_fleet * 100, 1, True),
+    ("CPU per process per step p50, ms", lambda o: _median(o.ms_per_step), 3, True),
+    ("CPU per process per step max, ms", lambda o: _max(o.ms_per_step), 3, True),
+    ("CPU router, %", lambda o: o.cpu_router * 100, 1, True),
+    ("CPU observer, %", lambda o: o.cpu_observer * 100, 1, False),
+    ("machine busy, %", lambda o: o.machine_busy * 100, 0, False),
+    ("threads per process p50", lambda o: _median([float(t) for t in o.threads]), 0, True),
+    ("RSS per process p50, MB", lambda o: _median(o.rss), 1, True),
+    ("RSS per process max, MB", lambda o: _max(o.rss), 1, True),
+    ("PSS per process p50, MB", lambda o: _median(o.pss), 1, True),
+    ("PSS per process max, MB", lambda o: _max(o.pss), 1, True),
+    ("router RSS, MB", lambda o: o.router_rss, 1, True),
+    ("delivered, %", lambda o: o.share * 100, 2, False),
+    ("rate p50, Hz", lambda o: _median(o.rates), 2, False),
+    ("rate min, Hz", lambda o: _min(o.rates), 2, False),
+    ("latency p50, ms", lambda o: percentile(o.latency, 50), 2, True),
+    ("latency p99, ms", lambda o: percentile(o.latency, 99), 2, True),
+    ("hop age p50, ms", lambda o: percentile(o.hop_age, 50), 1, False),
+    ("hop age p99, ms", lambda o: percentile(o.hop_age, 99), 1, False),
+    ("tail age p50, ms", lambda o: percentile(o.tail_age, 50), 0, False),
+    ("tail age p99, ms", lambda o: percentile(o.tail_age, 99), 0, False),
+    ("all tokens after last spawn, s", lambda o: o.t_tokens, 2, True),
+    ("all states after last spawn, s", lambda o: o.t_states, 2, True),
+    ("exit after SIGTERM p50, s", lambda o: _median(o.exit_s), 2, True),
+    ("exit after SIGTERM max, s", lambda o: o.exit_max, 2, True),
+    ("router exit after SIGTERM, s", lambda o: o.router_exit_s, 2, False),
+]
+
+
+def _cell(x: float, digits: int) -> str:
+    return "never" if x == math.inf else fmt(x, digits)
+
+
+def side_by_side(group: dict[str, Outcome]) -> str:
+    """One table: a row per measure, a column per fleet, and agents / bare."""
+    fleets = [f for f in FLEETS if f in group]
+    ratio = "agents" in group and "bare" in group
+    header = ["measure", *fleets, *(["agents/bare"] if ratio else [])]
+    rows: list[list[str]] = []
+    for label, get, digits, show_ratio in ROWS:
+        vals = {f: get(group[f]) for f in fleets}
+        if all(math.isnan(v) for v in vals.values()):
+            continue
+        row = [label, *(_cell(vals[f], digits) for f in fleets)]
+        if ratio:
+            a, b = vals["agents"], vals["bare"]
+            ok = show_ratio and math.isfinite(a) and math.isfinite(b) and b > 0
+            row.append(fmt(a / b, 2) if ok else "")
+        rows.append(row)
+    counts = [
+        ("states delivered / published", lambda o: f"{o.delivered}/{o.expected}"),
+        ("robots silent in the window", lambda o: f"{o.silent}/{o.n}"),
+        ("follower states without provenance", lambda o: f"{o.stale}/{o.followers}"),
+        ("tokens seen", lambda o: f"{o.tokens_seen}/{o.n}"),
+        (f"running {EXIT_GRACE_S:g} s after SIGTERM",
+         lambda o: f"{o.alive_after_grace}/{o.terminated}"),
+        ("SIGKILLed / non-zero exit", lambda o: f"{len(o.stragglers)}/{len(o.bad_exits)}"),
+    ]
+    for label, text in counts:
+        rows.append([label, *(text(group[f]) for f in fleets), *([""] if ratio else [])])
+    return table(header, rows)
+
+
+def _verdict(ok: bool) -> str:
+    return "met" if ok else "not met"
+
+
+def targets(results: list[Outcome]) -> list[str]:
+    """The aims of issue #8, each with met / not met (or why it was not measured)."""
+    by = {(o.fleet, o.topology, o.n): o for o in results}
+    lines: list[str] = []
+    # 1. CPU at N = 50
+    pairs = [(by[("agents", t, 50)], by[("bare", t, 50)]) for t in TOPOLOGIES
+             if ("agents", t, 50) in by and ("bare", t, 50) in by]
+    for a, b in pairs:
+        r = a.cpu_fleet / b.cpu_fleet if b.cpu_fleet > 0 else math.nan
+        lines.append(f"N = 50 {a.topology}: agents' CPU {fmt(a.cpu_fleet * 100, 1)}% <= 1.25 x "
+                     f"bare {fmt(b.cpu_fleet * 100, 1)}% (ratio {fmt(r, 2)}): "
+                     f"{_verdict(r <= 1.25)}")
+    if not pairs:
+        lines.append("N = 50 CPU <= 1.25 x bare: not measured (needs both fleets at N = 50)")
+    # 2. N = 100 through the router
+    a = by.get(("agents", "router", 100))
+    b = by.get(("bare", "router", 100))
+    if a is None:
+        lines.append("N = 100 router aims: not measured (needs agents, router, N = 100)")
+    else:
+        def also(get: Callable[[Outcome], str]) -> str:
+            return f" (bare: {get(b)})" if b is not None else ""
+
+        share = a.share * 100 if a.expected else 0.0
+        lines.append(f"N = 100 router: {fmt(share, 2)}% delivered >= 99.9%: "
+                     f"{_verdict(share >= 99.9)}"
+                     + also(lambda o: f"{fmt(o.share * 100, 2)}%"))
+        rmin = _min(a.rates) if not a.silent else 0.0
+        lines.append(f"N = 100 router: every robot >= 19.5 Hz (min {fmt(rmin, 2)} Hz, "
+                     f"{a.silent} silent): {_verdict(rmin >= 19.5)}"
+                     + also(lambda o: f"min {fmt(_min(o.rates), 2)} Hz"))
+        p99 = percentile(a.latency, 99)
+        lines.append(f"N = 100 router: latency p99 {fmt(p99, 2)} ms < 50 ms: "
+                     f"{_verdict(p99 < 50)}"
+                     + also(lambda o: f"{fmt(percentile(o.latency, 99), 2)} ms"))
+        tt = a.t_tokens if a.tokens_seen >= a.n else math.inf
+        lines.append(f"N = 100 router: every token within 10 s of the last spawn "
+                     f"({a.tokens_seen}/{a.n} tokens, all after {_secs(tt)} s): "
+                     f"{_verdict(tt <= 10.0)}"
+                     + also(lambda o: f"{_secs(o.t_tokens)} s"))
+        pss, rss = _max(a.pss), _max(a.rss)
+        lines.append(f"N = 100 router: PSS per agent <= 20 MB (max {fmt(pss, 1)}, p50 "
+                     f"{fmt(_median(a.pss), 1)}): {_verdict(pss <= 20)}"
+                     + also(lambda o: f"max {fmt(_max(o.pss), 1)} MB"))
+        lines.append(f"N = 100 router: RSS per agent <= 45 MB (max {fmt(rss, 1)}, p50 "
+                     f"{fmt(_median(a.rss), 1)}): {_verdict(rss <= 45)}"
+                     + also(lambda o: f"max {fmt(_max(o.rss), 1)} MB"))
+    # 3. shutdown, every agent run
+    agent_runs = [o for o in results if o.fleet == "agents"]
+    bare_runs = [o for o in results if o.fleet == "bare"]
+    bare_note = ""
+    if bare_runs:
+        bare_note = (f" (bare: {sum(o.alive_after_grace for o in bare_runs)}/"
+                     f"{sum(o.terminated for o in bare_runs)} still running)")
+    if agent_runs:
+        late = sum(o.alive_after_grace for o in agent_runs)
+        total = sum(o.terminated for o in agent_runs)
+        routers = [o for o in agent_runs if o.topology == "router"]
+        late_routers = sum(1 for o in routers if not o.router_exit_s <= EXIT_GRACE_S)
+        worst = max((o.exit_max for o in agent_runs if o.terminated), default=math.nan)
+        lines.append(f"every agent and router exits within {EXIT_GRACE_S:g} s of SIGTERM "
+                     f"(agents still running after it: {late}/{total}, routers: "
+                     f"{late_routers}/{len(routers)}; slowest agent {_secs(worst)} s): "
+                     f"{_verdict(late == 0 and late_routers == 0)}{bare_note}")
+    return lines
+
+
 def print_tables(results: list[Outcome], args: argparse.Namespace) -> None:
-    print(f"\nResources and start-up ({args.scenario}:N, periodic {args.rate:g} Hz, window "
-          f"{args.window:g} s; CPU in % of all {os.cpu_count()} cores):\n")
-    rows = []
+    rt = f"; ZENOH_RUNTIME={args.zenoh_runtime}" if args.zenoh_runtime else ""
+    print(f"\n{args.scenario}:N, periodic {args.rate:g} Hz, lease {args.lease_ms} ms, window "
+          f"{args.window:g} s after {args.settle:g} s; CPU in % of all {os.cpu_count()} cores"
+          f"{rt}")
+    groups: dict[tuple[int, str], dict[str, Outcome]] = {}
     for o in results:
-        rows.append([str(o.n), o.topology, fmt(o.cpu_agents * 100, 1),
-                     fmt(o.cpu_router * 100, 1), fmt(o.cpu_observer * 100, 1),
-                     fmt(o.machine_busy * 100, 0),
-                     str(round(_median([float(t) for t in o.threads]))) if o.threads else "-",
-                     fmt(_median(o.rss), 1),
-                     fmt(max(o.rss) if o.rss else math.nan, 1), fmt(_median(o.pss), 1),
-                     fmt(o.router_rss, 1), fmt(o.t_tokens, 2), fmt(o.t_states, 2)])
-    print(table(["N", "topology", "CPU agents %", "router %", "observer %", "machine %",
-                 "threads p50", "RSS p50 MB", "RSS max MB", "PSS p50 MB", "router RSS MB",
-                 "all tokens s", "all states s"], rows))
-    print("\nDelivery and information age (ms; hop = follower State.t - send time of the "
-          "leader state it used; tail = State.t - src.origin of robot N):\n")
-    rows = []
-    for o in results:
-        rows.append([str(o.n), o.topology, f"{o.delivered}/{o.expected}",
-                     fmt(o.share * 100, 2) if o.expected else "-",
-                     fmt(_median(o.rates), 1), fmt(min(o.rates) if o.rates else math.nan, 1),
-                     fmt(percentile(o.latency, 50), 2), fmt(percentile(o.latency, 99), 2),
-                     fmt(percentile(o.hop_age, 50), 1), fmt(percentile(o.hop_age, 99), 1),
-                     fmt(percentile(o.tail_age, 50), 0), fmt(percentile(o.tail_age, 99), 0),
-                     str(o.silent + 0), f"{o.stale}/{o.followers}"])
-    print(table(["N", "topology", "delivered", "share %", "rate p50 Hz", "rate min Hz",
-                 "latency p50", "latency p99", "hop age p50", "hop age p99", "tail age p50",
-                 "tail age p99", "silent robots", "no-provenance"], rows))
+        groups.setdefault((o.n, o.topology), {})[o.fleet] = o
+    for (n, topology), group in groups.items():
+        print(f"\nN = {n}, {topology}:\n")
+        print(side_by_side(group))
+    print("\nper step = a process's CPU time in the window / the states it published in it; "
+          "latency = observer receive time - State.t; hop age = follower State.t - send time "
+          "of the leader state it used; tail age = State.t - src.origin of robot N.")
+    print("\nAims (issue #8):\n")
+    for line in targets(results):
+        print(f"- {line}")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", type=_ints, default=[10, 25, 50, 100],
-                    help="fleet sizes N (default 10,25,50,100)")
-    ap.add_argument("--topologies", type=_topologies, default=list(TOPOLOGIES),
-                    help="peer,router (default both)")
+    ap.add_argument("--sizes", type=_ints, default=[10, 50, 100],
+                    help="fleet sizes N (default 10,50,100; 150,200 work too)")
+    ap.add_argument("--topologies", type=_choices(TOPOLOGIES, "topologies"),
+                    default=list(TOPOLOGIES), help="peer,router (default both)")
+    ap.add_argument("--fleets", type=_choices(FLEETS, "fleets"), default=list(FLEETS),
+                    help="agents,bare (default both)")
     ap.add_argument("--scenario", choices=["chain", "potential"], default="chain",
                     help="generated scenario kind (default chain)")
-    ap.add_argument("--rate", type=float, default=20.0, help="control rate, Hz (default 20)")
-    ap.add_argument("--window", type=float, default=15.0,
+    ap.add_argument("--rate", type=_positive, default=20.0,
+                    help="control / publish rate, Hz (default 20)")
+    ap.add_argument("--window", type=_positive, default=15.0,
                     help="measurement window per configuration, s (default 15)")
-    ap.add_argument("--settle", type=float, default=2.0,
+    ap.add_argument("--settle", type=_nonneg, default=2.0,
                     help="seconds between start-up and the window (default 2)")
-    ap.add_argument("--start-timeout", type=float, default=15.0,
-                    help="start-up wait is this plus 0.3 s per agent (default 15)")
-    ap.add_argument("--stop-timeout", type=float, default=10.0,
-                    help="seconds given to the processes to exit on SIGTERM (default 10)")
-    ap.add_argument("--lease-ms", type=int, default=500, help="zenoh link lease (default 500)")
+    ap.add_argument("--start-timeout", type=_positive, default=15.0,
+                    help="start-up wait is this plus 0.3 s per robot (default 15)")
+    ap.add_argument("--stop-timeout", type=_positive, default=10.0,
+                    help=f"seconds given to the processes to exit on SIGTERM before SIGKILL "
+                    f"(default 10, at least {EXIT_GRACE_S:g})")
+    ap.add_argument("--lease-ms", type=_lease, default=500,
+                    help="zenoh link lease of every process, 100..60000 (default 500)")
+    ap.add_argument("--zenoh-runtime", default="", metavar="RON",
+                    help="ZENOH_RUNTIME for every process of both fleets, e.g. "
+                    "'(app: (worker_threads: 1), tx: (max_blocking_threads: 1))'")
     ap.add_argument("--keep-logs", type=Path, default=None,
                     help="keep process logs in this folder (default: a temporary folder)")
     args = ap.parse_args()
+    if args.stop_timeout < EXIT_GRACE_S:
+        ap.error(f"--stop-timeout must be at least {EXIT_GRACE_S:g} s")
+    if args.zenoh_runtime:
+        err = check_runtime(args.zenoh_runtime)
+        if err is not None:
+            ap.error(f"--zenoh-runtime {args.zenoh_runtime!r} does not work: {err}")
+    if args.scenario == "potential" and "bare" in args.fleets:
+        print("note: bare robots of a potential field subscribe to the same neighbours but "
+              "send no provenance", file=sys.stderr)
     exit_on_signals()
     print_machine()
     t_start = time.monotonic()
@@ -487,9 +796,11 @@ def main() -> int:
     try:
         for n in args.sizes:
             for topology in args.topologies:
-                o = run_config(n, topology, args, logs)
-                print(summary_line(o), flush=True)
-                results.append(o)
+                for fleet in sorted(args.fleets, key=lambda f: f != "bare"):
+                    print(f"{fleet} {topology} N={n} ...", file=sys.stderr, flush=True)
+                    o = run_config(n, topology, fleet, args, logs)
+                    print(progress_line(o), file=sys.stderr, flush=True)
+                    results.append(o)
     finally:
         if args.keep_logs is None:
             shutil.rmtree(logs, ignore_errors=True)
