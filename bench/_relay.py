@@ -6,7 +6,8 @@ padded to ``--size`` bytes). Process k (1..K-1) subscribes ``<prefix>/r/(k-1)`` 
 each payload on ``<prefix>/r/k`` from inside the Zenoh callback. Process K writes one line per
 sample, ``<receive time> <receive time - origin time> <seq>``, to ``--out``.
 
-Every process is a Zenoh peer with multicast scouting off, listening on its own loopback port;
+Every process is a Zenoh peer with multicast scouting off and gossip on, with the agents' lease
+(``--lease-ms``, default 500), listening on its own loopback port;
 process 0 listens on ``--seed`` and the others connect to it (gossip makes the mesh). SIGTERM
 and SIGINT close the session; the process also exits when its parent goes away.
 """
@@ -29,12 +30,15 @@ import zenoh
 HEADER = struct.Struct("<qd")
 
 
-def config(listen: str, connect: str | None) -> zenoh.Config:
+def config(listen: str, connect: str | None, lease_ms: int) -> zenoh.Config:
+    """A peer's configuration, as ``transport/config.py`` builds it for an agent."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("peer"))
     conf.insert_json5("listen/endpoints", json.dumps([listen]))
     conf.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "true")
+    conf.insert_json5("transport/link/tx/lease", json.dumps(lease_ms))
     conf.insert_json5("connect/retry", json.dumps(
         {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 1.5}))
     conf.insert_json5("connect/timeout_ms", "-1")
@@ -51,7 +55,14 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=20.0)
     ap.add_argument("--size", type=int, default=128)
     ap.add_argument("--out", default="")
+    ap.add_argument("--lease-ms", type=int, default=500, help="link lease, ms (default 500)")
     ns = ap.parse_args()
+    if not 0 <= ns.index <= ns.hops or ns.hops < 1:
+        ap.error("need 1 <= --hops and 0 <= --index <= --hops")
+    if not (0 < ns.rate <= 1000):
+        ap.error(f"--rate must be in (0, 1000] Hz, got {ns.rate}")
+    if not 100 <= ns.lease_ms <= 60_000:
+        ap.error(f"--lease-ms must be within 100..60000, got {ns.lease_ms}")
     k, K = ns.index, ns.hops
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
@@ -59,7 +70,7 @@ def main() -> int:
     parent = os.getppid()
     listen = ns.seed if k == 0 else "tcp/127.0.0.1:0"
     out: Any = open(ns.out, "w", buffering=1) if k == K else None  # noqa: SIM115
-    session = zenoh.open(config(listen, None if k == 0 else ns.seed))
+    session = zenoh.open(config(listen, None if k == 0 else ns.seed, ns.lease_ms))
     entities: list[Any] = []
     try:
         if k < K:
