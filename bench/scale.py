@@ -4,7 +4,7 @@ age, start-up and shutdown, with the ratios agents / bare measured side by side 
 
 Run from the repository root::
 
-    .venv/bin/python bench/scale.py                   # N = 10, 50, 100; peer and router
+    .venv/bin/python bench/scale.py                   # N = 10, 50, 100; peer and router; ~6 min
     .venv/bin/python bench/scale.py --sizes 10 --window 4 --topologies router
     .venv/bin/python bench/scale.py --sizes 100,150,200 --topologies router --keep-logs /tmp/s
     .venv/bin/python bench/scale.py --zenoh-runtime '(app: (worker_threads: 1))'
@@ -428,7 +428,9 @@ def run_config(n: int, topology: str, fleet: str, args: argparse.Namespace,
                 t_phase = time.monotonic()
                 observer.close()
                 out.phases["observer close"] = time.monotonic() - t_phase
-            group.stop_all(timeout=args.stop_timeout)
+            # the fleet and the router had their --stop-timeout above (unless something failed
+            # before): kill what is left at once
+            group.stop_all(timeout=1.0 if out.terminated else args.stop_timeout)
             out.stragglers = list(group.stragglers)
             out.bad_exits = group.bad_exits()
     analyse(out, sc.ids, window, w0, w1)
