@@ -288,6 +288,9 @@ def agent_help() -> str:
 
 def supported(variants: list[Variant]) -> tuple[list[Variant], list[str]]:
     """The variants whose flags ``agent --help`` lists, and a note for each one skipped."""
+    def name(flag: str) -> str:
+        return flag.split("=", 1)[0]
+
     flags = {f for v in variants for f in v.flags if f.startswith("--")}
     if not flags:
         return variants, []
@@ -296,8 +299,8 @@ def supported(variants: list[Variant]) -> tuple[list[Variant], list[str]]:
         return [], ["`agent --help` failed: periodic variants not run"]
     keep, notes = [], []
     for v in variants:
-        missing = [f for f in v.flags if f.startswith("--")
-                   and re.search(rf"(?<![\w-]){re.escape(f)}(?![\w-])", text) is None]
+        missing = [name(f) for f in v.flags if f.startswith("--")
+                   and re.search(rf"(?<![\w-]){re.escape(name(f))}(?![\w-])", text) is None]
         if missing:
             notes.append(f"periodic variant {v.name!r} skipped: `agent --help` lists no "
                          f"{', '.join(missing)}")
