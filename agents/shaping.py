@@ -46,7 +46,7 @@ class ShapeState:
         self.rev = 0
         self.version = 0
         self._last: dict[str, float] | None = None
-        # (lo, hi, values, rates): schedule times [lo, hi) over which no ramp is in progress
+        # (lo, hi, values, rates): schedule times (lo, hi) over which no ramp is in progress
         self._steady: tuple[float, float, dict[str, float], dict[str, float]] | None = None
 
     def anchor(self, t0: float) -> None:
@@ -64,7 +64,7 @@ class ShapeState:
         """
         rel = self._rel(now)
         st = self._steady
-        if st is not None and st[0] <= rel < st[1]:
+        if st is not None and st[0] < rel < st[1]:
             return st[2], st[3], self.version
         values, rates = self.schedule.at(rel)
         if values != self._last:
@@ -76,11 +76,12 @@ class ShapeState:
     def _window(self, rel: float, values: dict[str, float],
                 rates: dict[str, float]) -> tuple[float, float, dict[str, float],
                                                   dict[str, float]] | None:
-        """The steady interval around ``rel`` (no ramp in progress), or None inside a ramp."""
+        """The open interval around ``rel`` in which no ramp is in progress (its ends are
+        ramp edges, which are recomputed), or None inside a ramp (edges included)."""
         lo, hi = -math.inf, math.inf
         for ramp in self.schedule.ramps:
             a, b = ramp.start, ramp.start + ramp.duration
-            if a <= rel < b:  # in progress (a ramp of zero duration never is)
+            if ramp.duration > 0 and a <= rel <= b:  # in progress (or at an edge)
                 return None
             for edge in (a, b):
                 if edge <= rel:
