@@ -22,7 +22,7 @@ In this order:
     minus the send time of the leader state it used (``src.leader``, ``src.leader_seq``),
     pooled over the K followers.
 (b) the same agent chain in **periodic** mode at 20 Hz for each ``--periodic-hops`` K (default
-    4) and each ``--periodic-modes`` variant: ``free`` is today's periodic loop, ``locked``
+    4) and each ``--periodic-modes`` variant: ``free`` runs ``--free-run`` loops, ``locked``
     adds ``--phase-lock`` to every agent's command line (a follower stepping right after its
     leader's state arrives), ``NAME=ARGS`` any other agent flags. A variant whose flags
     ``agent --help`` does not list is skipped with a note.
@@ -77,7 +77,7 @@ RELAY = Path(__file__).resolve().parent / "_relay.py"
 #: Size of the bare relay payload: an encoded follower State is about 156 bytes.
 PAYLOAD_BYTES = 156
 #: Known periodic-mode variants: name -> extra agent flags.
-PERIODIC_VARIANTS: dict[str, list[str]] = {"free": [], "locked": ["--phase-lock"]}
+PERIODIC_VARIANTS: dict[str, list[str]] = {"free": ["--free-run"], "locked": ["--phase-lock"]}
 #: Aims of issue #8.
 EVENT_RATIO_AIM = 2.0
 PERIODIC_HOP_AIM_MS = 5.0
@@ -514,7 +514,7 @@ def main() -> int:
                     help="K values of the periodic-mode chains (default 4)")
     ap.add_argument("--periodic-modes", type=_variants,
                     default=_variants("free,locked"),
-                    help="periodic variants: free (today's loop), locked (--phase-lock), or "
+                    help="periodic variants: free (--free-run), locked (--phase-lock), or "
                     "NAME=AGENT-FLAGS; comma-separated (default free,locked)")
     ap.add_argument("--no-periodic", action="store_true",
                     help="skip the periodic-mode chains (also in the tail chain)")

@@ -30,6 +30,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -42,7 +43,7 @@ import zenoh
 from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError, TransportError
 
-__all__ = ["Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats"]
+__all__ = ["LEAN_RUNTIME", "Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats"]
 
 _log = logging.getLogger(__name__)
 
@@ -56,6 +57,12 @@ DataHandler = Callable[[str, bytes, float], None]
 
 #: A liveliness handler: ``on_change(key, alive, detect_time)``, on the event-loop thread.
 LivelinessHandler = Callable[[str, bool, float], None]
+
+#: Zenoh's runtime thread pools for a fleet process (``ZENOH_RUNTIME``, RON syntax): one worker
+#: per pool, and the accept/rx/tx work handed over to the app pool. Set for every session but
+#: a router's unless the environment already sets ``ZENOH_RUNTIME`` (BENCHMARKS.md measures it).
+LEAN_RUNTIME = ("(app: (worker_threads: 1), net: (worker_threads: 1), acc: (handover: app), "
+                "rx: (handover: app), tx: (handover: app))")
 
 # Nodes that are open right now, closed by the exit hook if their owner did not.
 _open_nodes: set[Node] = set()
@@ -71,6 +78,12 @@ def _close_leftover_nodes() -> None:
     for node in nodes:
         _log.warning("closing Zenoh node %r left open at interpreter exit", node.name)
         node.close_sync()
+
+
+def _size_runtime(mode: str) -> None:
+    """Choose Zenoh's thread pools before the first session of this process opens."""
+    if mode != "router" and "ZENOH_RUNTIME" not in os.environ:
+        os.environ["ZENOH_RUNTIME"] = LEAN_RUNTIME
 
 
 def _install_process_hooks() -> None:
@@ -246,6 +259,7 @@ class Node:
         self._opening = True
         loop = asyncio.get_running_loop()
         config = build_config(self._settings)
+        _size_runtime(self._settings.mode)
         _install_process_hooks()
         future = loop.run_in_executor(None, self._open_blocking, config)
         try:
