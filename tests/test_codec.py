@@ -423,8 +423,46 @@ def test_rejections(payload: bytes, reason: str, field: str | None) -> None:
         assert info.value.field == field, str(info.value)
 
 
+# Payloads rejected only because of the key they arrived on: (name, payload, rid, reason, field).
+KEYED_REJECTIONS: list[tuple[str, bytes, int, str, str | None]] = [
+    ("state_on_other_robots_key", _state(id=2), 3, "id_mismatch", "id"),
+    (
+        "cmd_on_other_robots_key",
+        msgpack.packb(
+            {"v": 1, "k": "cmd", "id": 4, "seq": 0, "t": 0.0, "vel": [0, 0, 0], "origin": 0.0}
+        ),
+        5,
+        "id_mismatch",
+        "id",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("payload", "rid", "reason", "field"),
+    [(p, k, r, f) for _, p, k, r, f in KEYED_REJECTIONS],
+    ids=[name for name, *_ in KEYED_REJECTIONS],
+)
+def test_keyed_rejections(payload: bytes, rid: int, reason: str, field: str | None) -> None:
+    assert isinstance(decode(payload), (State, Command))  # valid but for the key
+    with pytest.raises(MessageError) as info:
+        decode(payload, rid=rid)
+    assert (info.value.reason, info.value.field) == (reason, field), str(info.value)
+
+
+def _rejection_reason(payload: bytes, rid: int | None = None) -> str:
+    """The reason ``decode`` gives for rejecting ``payload`` (fails if it is accepted)."""
+    try:
+        decode(payload, rid=rid)
+    except MessageError as exc:
+        return exc.reason
+    pytest.fail(f"payload accepted: {payload[:40]!r}")
+
+
 def test_every_reason_is_exercised() -> None:
-    covered = {reason for _, _, reason, _ in REJECTIONS} | {"id_mismatch"}
+    # the reasons decode really gives for the payloads above, not the ones the tables claim
+    covered = {_rejection_reason(payload) for _, payload, _, _ in REJECTIONS}
+    covered |= {_rejection_reason(payload, rid) for _, payload, rid, _, _ in KEYED_REJECTIONS}
     assert covered == set(REJECT_REASONS)
 
 
