@@ -128,6 +128,18 @@ asyncio.run(main())
 """,
 }
 
+#: How each BAD_EXITS child must end: its exit status and a text its stderr must contain.
+#: ``never_closed`` returns normally (0) and the exit hook closes its node, saying so;
+#: ``raises`` and ``cancelled`` die of their uncaught exception (1: RuntimeError, and the
+#: TimeoutError of ``asyncio.wait_for``); ``cancelled_while_opening`` catches the cancellation
+#: and returns normally (0) with nothing to report (no text required).
+BAD_EXIT_OUTCOMES: dict[str, tuple[int, str]] = {
+    "never_closed": (0, "closing Zenoh node 'leak' left open at interpreter exit"),
+    "raises": (1, "RuntimeError: boom"),
+    "cancelled": (1, "TimeoutError"),
+    "cancelled_while_opening": (0, ""),
+}
+
 
 def _child_env() -> dict[str, str]:
     env = dict(os.environ)
@@ -321,10 +333,9 @@ async def test_no_hang_at_exit(tmp_path: Path, name: str) -> None:
         except TimeoutError:
             pytest.fail(f"{name}: the child hangs at exit:\n{child.errors()}")
         print(f"\n{name}: exited with {code} after {(time.monotonic() - start) * 1e3:.0f} ms")
-        if name == "raises":
-            assert code == 1 and "boom" in child.errors()
-        else:
-            assert code in (0, 1), child.errors()
+        expected_code, expected_text = BAD_EXIT_OUTCOMES[name]
+        assert code == expected_code, child.errors()
+        assert expected_text in child.errors(), child.errors()
 
 
 class _CountingStats(NodeStats):
