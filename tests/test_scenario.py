@@ -58,41 +58,69 @@ def test_generated_scenarios(kind):
         generated_scenario(kind, 1)
 
 
+def _edit(text: str, old: str, new: str) -> str:
+    """``text`` with its one occurrence of ``old`` replaced by ``new``.
+
+    Raises
+    ------
+    ValueError
+        If ``old`` does not occur exactly once, so a case whose edit silently changes nothing
+        (and then tests the good file) cannot exist.
+    """
+    count = text.count(old)
+    if count != 1:
+        raise ValueError(f"{old!r} occurs {count} times in the scenario text, expected once")
+    return text.replace(old, new)
+
+
+ROBOTS = "[robots]\nids = [1, 2, 3]\n"
+IDS = "ids = [1, 2, 3]"
+CHAIN = 'parents = { "2" = 1, "3" = 2 }\n'
+LF_SHAPE = "d2 = 2.0\npsi2 = 1.5\nd3 = 2.0\npsi3 = 1.5\n"
+TRIANGLE = _edit(_edit(GOOD, '"lead_follower"', '"triangle"'), CHAIN, "")
+
 BAD = [
     ("unknown top key", "colour = 'red'\n" + GOOD, ["top level", "colour"]),
-    ("missing robots", GOOD.replace("[robots]\nids = [1, 2, 3]\n", ""), ["[robots]"]),
-    ("missing ids", GOOD.replace("ids = [1, 2, 3]", "model = 'holonomic'"), ["robots.ids"]),
-    ("bad model", GOOD.replace("ids = [1, 2, 3]", "ids = [1, 2, 3]\nmodel = 'tank'"),
-     ["robots.model", "holonomic"]),
-    ("unknown robots key", GOOD.replace("ids = [1, 2, 3]", "ids = [1, 2, 3]\nspeed = 2"),
-     ["[robots]", "speed"]),
-    ("bad definition type", GOOD.replace('"lead_follower"', '"swarm"'), ["definition.type"]),
-    ("unknown definition key", GOOD.replace('bearing', 'x').replace(
-        'parents = {', 'wheels = 4\nparents = {'), ["[definition]", "wheels"]),
-    ("leader not a robot", GOOD.replace('"3" = 2', '"3" = 9'),
+    ("missing robots", _edit(GOOD, ROBOTS, ""), ["[robots]"]),
+    ("missing ids", _edit(GOOD, IDS, "model = 'holonomic'"), ["robots.ids"]),
+    ("bad model", _edit(GOOD, IDS, IDS + "\nmodel = 'tank'"), ["robots.model", "holonomic"]),
+    ("unknown robots key", _edit(GOOD, IDS, IDS + "\nspeed = 2"), ["[robots]", "speed"]),
+    ("bad definition type", _edit(GOOD, '"lead_follower"', '"swarm"'), ["definition.type"]),
+    ("unknown definition key", _edit(GOOD, "parents = {", "wheels = 4\nparents = {"),
+     ["[definition]", "wheels"]),
+    ("bad bearing", _edit(GOOD, "parents = {", "bearing = 'sideways'\nparents = {"),
+     ["[definition]", "bearing", "global", "sideways"]),
+    ("leader not a robot", _edit(GOOD, '"3" = 2', '"3" = 9'),
      ["definition.parents.3", "robot id 9"]),
-    ("two roots", GOOD.replace(', "3" = 2', ''), ["exactly one robot"]),
-    ("triangle needs 3", GOOD.replace('"lead_follower"', '"triangle"').replace(
-        'parents = { "2" = 1, "3" = 2 }\n', "").replace("ids = [1, 2, 3]", "ids = [1, 2]"),
-     ["robots.ids", "exactly 3"]),
-    ("negative distance", GOOD.replace("d2 = 2.0", "d2 = -2.0"), ["[shape]", "d2"]),
-    ("unknown shape", GOOD.replace("d2 = 2.0", "d2 = 2.0\nd9 = 1.0"), ["[shape]", "d9"]),
-    ("shape not a number", GOOD.replace("d2 = 2.0", "d2 = 'far'"), ["shape.d2", "number"]),
+    ("two roots", _edit(GOOD, ', "3" = 2', ""), ["exactly one robot"]),
+    ("triangle needs 3", _edit(TRIANGLE, IDS, "ids = [1, 2]"), ["robots.ids", "exactly 3"]),
+    ("negative distance", _edit(GOOD, "d2 = 2.0", "d2 = -2.0"), ["[shape]", "d2"]),
+    ("unknown shape", _edit(GOOD, "d2 = 2.0", "d2 = 2.0\nd9 = 1.0"), ["[shape]", "d9"]),
+    ("shape not a number", _edit(GOOD, "d2 = 2.0", "d2 = 'far'"), ["shape.d2", "number"]),
     ("bad trajectory", GOOD + "[trajectory]\ntype = 'spiral'\n", ["[trajectory]", "spiral"]),
     ("bad trajectory key", GOOD + "[trajectory]\ntype = 'sine'\nwobble = 1\n",
      ["wobble", "expected"]),
     ("bad gain", GOOD + "[gains]\nkp = -1.0\n", ["gains.kp"]),
     ("unknown gain", GOOD + "[gains]\nkd = 1.0\n", ["[gains]", "kd"]),
-    ("bad control mode", GOOD + "[control]\nmode = 'sometimes'\n", ["control.mode"]),
-    ("centralized cannot be distributed", GOOD.replace('"lead_follower"', '"triangle"').replace(
-        'parents = { "2" = 1, "3" = 2 }\n', "").replace(
-        "d2 = 2.0\npsi2 = 1.5\nd3 = 2.0\npsi3 = 1.5\n", "") + "[control]\nlaw = 'distributed'\n",
+    ("bad control mode", GOOD + "[control]\nmode = 'sometimes'\n",
+     ["control.mode", "periodic", "sometimes"]),
+    ("bad control law", GOOD + "[control]\nlaw = 'anarchic'\n",
+     ["control.law", "distributed", "anarchic"]),
+    ("centralized cannot be distributed",
+     _edit(TRIANGLE, LF_SHAPE, "") + "[control]\nlaw = 'distributed'\n",
      ["control.law", "centralized"]),
     ("bad lease", GOOD + "[transport]\nlease_ms = 5\n", ["transport.lease_ms"]),
-    ("bad initial", GOOD.replace("ids = [1, 2, 3]", "ids = [1, 2, 3]\ninitial = [[0, 0]]"),
+    ("bad initial", _edit(GOOD, IDS, IDS + "\ninitial = [[0, 0]]"),
      ["robots.initial", "3 poses"]),
     ("not toml", "name = \n", ["not valid TOML"]),
 ]
+
+
+def test_edit_refuses_an_edit_that_changes_nothing():
+    with pytest.raises(ValueError, match="occurs 0 times"):
+        _edit(GOOD, "bearing", "x")  # GOOD has no bearing: this edit would be a no-op
+    with pytest.raises(ValueError, match="occurs 2 times"):
+        _edit(GOOD, "2.0", "-2.0")  # ambiguous: d2 and d3 are both 2.0
 
 
 @pytest.mark.parametrize("text,expect", [pytest.param(t, e, id=i) for i, t, e in BAD])
