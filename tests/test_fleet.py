@@ -13,11 +13,21 @@ import numpy as np
 import pytest
 
 from agents.scenario import Scenario
+from cluster.angles import wrap1
 from cluster.leadfollower import LeadFollower
 from tests.fleet import REPO, FleetHarness
 from transport.codec import State
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+#: Formation error (m), and error of the distances p and q (m), of a settled centralized line.
+SHAPE_TOLERANCE = 0.05
+#: Error (rad) of an angular shape variable (the line's skew angle beta) when settled.
+ANGLE_TOLERANCE = 0.03
+#: Distance (m) the lead robot travels before the line counts as settled and moving.
+SETTLE_TRAVEL = 1.0
+#: Seconds the settled line must keep its shape.
+HOLD_TIME = 3.0
 
 
 def follower_errors(h: FleetHarness, since: float) -> dict[int, float]:
@@ -145,27 +155,39 @@ async def test_injected_unreachable_shape_is_refused_and_fleet_keeps_its_shape(t
 async def test_centralized_line_holds_its_shape(tmp_path):
     h = FleetHarness("paper_centralized_line", tmp_path)
     sc = h.sc
+    d = sc.definition
+    lead_id = sc.ids[0]
     try:
         await h.start()
         await h.wait_for(h.running, 45, "the trajectory to reach all three agents")
 
-        def shape_error() -> float:
+        def poses() -> np.ndarray | None:
             latest = [h.latest(r) for r in sc.ids]
             if any(s is None for s in latest):
-                return math.inf
-            r = np.array([s.pose for s in latest if s is not None]).reshape(-1)
-            return float(sc.definition.formation_error(r, sc.shape.base).max())
+                return None
+            return np.array([s.pose for s in latest if s is not None]).reshape(-1)
+
+        def shape_error() -> float:
+            r = poses()
+            return math.inf if r is None else float(d.formation_error(r, sc.shape.base).max())
 
         t0 = time.time()
-        await h.wait_for(lambda: shape_error() < 0.05 and moved(h, 1, t0) > 1.0, 40,
+        await h.wait_for(lambda: shape_error() < SHAPE_TOLERANCE
+                         and moved(h, lead_id, t0) > SETTLE_TRAVEL, 40,
                          "the centralized line to settle and travel")
-        # it holds: 3 s later still in shape, and the cluster is moving along +x
+        # it holds: HOLD_TIME later still in shape
         t1 = time.time()
-        await h.wait_for(lambda: time.time() - t1 > 3.0 and h.latest(1) is not None, 10,
-                         "three more seconds of states")
-        assert shape_error() < 0.05
-        c = sc.definition.kin(np.array([h.latest(r).pose for r in sc.ids]).reshape(-1))
-        assert abs(c[6] - 2.0) < 0.05 and abs(c[7] - 4.0) < 0.05 and abs(c[8]) < 0.03, c
+        await h.wait_for(lambda: time.time() - t1 > HOLD_TIME and h.latest(lead_id) is not None,
+                         10, "HOLD_TIME more seconds of states")
+        assert shape_error() < SHAPE_TOLERANCE
+        # the line's shape variables, by name, at the scenario's values (p = 2, q = 4, beta = 0)
+        r = poses()
+        assert r is not None
+        c = dict(zip(d.names, d.kin(r).tolist(), strict=True))
+        want = sc.shape.base
+        for name in ("p", "q"):
+            assert abs(c[name] - want[name]) < SHAPE_TOLERANCE, (name, c, want)
+        assert abs(wrap1(c["beta"] - want["beta"])) < ANGLE_TOLERANCE, (c, want)
         assert h.events_of("stats") and not h.events_of("controller_halt")
     finally:
         codes = await h.close()
