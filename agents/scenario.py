@@ -16,7 +16,7 @@ import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Final, Literal, TypeVar, get_args
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,15 +26,20 @@ from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
 from cluster.formation import formation_poses
 from cluster.leadfollower import LeadFollower
+from cluster.options import LAW_MODES, ROBOT_MODELS, LawMode, RobotModel, check_option
 from cluster.potential import PotentialField
-from cluster.robots import MODELS
 from cluster.structure import VirtualStructure
 from cluster.trajectory import ShapeRamp, ShapeSchedule, Trajectory, trajectory_from_spec
 from cluster.triangle import TriangleCentroid
 
 __all__ = [
+    "CONTROL_MODES",
     "DEFINITIONS",
+    "GENERATED_KINDS",
     "SCENARIO_DIR",
+    "ControlMode",
+    "DefinitionType",
+    "GeneratedKind",
     "Scenario",
     "ScenarioError",
     "generated_scenario",
@@ -47,8 +52,20 @@ __all__ = [
 #: Folder of the scenarios shipped with the package.
 SCENARIO_DIR = Path(__file__).resolve().parent / "scenarios"
 
-DEFINITIONS = ("triangle", "lead_follower", "potential_field", "virtual_structure")
-CONTROL_MODES = ("periodic", "event")
+#: The ``[definition] type`` of a scenario.
+DefinitionType = Literal["triangle", "lead_follower", "potential_field", "virtual_structure"]
+#: How agents run their control: a fixed-rate loop, or a follower stepping on each new leader
+#: state.
+ControlMode = Literal["periodic", "event"]
+#: The kinds of generated scenarios (``chain:N``, ``star:N``, ``potential:N``).
+GeneratedKind = Literal["chain", "star", "potential"]
+
+#: Allowed values of :data:`DefinitionType`.
+DEFINITIONS: Final[tuple[DefinitionType, ...]] = get_args(DefinitionType)
+#: Allowed values of :data:`ControlMode`.
+CONTROL_MODES: Final[tuple[ControlMode, ...]] = get_args(ControlMode)
+#: Allowed values of :data:`GeneratedKind`.
+GENERATED_KINDS: Final[tuple[GeneratedKind, ...]] = get_args(GeneratedKind)
 
 _TOP = {"name", "description", "duration", "fleet", "definition", "robots", "gains", "limits",
         "control", "trajectory", "shape", "shape_ramps", "transport"}
@@ -86,18 +103,18 @@ class Scenario:
         Robot ids, in definition index order.
     initial : ndarray, shape (n, 3)
         Initial poses.
-    model : str
-        Robot model ("holonomic" or "diffdrive").
+    model : {"holonomic", "diffdrive"}
+        Robot model.
     lookahead : float
         Look-ahead distance of differential-drive robots (m).
     gains : Gains
     limits : VelocityLimits
     rate : float
         Control rate (Hz).
-    control_mode : str
+    control_mode : {"periodic", "event"}
         "periodic" (a fixed-rate loop) or "event" (a follower steps on each new leader state).
-    law : str
-        "auto", "centralized" or "distributed".
+    law : {"auto", "centralized", "distributed"}
+        Whether the fleet runs distributed, centrally, or as its definition implies ("auto").
     command_timeout : float
         Centralized members stop when no command arrived for this long (s).
     trajectory : Trajectory
@@ -116,13 +133,13 @@ class Scenario:
     definition_spec: dict[str, Any]
     ids: tuple[int, ...]
     initial: NDArray[np.float64]
-    model: str
+    model: RobotModel
     lookahead: float
     gains: Gains
     limits: VelocityLimits
     rate: float
-    control_mode: str
-    law: str
+    control_mode: ControlMode
+    law: LawMode
     command_timeout: float
     trajectory: Trajectory
     shape: ShapeSchedule
@@ -160,6 +177,15 @@ class Scenario:
 
 def _err(source: str, key: str, msg: str) -> ScenarioError:
     return ScenarioError(f"{source}: {key}: {msg}")
+
+
+_Option = TypeVar("_Option", bound=str)
+
+
+def _option(source: str, key: str, value: object, allowed: tuple[_Option, ...]) -> _Option:
+    """``value`` of the fixed-set option ``key``, or a ScenarioError naming file, key, the
+    allowed values and the bad value (:func:`cluster.options.check_option`)."""
+    return check_option(f"{source}: {key}", value, allowed, ScenarioError)
 
 
 def _table(doc: Mapping[str, Any], key: str, source: str, allowed: set[str] | None,
@@ -207,13 +233,11 @@ def _pairs(v: Any, source: str, key: str, *, numbers: bool = False) -> list[list
 
 
 def _build_definition(spec: dict[str, Any], ids: list[int], source: str) -> ClusterDefinition:
-    kind = spec.get("type")
-    if kind not in DEFINITIONS:
-        raise _err(source, "definition.type", f"expected one of {list(DEFINITIONS)}, got {kind!r}")
-    unknown = sorted(set(spec) - _DEF_KEYS[str(kind)])
+    kind = _option(source, "definition.type", spec.get("type"), DEFINITIONS)
+    unknown = sorted(set(spec) - _DEF_KEYS[kind])
     if unknown:
         raise _err(source, "[definition]", f"unknown key(s) {unknown} for type {kind!r}; "
-                   f"expected some of {sorted(_DEF_KEYS[str(kind)])}")
+                   f"expected some of {sorted(_DEF_KEYS[kind])}")
     index = {rid: k for k, rid in enumerate(ids)}
 
     def idx(rid: Any, key: str) -> int:
@@ -300,9 +324,7 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
     ids = _int_list(robots["ids"], source, "robots.ids")
     if len(set(ids)) != len(ids) or any(i < 0 for i in ids):
         raise _err(source, "robots.ids", f"ids must be distinct integers >= 0, got {ids}")
-    model = robots.get("model", "holonomic")
-    if model not in MODELS:
-        raise _err(source, "robots.model", f"expected one of {list(MODELS)}, got {model!r}")
+    model = _option(source, "robots.model", robots.get("model", "holonomic"), ROBOT_MODELS)
     lookahead = _number(robots.get("lookahead", 0.2), source, "robots.lookahead", positive=True)
 
     dspec = _table(doc, "definition", source, None, required=True)
@@ -319,12 +341,8 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
 
     control = _table(doc, "control", source, _CONTROL_KEYS)
     rate = _number(control.get("rate", 20.0), source, "control.rate", positive=True)
-    cmode = control.get("mode", "periodic")
-    if cmode not in CONTROL_MODES:
-        raise _err(source, "control.mode", f"expected one of {list(CONTROL_MODES)}, got {cmode!r}")
-    law = control.get("law", "auto")
-    if law not in ("auto", "centralized", "distributed"):
-        raise _err(source, "control.law", f"expected auto, centralized or distributed, got {law!r}")
+    cmode = _option(source, "control.mode", control.get("mode", "periodic"), CONTROL_MODES)
+    law = _option(source, "control.law", control.get("law", "auto"), LAW_MODES)
     cmd_timeout = _number(control.get("command_timeout", 0.5), source, "control.command_timeout",
                           positive=True)
     if law == "distributed" and not isinstance(definition, LeadFollower | PotentialField):
@@ -377,9 +395,9 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
 
     return Scenario(
         name=name, description=desc, source=source, fleet=fleet, definition=definition,
-        definition_spec=dspec, ids=tuple(ids), initial=initial, model=str(model),
-        lookahead=lookahead, gains=gains, limits=limits, rate=rate, control_mode=str(cmode),
-        law=str(law), command_timeout=cmd_timeout, trajectory=trajectory, shape=schedule,
+        definition_spec=dspec, ids=tuple(ids), initial=initial, model=model,
+        lookahead=lookahead, gains=gains, limits=limits, rate=rate, control_mode=cmode,
+        law=law, command_timeout=cmd_timeout, trajectory=trajectory, shape=schedule,
         duration=duration, lease_ms=lease, raw=doc,
     )
 
@@ -440,14 +458,13 @@ def scenario_names() -> list[str]:
     return sorted(q.stem for q in SCENARIO_DIR.glob("*.toml"))
 
 
-def generated_scenario(kind: str, n: int, **overrides: Any) -> Scenario:
+def generated_scenario(kind: GeneratedKind, n: int, **overrides: Any) -> Scenario:
     """An N-robot scenario without a file: ``chain``, ``star`` or ``potential``.
 
     Followers sit 1.5 m apart at bearing pi/2 (north) of their leader; a potential-field
     fleet is a column of robots tied to their predecessors with robot 1 on the goal.
     """
-    if kind not in ("chain", "star", "potential"):
-        raise ScenarioError(f"generated:{kind}:{n}: kind must be chain, star or potential")
+    kind = check_option(f"generated:{kind}:{n}: kind", kind, GENERATED_KINDS, ScenarioError)
     if not 2 <= n <= 1000:
         raise ScenarioError(f"generated:{kind}:{n}: n must be between 2 and 1000")
     ids = list(range(1, n + 1))
@@ -476,11 +493,12 @@ def resolve_scenario(ref: str) -> Scenario:
     """A scenario from a path, a shipped name (``paper_chain``) or ``chain:N``/``star:N``/
     ``potential:N``."""
     if ":" in ref and not Path(ref).exists():
-        kind, _, num = ref.partition(":")
+        text, _, num = ref.partition(":")
         try:
             n = int(num)
         except ValueError:
             raise ScenarioError(f"{ref}: expected KIND:N with an integer N") from None
+        kind = check_option(f"{ref}: kind", text, GENERATED_KINDS, ScenarioError)
         return generated_scenario(kind, n)
     p = Path(ref)
     if p.suffix == ".toml" or p.exists():

@@ -36,6 +36,7 @@ from cluster.control import (
 )
 from cluster.exceptions import SpecificationError
 from cluster.leadfollower import LeadFollower
+from cluster.options import LAW_MODES, LawMode, check_option
 from cluster.potential import PotentialField
 
 __all__ = [
@@ -52,7 +53,8 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 Shape = Mapping[str, float]
 
-MODES = ("auto", "centralized", "distributed")
+#: The ways a fleet law can run (:data:`cluster.options.LawMode`).
+MODES = LAW_MODES
 
 
 class FormationLaw:
@@ -214,7 +216,7 @@ class PotentialBlock(FormationLaw):
 
 
 def make_law(definition: ClusterDefinition, gains: Gains | None = None,
-             limits: VelocityLimits | None = None, mode: str = "auto", *,
+             limits: VelocityLimits | None = None, mode: LawMode = "auto", *,
              controls_heading: bool = True) -> FormationLaw:
     """The fleet law for a definition.
 
@@ -227,8 +229,7 @@ def make_law(definition: ClusterDefinition, gains: Gains | None = None,
         turn-rate limit then does not scale the commands).
     """
     h = controls_heading
-    if mode not in MODES:
-        raise SpecificationError(f"mode must be one of {MODES}, got {mode!r}")
+    mode = check_option("mode", mode, MODES)
     g = gains or Gains()
     if isinstance(definition, PotentialField):
         if mode == "centralized":

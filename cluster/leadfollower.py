@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 from cluster.angles import wrap
 from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
 from cluster.exceptions import SingularityError, SpecificationError
+from cluster.options import BEARINGS, Bearing, check_option
 
 __all__ = [
     "LeadFollower",
@@ -42,7 +43,6 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-BEARINGS = ("global", "body")
 
 
 def validate_parents(parents: Sequence[int]) -> IntArray:
@@ -323,19 +323,18 @@ class LeadFollower(ClusterDefinition):
         self,
         parents: Sequence[int],
         *,
-        bearing: str = "global",
+        bearing: Bearing = "global",
         min_distance: float = 1e-6,
         labels: Sequence[int] | None = None,
     ) -> None:
         par = validate_parents(parents)
         super().__init__(int(par.size), labels)
-        if bearing not in BEARINGS:
-            raise SpecificationError(f"bearing must be one of {BEARINGS}, got {bearing!r}")
+        bearing = check_option("bearing", bearing, BEARINGS)
         if not min_distance > 0:
             raise SpecificationError(f"min_distance must be > 0, got {min_distance}")
         self.parents = par
         self.body = bearing == "body"
-        self.bearing = bearing
+        self.bearing: Bearing = bearing
         self.min_distance = float(min_distance)
         self.root = int(np.flatnonzero(par < 0)[0])
         self.depths = lf_depths(par)

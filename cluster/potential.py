@@ -25,13 +25,13 @@ from numpy.typing import ArrayLike, NDArray
 from cluster.angles import rot2, wrap
 from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
+from cluster.options import METRICS, Metric, check_option
 
 __all__ = ["METRICS", "PotentialField", "potential_velocity"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-METRICS = ("vector", "distance")
 
 
 def potential_velocity(
@@ -44,7 +44,7 @@ def potential_velocity(
     *,
     xi: float,
     xi_goal: float,
-    metric: str = "vector",
+    metric: Metric = "vector",
     repulsion_radius: float = 0.0,
     repulsion_gain: float = 0.0,
 ) -> FloatArray:
@@ -75,6 +75,7 @@ def potential_velocity(
     ndarray, shape (n, 2)
         ``-dU/dp`` for every robot (m/s with the gains in 1/s).
     """
+    metric = check_option("metric", metric, METRICS)
     grad = np.zeros_like(pos)
     if edges.size:
         i, j = edges[:, 0], edges[:, 1]
@@ -136,7 +137,7 @@ class PotentialField(ClusterDefinition):
         goals: Sequence[tuple[int, int]] = ((0, 0),),
         *,
         leaders: Sequence[tuple[float, float]] | None = None,
-        metric: str = "vector",
+        metric: Metric = "vector",
         xi: float = 1.0,
         xi_goal: float = 1.0,
         heading_gain: float = 1.0,
@@ -145,9 +146,7 @@ class PotentialField(ClusterDefinition):
         labels: Sequence[int] | None = None,
     ) -> None:
         super().__init__(n, labels)
-        if metric not in METRICS:
-            raise SpecificationError(f"metric must be one of {METRICS}, got {metric!r}")
-        self.metric = metric
+        self.metric: Metric = check_option("metric", metric, METRICS)
         self.edges = self._pairs(edges, "edges", n, n)
         self.leaders = np.zeros((1, 2)) if leaders is None else np.asarray(leaders, float)
         if self.leaders.ndim != 2 or self.leaders.shape[1] != 2 or not self.leaders.shape[0]:
@@ -162,7 +161,7 @@ class PotentialField(ClusterDefinition):
                 raise SpecificationError(f"PotentialField: {name} must be >= 0, got {v}")
         self.xi, self.xi_goal, self.heading_gain = float(xi), float(xi_goal), float(heading_gain)
         self.repulsion_radius, self.repulsion_gain = float(repulsion_radius), float(repulsion_gain)
-        self._k = 2 if metric == "vector" else 1
+        self._k = 2 if self.metric == "vector" else 1
         E, G = len(self.edges), len(self.goals)
         self._n_edge_rows = self._k * E
         self._n_goal_rows = self._k * G
@@ -173,7 +172,7 @@ class PotentialField(ClusterDefinition):
         for g, (i, _) in enumerate(self.goals):
             inc[E + g, i] = -1.0
         self._incidence = inc
-        if metric == "vector":
+        if self.metric == "vector":
             rank = np.linalg.matrix_rank(inc) if inc.size else 0
             if rank < n:
                 raise SpecificationError(

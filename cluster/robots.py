@@ -22,12 +22,14 @@ from numpy.typing import ArrayLike, NDArray
 from cluster.angles import wrap
 from cluster.control import VelocityLimits
 from cluster.exceptions import SpecificationError
+from cluster.options import ROBOT_MODELS, RobotModel, check_option
 
 __all__ = ["MODELS", "DifferentialDriveRobots", "HolonomicRobots", "Robots", "make_robots"]
 
 FloatArray = NDArray[np.float64]
 
-MODELS = ("holonomic", "diffdrive")
+#: The robot models (:data:`cluster.options.RobotModel`).
+MODELS = ROBOT_MODELS
 
 
 def _clip(x: FloatArray, bound: float) -> FloatArray:
@@ -198,11 +200,32 @@ class DifferentialDriveRobots(Robots):
 
 
 def make_robots(
-    model: str, pose: ArrayLike, limits: VelocityLimits | None = None, lookahead: float = 0.2
+    model: RobotModel, pose: ArrayLike, limits: VelocityLimits | None = None,
+    lookahead: float = 0.2,
 ) -> Robots:
-    """Build robots of a named model ("holonomic" or "diffdrive")."""
-    if model == "holonomic":
+    """Build robots of a named model.
+
+    Parameters
+    ----------
+    model : {"holonomic", "diffdrive"}
+        The robot model.
+    pose : array_like, shape (n, 3)
+        Initial poses of the controlled points.
+    limits : VelocityLimits, optional
+        Speed and acceleration limits (defaults when None).
+    lookahead : float, default 0.2
+        Look-ahead distance of differential-drive robots (m).
+
+    Returns
+    -------
+    Robots
+        The robots.
+
+    Raises
+    ------
+    SpecificationError
+        If ``model`` is not one of :data:`MODELS` (or the poses or limits are bad).
+    """
+    if check_option("robot model", model, MODELS) == "holonomic":
         return HolonomicRobots(pose, limits)
-    if model == "diffdrive":
-        return DifferentialDriveRobots(pose, limits, lookahead)
-    raise SpecificationError(f"robot model must be one of {MODELS}, got {model!r}")
+    return DifferentialDriveRobots(pose, limits, lookahead)

@@ -14,6 +14,7 @@ from cluster.base import ClusterDefinition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import SpecificationError
 from cluster.law import make_law
+from cluster.options import LawMode, RobotModel
 from cluster.robots import make_robots
 from cluster.trajectory import ShapeSchedule, Trajectory
 
@@ -59,11 +60,11 @@ def simulate(
     initial: ArrayLike,
     *,
     duration: float,
-    model: str = "holonomic",
+    model: RobotModel = "holonomic",
     gains: Gains | None = None,
     limits: VelocityLimits | None = None,
     lookahead: float = 0.2,
-    mode: str = "auto",
+    mode: LawMode = "auto",
     control_period: float = 0.05,
     substeps: int = 5,
     record_every: int = 1,

@@ -14,13 +14,14 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from cluster.angles import wrap
 from cluster.exceptions import SpecificationError
+from cluster.options import TRAJECTORY_TYPES, TrajectoryType, check_option
 
 __all__ = [
     "CircleTrajectory",
@@ -69,7 +70,8 @@ def _tangent(vx: float, vy: float, ax: float, ay: float) -> tuple[float, float]:
 class Trajectory(ABC):
     """A reference pose as a function of time."""
 
-    kind: str = ""
+    #: The spec ``type`` of this kind of trajectory.
+    kind: ClassVar[TrajectoryType]
     _keys: tuple[str, ...] = ()
 
     @abstractmethod
@@ -253,11 +255,13 @@ class StillTrajectory(Trajectory):
         return {"type": self.kind, "x0": self.x0, "y0": self.y0, "heading": self._heading_spec()}
 
 
-_KINDS: dict[str, type[Trajectory]] = {
+_KINDS: dict[TrajectoryType, type[Trajectory]] = {
     cls.kind: cls
     for cls in (SineTrajectory, LineTrajectory, CircleTrajectory, WaypointTrajectory,
                 StillTrajectory)
 }
+if set(_KINDS) != set(TRAJECTORY_TYPES):  # pragma: no cover - a programming error
+    raise ImportError(f"trajectory classes {sorted(_KINDS)} do not match {TRAJECTORY_TYPES}")
 
 
 def trajectory_from_spec(spec: Mapping[str, Any], where: str = "trajectory") -> Trajectory:
@@ -270,10 +274,8 @@ def trajectory_from_spec(spec: Mapping[str, Any], where: str = "trajectory") -> 
     """
     if not isinstance(spec, Mapping):
         raise SpecificationError(f"{where}: expected a table/mapping, got {type(spec).__name__}")
-    kind = spec.get("type")
-    if kind not in _KINDS:
-        raise SpecificationError(f"{where}: 'type' must be one of {sorted(_KINDS)}, got {kind!r}")
-    cls = _KINDS[str(kind)]
+    kind = check_option(f"{where}: 'type'", spec.get("type"), TRAJECTORY_TYPES)
+    cls = _KINDS[kind]
     unknown = sorted(set(spec) - {"type", *cls._keys})
     if unknown:
         raise SpecificationError(

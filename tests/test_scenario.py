@@ -58,6 +58,12 @@ def test_generated_scenarios(kind):
         generated_scenario(kind, 1)
 
 
+def test_unknown_generated_kind_is_refused_naming_the_kinds():
+    with pytest.raises(ScenarioError, match="ring:3: kind must be one of chain, star, potential, "
+                       "got 'ring'"):
+        resolve_scenario("ring:3")
+
+
 def _edit(text: str, old: str, new: str) -> str:
     """``text`` with its one occurrence of ``old`` replaced by ``new``.
 
@@ -83,9 +89,12 @@ BAD = [
     ("unknown top key", "colour = 'red'\n" + GOOD, ["top level", "colour"]),
     ("missing robots", _edit(GOOD, ROBOTS, ""), ["[robots]"]),
     ("missing ids", _edit(GOOD, IDS, "model = 'holonomic'"), ["robots.ids"]),
-    ("bad model", _edit(GOOD, IDS, IDS + "\nmodel = 'tank'"), ["robots.model", "holonomic"]),
+    ("bad model", _edit(GOOD, IDS, IDS + "\nmodel = 'tank'"),
+     ["robots.model", "holonomic", "diffdrive", "tank"]),
+    ("model not a string", _edit(GOOD, IDS, IDS + "\nmodel = 1"), ["robots.model", "got 1"]),
     ("unknown robots key", _edit(GOOD, IDS, IDS + "\nspeed = 2"), ["[robots]", "speed"]),
-    ("bad definition type", _edit(GOOD, '"lead_follower"', '"swarm"'), ["definition.type"]),
+    ("bad definition type", _edit(GOOD, '"lead_follower"', '"swarm"'),
+     ["definition.type", "lead_follower", "virtual_structure", "swarm"]),
     ("unknown definition key", _edit(GOOD, "parents = {", "wheels = 4\nparents = {"),
      ["[definition]", "wheels"]),
     ("bad bearing", _edit(GOOD, "parents = {", "bearing = 'sideways'\nparents = {"),

@@ -21,10 +21,11 @@ import re
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Final, Literal, get_args
 
 import zenoh
 
+from cluster.options import check_option
 from transport.exceptions import ConfigError
 
 __all__ = [
@@ -33,6 +34,7 @@ __all__ = [
     "DEFAULT_LEASE_MS",
     "DEFAULT_LISTEN",
     "MODES",
+    "Mode",
     "SessionSettings",
     "add_session_args",
     "build_config",
@@ -41,8 +43,11 @@ __all__ = [
     "validate_endpoint",
 ]
 
-#: The Zenoh modes a session may run in.
-MODES: tuple[str, ...] = ("peer", "client", "router")
+#: A Zenoh session mode.
+Mode = Literal["peer", "client", "router"]
+
+#: The Zenoh modes a session may run in (the values of :data:`Mode`).
+MODES: Final[tuple[Mode, ...]] = get_args(Mode)
 
 #: The default listen endpoint of peers and routers: a free port on loopback.
 DEFAULT_LISTEN: tuple[str, ...] = ("tcp/127.0.0.1:0",)
@@ -125,8 +130,8 @@ class SessionSettings:
 
     Parameters
     ----------
-    mode : str, default "peer"
-        Zenoh mode, one of ``"peer"``, ``"client"``, ``"router"``.
+    mode : {"peer", "client", "router"}, default "peer"
+        Zenoh mode.
     connect : tuple of str, default ()
         Endpoints to connect to (seeds, routers), each ``proto/host:port``.
     listen : tuple of str, optional
@@ -146,7 +151,7 @@ class SessionSettings:
         If a field is invalid; the message names the field.
     """
 
-    mode: str = "peer"
+    mode: Mode = "peer"
     connect: tuple[str, ...] = ()
     listen: tuple[str, ...] = field(default=_LISTEN_UNSET)
     config_file: Path | None = None
@@ -155,8 +160,7 @@ class SessionSettings:
 
     def __post_init__(self) -> None:
         """Validate every field and resolve the mode-dependent listen default."""
-        if not isinstance(self.mode, str) or self.mode not in MODES:
-            raise ConfigError(f"mode: must be one of {', '.join(MODES)}, got {self.mode!r}")
+        check_option("mode", self.mode, MODES, ConfigError)
         for name in ("connect", "listen"):
             value = getattr(self, name)
             if isinstance(value, str) or not isinstance(value, (tuple, list)):
