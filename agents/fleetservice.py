@@ -15,7 +15,7 @@ import asyncio
 import logging
 import time
 from collections.abc import Callable, Coroutine
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 from agents.scenario import Scenario
 from agents.service import Service
@@ -23,7 +23,16 @@ from agents.shaping import ShapeState
 from agents.tracking import TrajectoryState
 from cluster.exceptions import SpecificationError
 from transport.bridge import Node
-from transport.codec import Command, Event, RejectCounter, Shape, State, decode, encode
+from transport.codec import (
+    Command,
+    Event,
+    RejectCounter,
+    Shape,
+    State,
+    decode,
+    decode_state,
+    encode,
+)
 from transport.codec import Trajectory as TrajectoryMsg
 from transport.config import SessionSettings
 from transport.exceptions import MessageError
@@ -147,7 +156,9 @@ class FleetService(Service):
         (``id_mismatch``), and so is an id outside the fleet (``unknown_id``).
         """
         try:
-            msg = decode(payload, expect, rid=rid)
+            # states come 20+ times a second per robot: the fast decoder, same results
+            msg = (cast(_M, decode_state(payload, rid=rid))  # type: ignore[redundant-cast]
+                   if expect is State else decode(payload, expect, rid=rid))
         except MessageError as exc:
             self.reject(exc.reason, key, str(exc))
             return None

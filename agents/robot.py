@@ -22,25 +22,27 @@ import math
 import random
 import time
 from collections.abc import Coroutine
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from agents.fleetservice import FleetService
 from agents.link import LinkImpairment
 from agents.repair import Membership, Rejoin
 from agents.roles import Follower, Leader, Member, PotentialMember, Role
-from agents.scenario import Scenario, ScenarioError
+from agents.scenario import CONTROL_MODES, ControlMode, Scenario, ScenarioError
 from cluster.leadfollower import LeadFollower
+from cluster.options import check_option
 from cluster.potential import PotentialField
 from cluster.single import Vec3, advance, make_plant
 from transport.bridge import Node
 from transport.codec import Command, Event, State, encode_state
 from transport.config import SessionSettings
 
-__all__ = ["LOCK_MARGIN", "RobotAgent", "Timing"]
+__all__ = ["LOCK_MARGIN", "TIMINGS", "RobotAgent", "Timing"]
 
 #: How a periodic follower places its ticks: phase-locked to its leader, or free-running.
 Timing = Literal["locked", "free"]
-ControlMode = Literal["periodic", "event"]
+#: Allowed values of :data:`Timing`.
+TIMINGS: tuple[Timing, ...] = get_args(Timing)
 
 #: Plant integration step (s); the control period is split into steps no longer than this.
 PLANT_STEP = 0.01
@@ -83,12 +85,10 @@ class RobotAgent(FleetService):
                  timing: Timing = "locked") -> None:
         super().__init__(scenario, settings, f"agent{int(robot_id)}", robot=int(robot_id))
         self.id, self.index = int(robot_id), scenario.index_of(int(robot_id))
-        self.mode = control_mode or scenario.control_mode
-        if self.mode not in ("periodic", "event"):
-            raise ScenarioError(f"control mode must be periodic or event, got {self.mode!r}")
-        if timing not in ("locked", "free"):
-            raise ScenarioError(f"timing must be locked or free, got {timing!r}")
-        self.timing: Timing = timing
+        self.mode: ControlMode = check_option("control mode",
+                                              control_mode or scenario.control_mode,
+                                              CONTROL_MODES, ScenarioError)
+        self.timing: Timing = check_option("timing", timing, TIMINGS, ScenarioError)
         self.rate = float(rate or scenario.rate)
         if not (math.isfinite(self.rate) and self.rate > 0):
             raise ScenarioError(f"control rate must be > 0 Hz, got {rate!r}")
@@ -99,7 +99,7 @@ class RobotAgent(FleetService):
         d = scenario.definition
         #: robot indices whose state this block needs (derived from the Jacobian's sparsity)
         self.dependencies = frozenset(d.dependencies()[self.index] - {self.index})
-        self.plant = make_plant(scenario.model, tuple(scenario.initial[self.index]),  # type: ignore[arg-type]
+        self.plant = make_plant(scenario.model, tuple(scenario.initial[self.index]),
                                 scenario.limits, scenario.lookahead)
         self.turns = self.plant.controls_heading
         self.u: Vec3 = _ZERO

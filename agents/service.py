@@ -22,6 +22,11 @@ __all__ = ["Service", "run_service"]
 _log = logging.getLogger(__name__)
 
 
+def _wake(fut: asyncio.Future[None]) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
 class Service(ABC):
     """A process-level service.
 
@@ -33,6 +38,7 @@ class Service(ABC):
 
     def __init__(self) -> None:
         self._stop: asyncio.Event | None = None
+        self._sleepers: set[asyncio.Future[None]] = set()
         self.stop_reason = ""
         self.exit_code = 0
 
@@ -55,16 +61,28 @@ class Service(ABC):
             if exit_code is not None:
                 self.exit_code = exit_code
             self.stop_event.set()
+            for fut in list(self._sleepers):
+                _wake(fut)
 
     async def sleep(self, seconds: float) -> bool:
-        """Sleep up to ``seconds``; return True at once if the service is stopping."""
+        """Sleep up to ``seconds``; return True at once if the service is stopping.
+
+        One future and one timer per call, no task: a control loop calls this every period.
+        """
+        if self.stopping:
+            return True
         if seconds <= 0:
-            return self.stopping
-        try:
-            await asyncio.wait_for(self.stop_event.wait(), timeout=seconds)
-        except TimeoutError:
             return False
-        return True
+        loop = asyncio.get_running_loop()
+        fut: asyncio.Future[None] = loop.create_future()
+        self._sleepers.add(fut)
+        timer = loop.call_later(seconds, _wake, fut)
+        try:
+            await fut
+        finally:
+            timer.cancel()
+            self._sleepers.discard(fut)
+        return self.stopping
 
     async def wait_stopped(self) -> None:
         """Wait until a stop is requested."""

@@ -73,6 +73,4 @@ class TrajectoryState:
 
     def sample(self, now: float) -> tuple[Vec3, Vec3]:
         """Reference pose and its rate at wall-clock time ``now``, as float triples."""
-        ref, rate = self.trajectory.sample(-1.0 if self.t0 is None else now - self.t0)
-        return ((float(ref[0]), float(ref[1]), float(ref[2])),
-                (float(rate[0]), float(rate[1]), float(rate[2])))
+        return self.trajectory.sample_floats(-1.0 if self.t0 is None else now - self.t0)

@@ -268,7 +268,8 @@ def fleet_argv(fleet: str, sc: Any, ref: str, rid: int, follow: list[int],
     lease = ["--lease-ms", str(args.lease_ms)]
     if fleet == "agents":
         return [*agent_cli(), "agent", "--scenario", ref, "--id", str(rid), "--control",
-                "periodic", "--rate", str(args.rate), *mode_args, *lease]
+                "periodic", "--rate", str(args.rate), *mode_args, *lease,
+                *args.agent_args.split()]
     keys = FleetKeys(sc.fleet)
     return [sys.executable, str(BARE), "--role", "robot", "--prefix", keys.prefix,
             "--id", str(rid), *[a for f in follow for a in ("--follow", str(f))],
@@ -763,6 +764,8 @@ def main() -> int:
                     help="generated scenario kind (default chain)")
     ap.add_argument("--rate", type=_positive, default=20.0,
                     help="control / publish rate, Hz (default 20)")
+    ap.add_argument("--agent-args", default="",
+                    help="extra agent flags, e.g. '--control event' or '--free-run'")
     ap.add_argument("--window", type=_positive, default=15.0,
                     help="measurement window per configuration, s (default 15)")
     ap.add_argument("--settle", type=_nonneg, default=2.0,

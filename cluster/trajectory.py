@@ -11,6 +11,7 @@ given, so the defaults here are ``x = x0 + 0.3 t`` (m/s) and ``y = y0 + 1.0 sin(
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -19,7 +20,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from cluster.angles import wrap
+from cluster.angles import wrap1
 from cluster.exceptions import SpecificationError
 from cluster.options import TRAJECTORY_TYPES, TrajectoryType, check_option
 
@@ -64,7 +65,7 @@ def _tangent(vx: float, vy: float, ax: float, ay: float) -> tuple[float, float]:
     sp2 = vx * vx + vy * vy
     if sp2 < 1e-12:
         return 0.0, 0.0
-    return float(np.arctan2(vy, vx)), float((vx * ay - vy * ax) / sp2)
+    return math.atan2(vy, vx), float((vx * ay - vy * ax) / sp2)
 
 
 class Trajectory(ABC):
@@ -82,17 +83,23 @@ class Trajectory(ABC):
 
     def sample(self, t: float) -> Sample:
         """Reference pose (3,) and its rate (3,) at time ``t`` (s)."""
+        (x, y, th), rate = self.sample_floats(t)
+        return np.array([x, y, th]), np.array(rate)
+
+    def sample_floats(self, t: float) -> tuple[tuple[float, float, float],
+                                               tuple[float, float, float]]:
+        """:meth:`sample` as float triples (a robot agent's step, without numpy)."""
         moving = t >= 0.0
-        x, y, vx, vy, _, _ = self._at(max(t, 0.0))
+        x, y, vx, vy, ax, ay = self._at(max(t, 0.0))
         if not moving:
             vx = vy = 0.0
         if self.fixed_heading is None:
-            th, w = _tangent(*self._at(max(t, 0.0))[2:])
+            th, w = _tangent(vx, vy, ax, ay) if moving else _tangent(*self._at(0.0)[2:])
             if not moving:
                 w = 0.0
         else:
             th, w = self.fixed_heading, 0.0
-        return np.array([x, y, float(wrap(th))]), np.array([vx, vy, w])
+        return (float(x), float(y), wrap1(th)), (float(vx), float(vy), float(w))
 
     @abstractmethod
     def to_spec(self) -> dict[str, Any]:
@@ -225,13 +232,14 @@ class WaypointTrajectory(Trajectory):
         vx, vy = float(u[0] * self.speed), float(u[1] * self.speed)
         return float(p[0]), float(p[1]), vx, vy, 0.0, 0.0
 
-    def sample(self, t: float) -> Sample:
-        ref, rate = super().sample(t)
-        if self.fixed_heading is None and not np.any(rate[:2]):
+    def sample_floats(self, t: float) -> tuple[tuple[float, float, float],
+                                               tuple[float, float, float]]:
+        (x, y, th), rate = super().sample_floats(t)
+        if self.fixed_heading is None and rate[0] == 0.0 and rate[1] == 0.0:
             # at the end (or before the start) keep the last segment's direction
             seg = self.points[-1] - self.points[-2] if t > 0 else self.points[1] - self.points[0]
-            ref[2] = float(np.arctan2(seg[1], seg[0]))
-        return ref, rate
+            th = math.atan2(float(seg[1]), float(seg[0]))
+        return (x, y, th), rate
 
     def to_spec(self) -> dict[str, Any]:
         return {"type": self.kind, "points": self.points.tolist(), "speed": self.speed,

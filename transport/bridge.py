@@ -30,20 +30,20 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import os
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 import zenoh
 
+from cluster.options import check_option
 from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError, TransportError
 
-__all__ = ["LEAN_RUNTIME", "Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats"]
+__all__ = ["Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats"]
 
 _log = logging.getLogger(__name__)
 
@@ -57,12 +57,6 @@ DataHandler = Callable[[str, bytes, float], None]
 
 #: A liveliness handler: ``on_change(key, alive, detect_time)``, on the event-loop thread.
 LivelinessHandler = Callable[[str, bool, float], None]
-
-#: Zenoh's runtime thread pools for a fleet process (``ZENOH_RUNTIME``, RON syntax): one worker
-#: per pool, and the accept/rx/tx work handed over to the app pool. Set for every session but
-#: a router's unless the environment already sets ``ZENOH_RUNTIME`` (BENCHMARKS.md measures it).
-LEAN_RUNTIME = ("(app: (worker_threads: 1), net: (worker_threads: 1), acc: (handover: app), "
-                "rx: (handover: app), tx: (handover: app))")
 
 # Nodes that are open right now, closed by the exit hook if their owner did not.
 _open_nodes: set[Node] = set()
@@ -78,12 +72,6 @@ def _close_leftover_nodes() -> None:
     for node in nodes:
         _log.warning("closing Zenoh node %r left open at interpreter exit", node.name)
         node.close_sync()
-
-
-def _size_runtime(mode: str) -> None:
-    """Choose Zenoh's thread pools before the first session of this process opens."""
-    if mode != "router" and "ZENOH_RUNTIME" not in os.environ:
-        os.environ["ZENOH_RUNTIME"] = LEAN_RUNTIME
 
 
 def _install_process_hooks() -> None:
@@ -187,8 +175,7 @@ class Node:
                  congestion: Congestion = "drop") -> None:
         if not isinstance(settings, SessionSettings):
             raise ConfigError(f"settings: expected SessionSettings, got {settings!r}")
-        if congestion not in ("drop", "block"):
-            raise ConfigError(f"congestion: expected 'drop' or 'block', got {congestion!r}")
+        check_option("congestion", congestion, get_args(Congestion), ConfigError)
         self._settings = settings
         self._congestion = (zenoh.CongestionControl.BLOCK if congestion == "block"
                             else zenoh.CongestionControl.DROP)
@@ -259,7 +246,6 @@ class Node:
         self._opening = True
         loop = asyncio.get_running_loop()
         config = build_config(self._settings)
-        _size_runtime(self._settings.mode)
         _install_process_hooks()
         future = loop.run_in_executor(None, self._open_blocking, config)
         try:

@@ -51,6 +51,7 @@ __all__ = [
     "Vec3",
     "decode",
     "encode",
+    "decode_state",
     "encode_state",
     "json_schema",
     "kind_of",
@@ -669,6 +670,62 @@ def _decode(
     if rid is not None and isinstance(msg, (State, Command)) and msg.id != rid:
         raise MessageError("id_mismatch", "id", f"message id {msg.id}, key says {rid}")
     return msg
+
+
+_STATE_KEYS: Final = frozenset(("v", "k", "id", "seq", "t", "pose", "vel", "src", "role"))
+_SRC_KEYS: Final = frozenset(("leader", "leader_seq", "origin"))
+
+
+def _fast_float(x: Any) -> bool:
+    return type(x) is float and math.isfinite(x)
+
+
+def _fast_uint(x: Any) -> bool:
+    return type(x) is int and 0 <= x <= _UINT_MAX
+
+
+def _fast_vec3(x: Any) -> bool:
+    return (type(x) is list and len(x) == 3 and _fast_float(x[0]) and _fast_float(x[1])
+            and _fast_float(x[2]))
+
+
+def decode_state(payload: bytes | bytearray | memoryview, *, rid: int | None = None) -> State:
+    """``decode(payload, State, rid=rid)``, faster for well-formed states.
+
+    The fast path of a follower, which decodes its leader's state 20+ times a second. It takes
+    only payloads in the exact form :func:`encode` writes (every field present, floats as
+    floats), which :func:`decode` accepts too, and gives the same :class:`State`; anything
+    else goes through :func:`decode`, so the result and every rejection reason are exactly
+    :func:`decode`'s (tests/test_state_encoding.py holds them equal).
+
+    Raises
+    ------
+    MessageError
+        As :func:`decode` does.
+    """
+    if type(payload) is bytes and len(payload) <= MAX_MESSAGE_BYTES:
+        try:
+            obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
+        except Exception:
+            obj = None
+        if (type(obj) is dict and obj.keys() == _STATE_KEYS and type(obj["v"]) is int
+                and obj["v"] == SCHEMA_VERSION and obj["k"] == "state"
+                and _fast_uint(obj["id"]) and _fast_uint(obj["seq"]) and _fast_float(obj["t"])
+                and _fast_vec3(obj["pose"]) and _fast_vec3(obj["vel"])
+                and type(obj["role"]) is str):
+            src = obj["src"]
+            prov: Provenance | None = None
+            if (type(src) is dict and src.keys() == _SRC_KEYS and _fast_uint(src["leader"])
+                    and _fast_uint(src["leader_seq"]) and _fast_float(src["origin"])):
+                prov = Provenance(src["leader"], src["leader_seq"], src["origin"])
+            if src is None or prov is not None:
+                if rid is not None and obj["id"] != rid:
+                    raise MessageError("id_mismatch", "id",
+                                       f"message id {obj['id']}, key says {rid}")
+                p, v = obj["pose"], obj["vel"]
+                return State(id=obj["id"], seq=obj["seq"], t=obj["t"], pose=(p[0], p[1], p[2]),
+                             vel=(v[0], v[1], v[2]), src=prov, role=obj["role"])
+    return decode(payload, State, rid=rid)
 
 
 def to_jsonable(msg: Message) -> dict[str, Any]:
