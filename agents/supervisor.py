@@ -19,6 +19,14 @@ from typing import Any, TextIO
 import numpy as np
 
 from agents.recording import Recorder
+from agents.rundir import (
+    LIVELINESS_TOPIC,
+    REJECTED_TOPIC,
+    SUPERVISOR_TOPIC,
+    FleetKeys,
+    recording_path,
+    recordings,
+)
 from agents.scenario import Scenario
 from agents.service import Service
 from agents.shaping import ShapeState
@@ -41,15 +49,11 @@ from transport.codec import (
 from transport.codec import Trajectory as TrajectoryMsg
 from transport.config import SessionSettings
 from transport.exceptions import MessageError
-from transport.keys import FleetKeys
 
 __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "recording_path", "recordings"]
 
 _log = logging.getLogger(__name__)
 
-LIVELINESS_TOPIC = "liveliness"
-REJECTED_TOPIC = "rejected"
-SUPERVISOR_TOPIC = "supervisor"
 
 _LIVELINESS_SCHEMA: dict[str, Any] = {
     "type": "object", "title": "clusterspace.Liveliness",
@@ -65,27 +69,6 @@ _SUPERVISOR_SCHEMA: dict[str, Any] = {
     "type": "object", "title": "clusterspace.SupervisorEvent",
     "properties": {"what": {"type": "string"}, "detail": {"type": "object"}},
 }
-
-
-def recording_path(run_dir: Path) -> Path:
-    """``recording.mcap``, or ``recording-<k>.mcap`` when a restarted supervisor finds
-    earlier recordings in the run folder (nothing recorded is ever overwritten)."""
-    path, k = run_dir / "recording.mcap", 1
-    while path.exists():
-        k += 1
-        path = run_dir / f"recording-{k}.mcap"
-    return path
-
-
-def recordings(run_dir: Path) -> list[Path]:
-    """Every recording of a run folder, oldest first."""
-    found = [p for p in Path(run_dir).glob("recording*.mcap")]
-
-    def order(p: Path) -> int:
-        stem = p.stem.removeprefix("recording")
-        return int(stem[1:]) if stem.startswith("-") and stem[1:].isdigit() else 1
-
-    return sorted(found, key=order)
 
 
 class Supervisor(Service):
