@@ -36,6 +36,27 @@ def _scenario_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
         p.add_argument("--scenario", required=True, help=help_)
 
 
+def _fleet_args(p: argparse.ArgumentParser) -> None:
+    """Topology choice and session flags of a whole fleet (``run``, ``fleet start``)."""
+    from agents.fleetctl import ROUTER_THRESHOLD
+
+    top = p.add_mutually_exclusive_group()
+    top.add_argument("--router", dest="topology", action="store_const", const="router",
+                     help="start a Zenoh router and make every process its client (the "
+                          f"default above {ROUTER_THRESHOLD} robots)")
+    top.add_argument("--peer", dest="topology", action="store_const", const="peer",
+                     help="embedded peer mesh seeded by the supervisor, however many robots")
+    p.set_defaults(topology="auto")
+    add_session_args(p)
+    p.set_defaults(lease_ms=None)  # None: the scenario's lease
+
+
+def _fleet_settings(ns: argparse.Namespace, sc: Scenario) -> SessionSettings:
+    if ns.lease_ms is None:
+        ns.lease_ms = sc.lease_ms
+    return settings_from_args(ns)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
     ap = argparse.ArgumentParser(prog="clusterspace", description=__doc__.split("\n\n")[0])
@@ -49,6 +70,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link-delay", default="0", help="delay on received states, e.g. 20ms")
     p.add_argument("--link-loss", type=float, default=0.0, help="share of received states lost")
     p.add_argument("--quiet", action="store_true", help="print only the end of the run")
+    _fleet_args(p)
 
     p = sub.add_parser("agent", help="run one robot agent")
     _scenario_arg(p)
@@ -110,13 +132,14 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--control", choices=["periodic", "event"])
     f.add_argument("--link-delay", default="0")
     f.add_argument("--link-loss", type=float, default=0.0)
+    _fleet_args(f)
     for action, text in (("kill", "send a signal to one process"),
                          ("restart", "start a killed process again"),
                          ("stop", "stop the fleet; the supervisor writes the report")):
         f = fsub.add_parser(action, help=text)
         f.add_argument("--run-dir", type=Path, default=Path("runs/current"))
         if action != "stop":
-            f.add_argument("who", help="robot id, agent<ID>, controller or supervisor")
+            f.add_argument("who", help="robot id, agent<ID>, controller, supervisor or router")
         if action == "kill":
             f.add_argument("signal", nargs="?", default="KILL", help="KILL, STOP, TERM, CONT")
     return ap
@@ -238,28 +261,39 @@ def _cmd_router(settings: SessionSettings) -> int:
 
 def _cmd_fleet(ns: argparse.Namespace) -> int:
     from agents import fleetctl
+    from agents.rundir import REPORT_MD, RunDirError, read_pids
 
-    if ns.action == "start":
-        sc = resolve_scenario(ns.scenario)
-        link = _link(ns)
-        extra = (["--link-delay", ns.link_delay, "--link-loss", str(ns.link_loss)]
-                 if link.delay or link.loss else [])
-        run_dir = fleetctl.start_background(ns.scenario, sc, ns.runs_dir,
-                                            control_mode=ns.control, agent_args=extra)
-        print(run_dir)
-        return 0
-    run_dir = ns.run_dir.resolve()
-    if ns.action == "kill":
-        fault = fleetctl.kill_process(run_dir, ns.who, ns.signal)
-        print(f"sent SIG{fault['signal']} to {fault['process']} (pid {fault['pid']})")
-        return 0
-    if ns.action == "restart":
-        pid = fleetctl.restart_process(run_dir, ns.who)
-        print(f"restarted {ns.who} (pid {pid})")
-        return 0
-    for name, what in fleetctl.stop_background(run_dir).items():
-        print(f"{name}: {what}")
-    report = run_dir / "report.md"
+    try:
+        if ns.action == "start":
+            sc = resolve_scenario(ns.scenario)
+            link = _link(ns)
+            extra = (["--link-delay", ns.link_delay, "--link-loss", str(ns.link_loss)]
+                     if link.delay or link.loss else [])
+            run_dir = fleetctl.start_background(ns.scenario, sc, ns.runs_dir,
+                                                control_mode=ns.control, agent_args=extra,
+                                                settings=_fleet_settings(ns, sc),
+                                                topology=ns.topology)
+            rec = read_pids(run_dir)
+            print(f"topology: {rec.topology} ({rec.topology_reason})\n"
+                  f"join this fleet with: {' '.join(rec.join)}", file=sys.stderr)
+            print(run_dir)
+            return 0
+        run_dir = ns.run_dir.resolve()
+        if ns.action == "kill":
+            fault = fleetctl.kill_process(run_dir, ns.who, ns.signal)
+            print(f"sent SIG{fault.signal} to {fault.process} (pid {fault.pid})")
+            return 0
+        if ns.action == "restart":
+            pid = fleetctl.restart_process(run_dir, ns.who)
+            print(f"restarted {ns.who} (pid {pid})")
+            return 0
+        for name, ex in fleetctl.stop_background(run_dir).items():
+            code = "" if ex.code is None else f" (status {ex.code})"
+            print(f"{name}: {ex.outcome}{code}")
+    except (fleetctl.FleetError, RunDirError) as exc:
+        print(f"clusterspace fleet {ns.action}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    report = run_dir / REPORT_MD
     print(f"report: {report}" if report.exists() else f"no report in {run_dir}")
     return 0
 
@@ -292,8 +326,16 @@ def _dispatch(ns: argparse.Namespace) -> int:
         extra = []
         if link.delay or link.loss:
             extra = ["--link-delay", ns.link_delay, "--link-loss", str(ns.link_loss)]
-        code, _ = run_fleet(ns.scenario, sc, ns.runs_dir, duration=ns.duration,
-                            control_mode=ns.control, agent_args=extra, quiet=ns.quiet)
+        from agents.fleetctl import FleetError
+
+        try:
+            code, _ = run_fleet(ns.scenario, sc, ns.runs_dir, duration=ns.duration,
+                                control_mode=ns.control, agent_args=extra,
+                                settings=_fleet_settings(ns, sc), topology=ns.topology,
+                                quiet=ns.quiet)
+        except FleetError as exc:
+            print(f"clusterspace run: {exc}", file=sys.stderr)
+            return 1
         return code
     if cmd == "simulate":
         return _cmd_simulate(ns, sc)

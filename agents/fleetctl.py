@@ -1,183 +1,465 @@
-"""Driving a fleet by hand: start it in the background, kill or restart one process, stop it.
+"""Starting a fleet's processes, and driving a running fleet: kill or restart one, stop it.
 
-``launch_scripts/start_fleet.sh``, ``kill_agent.sh``, ``restart_agent.sh`` and
-``stop_fleet.sh`` are thin wrappers around ``clusterspace fleet start|kill|restart|stop``. The
-run folder holds ``pids.json`` (every process's pid and command line) and ``faults.jsonl``
-(one line per kill, with its wall-clock time, which the report uses to measure detection
-times); ``runs/current`` points at the latest run folder.
+:func:`plan_fleet` chooses the topology (an embedded peer mesh seeded by the supervisor, or a
+Zenoh router with every process its client: above :data:`ROUTER_THRESHOLD` robots, or when
+asked) and the session flags of each process; :func:`start_fleet` starts the processes and
+writes ``pids.json``. Both ``clusterspace run`` (in the foreground, :mod:`agents.run`) and
+``clusterspace fleet start`` (detached, behind ``launch_scripts/start_fleet.sh``) use them.
+
+:func:`kill_process`, :func:`restart_process` and :func:`stop_background` (behind
+``kill_agent.sh``, ``restart_agent.sh`` and ``stop_fleet.sh``) work on any run folder, however
+its fleet was started; kills and restarts are logged in ``faults.jsonl``.
 """
 
 from __future__ import annotations
 
-import json
 import os
+import re
 import signal
+import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Literal
 
-from agents.run import new_run_dir
-from agents.scenario import Scenario, ScenarioError
-from transport.config import free_port
+from agents import procs
+from agents.rundir import (
+    Fault,
+    FleetRecord,
+    ProcEntry,
+    RunDirError,
+    Topology,
+    append_fault,
+    log_path,
+    new_run_dir,
+    point_current,
+    process_name,
+    read_pids,
+    robot_of,
+    write_pids,
+)
+from agents.scenario import Scenario
+from transport.config import DEFAULT_LISTEN, SessionSettings, free_port
+from transport.exceptions import ConfigError
 
-__all__ = ["SIGNALS", "kill_process", "restart_process", "start_background", "stop_background"]
+__all__ = [
+    "ROUTER_THRESHOLD",
+    "ROUTER_WAIT",
+    "SIGNALS",
+    "SUPERVISOR_GRACE",
+    "Fleet",
+    "FleetError",
+    "Plan",
+    "TopologyChoice",
+    "kill_process",
+    "plan_fleet",
+    "restart_process",
+    "start_background",
+    "start_fleet",
+    "stop_background",
+    "stop_fleet",
+]
+
+#: Above this many robots a fleet runs through a Zenoh router (every process its client)
+#: instead of a full peer mesh: the README's measurements show a router is much cheaper
+#: from about 25 agents on.
+ROUTER_THRESHOLD = 25
+
+#: Longest wait (s) for a fleet's router to accept connections before the rest starts.
+ROUTER_WAIT = 20.0
+
+#: The supervisor also closes the recording and writes the report (reference run, plots).
+SUPERVISOR_GRACE = 120.0
 
 #: Signals kill_agent.sh accepts.
-SIGNALS = {"KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "TERM": signal.SIGTERM,
-           "CONT": signal.SIGCONT, "INT": signal.SIGINT}
+SIGNALS: dict[str, signal.Signals] = {
+    "KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "TERM": signal.SIGTERM,
+    "CONT": signal.SIGCONT, "INT": signal.SIGINT}
+
+#: What the user asked for: ``"auto"`` (router above :data:`ROUTER_THRESHOLD` robots),
+#: ``"peer"`` (``--peer``: always the mesh) or ``"router"`` (``--router``).
+TopologyChoice = Literal["auto", "peer", "router"]
 
 
+class FleetError(RuntimeError):
+    """A fleet cannot be started or driven (a process is missing, not running, ...)."""
+
+
+# ------------------------------------------------------------------------------------ plan
+@dataclass(frozen=True)
+class Plan:
+    """How a fleet's processes connect.
+
+    Attributes
+    ----------
+    topology : {"peer", "router"}
+        The topology.
+    reason : str
+        Why it was chosen, for the user.
+    endpoint : str
+        The endpoint other processes join through.
+    join : list of str
+        Session flags that join the fleet (``--connect ENDPOINT``, plus ``--mode client``
+        for a router).
+    seed : SessionSettings
+        The supervisor's settings (in a mesh it listens on ``endpoint``).
+    member : SessionSettings
+        The controller's and agents' settings.
+    router : SessionSettings or None
+        Settings of the router process to start, or None (mesh, or a router of the user's).
+    """
+
+    topology: Topology
+    reason: str
+    endpoint: str
+    join: list[str]
+    seed: SessionSettings
+    member: SessionSettings
+    router: SessionSettings | None = None
+
+
+_PORT_RE = re.compile(r"^(?P<head>[a-z][a-z0-9+-]*/(?P<host>\[[^\]]+\]|[^:/?#]+)):(?P<port>\d+)"
+                      r"(?P<tail>.*)$")
+
+
+def _concrete(endpoint: str) -> str:
+    """``endpoint`` with port 0 replaced by a port that is free now on its host."""
+    m = _PORT_RE.match(endpoint)
+    if m is None or int(m["port"]) != 0:
+        return endpoint
+    host = m["host"].strip("[]")
+    port = free_port("" if host in ("0.0.0.0", "::") else host)
+    return f"{m['head']}:{port}{m['tail']}"
+
+
+def _local(endpoint: str) -> str:
+    """An endpoint local processes can connect to (a wildcard host becomes loopback)."""
+    return (endpoint.replace("/0.0.0.0:", "/127.0.0.1:", 1)
+            .replace("/[::]:", "/[::1]:", 1))
+
+
+def plan_fleet(n: int, settings: SessionSettings, choice: TopologyChoice = "auto") -> Plan:
+    """Choose the topology of an ``n``-robot fleet and each process's session settings.
+
+    Parameters
+    ----------
+    n : int
+        Number of robots.
+    settings : SessionSettings
+        The user's session flags. ``--mode peer`` (default): ``--listen`` is the supervisor's
+        seed (or the router's endpoint), a free loopback port by default; ``--connect``
+        endpoints are added to every process. ``--mode client --connect ENDPOINT``: every
+        process is a client of that (the user's) router. ``--config``, ``--lease-ms`` and
+        ``--multicast`` go to every process.
+    choice : {"auto", "peer", "router"}, default "auto"
+        ``"auto"`` starts a router above :data:`ROUTER_THRESHOLD` robots.
+
+    Returns
+    -------
+    Plan
+        The plan.
+
+    Raises
+    ------
+    ConfigError
+        For contradictory flags (``--mode router``, ``--mode client`` without ``--connect``
+        or with ``--peer``).
+    """
+    if settings.mode == "router":
+        raise ConfigError("--mode router: a fleet's processes are peers or clients; "
+                          "use --router to start a router for them")
+    if settings.mode == "client":
+        if not settings.connect:
+            raise ConfigError("--mode client: needs --connect ENDPOINT (the router to join)")
+        if choice == "peer":
+            raise ConfigError("--peer: cannot be combined with --mode client")
+        client = replace(settings, listen=())
+        endpoint = settings.connect[0]
+        return Plan("router", f"--mode client: every process is a client of the router at "
+                    f"{', '.join(settings.connect)}", endpoint,
+                    ["--mode", "client", *(a for c in settings.connect for a in ("--connect", c))],
+                    client, client)
+    listen = tuple(_concrete(e) for e in settings.listen) or (_concrete(DEFAULT_LISTEN[0]),)
+    endpoint = _local(listen[0])
+    if choice == "router":
+        topology: Topology = "router"
+        reason = "--router given"
+    elif choice == "peer":
+        topology, reason = "peer", "--peer given"
+    elif n > ROUTER_THRESHOLD:
+        topology = "router"
+        reason = (f"{n} robots > {ROUTER_THRESHOLD}: one router is much cheaper than a full "
+                  "mesh of peers; --peer forces the mesh")
+    else:
+        topology = "peer"
+        reason = f"{n} robots <= {ROUTER_THRESHOLD}; --router starts a router"
+    if topology == "router":
+        router = replace(settings, mode="router", listen=listen)
+        client = replace(settings, mode="client", connect=(endpoint,), listen=())
+        return Plan("router", reason, endpoint, ["--mode", "client", "--connect", endpoint],
+                    client, client, router)
+    seed = replace(settings, listen=listen)
+    member = replace(settings, connect=(endpoint, *settings.connect), listen=DEFAULT_LISTEN)
+    return Plan("peer", reason, endpoint, ["--connect", endpoint], seed, member)
+
+
+# ----------------------------------------------------------------------------------- start
 def _cli() -> list[str]:
     return [sys.executable, "-m", "agents.cli"]
 
 
-def _spawn(cmd: list[str], log: Path) -> int:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    with open(log, "ab") as fh:
-        p = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, env=env,
-                             start_new_session=True)
-    return p.pid
+@dataclass
+class Fleet:
+    """The processes :func:`start_fleet` started.
 
+    Attributes
+    ----------
+    run_dir : pathlib.Path
+        The run folder.
+    record : FleetRecord
+        What was written to ``pids.json``.
+    children : dict of str to subprocess.Popen
+        The processes by name, in start order.
+    """
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    # a zombie still answers kill 0; check /proc where there is one
-    stat = Path(f"/proc/{pid}/stat")
-    if stat.exists():
+    run_dir: Path
+    record: FleetRecord
+    children: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+
+    def handles(self) -> dict[str, procs.Handle]:
+        """Every process of the fleet now, from ``pids.json``: a child where the pid is still
+        the one we started, else the pid (a process restarted by ``restart_agent.sh``)."""
         try:
-            return stat.read_text().split(") ", 1)[1][0] != "Z"
-        except (OSError, IndexError):
-            return True
-    return True
+            record = read_pids(self.run_dir)
+        except RunDirError:
+            record = self.record
+        out: dict[str, procs.Handle] = {}
+        for name, entry in record.procs.items():
+            child = self.children.get(name)
+            out[name] = child if child is not None and child.pid == entry.pid else entry.pid
+        return out
+
+
+def _wait_listening(endpoint: str, proc: subprocess.Popen[bytes], timeout: float) -> bool:
+    m = _PORT_RE.match(endpoint)
+    if m is None or not m["head"].startswith("tcp/"):
+        return True  # nothing to probe; clients retry anyway
+    host, port = m["host"].strip("[]"), int(m["port"])
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+            s.settimeout(0.2)
+            if s.connect_ex((host, port)) == 0:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: bool,
+                duration: float | None = None, control_mode: str | None = None,
+                agent_args: list[str] | None = None) -> Fleet:
+    """Start the router (if the plan has one), the supervisor, the controller (if the
+    definition needs one) and one agent per robot; write ``pids.json``; return at once.
+
+    Parameters
+    ----------
+    ref : str
+        Scenario reference handed to every process.
+    sc : Scenario
+        The scenario.
+    run_dir : pathlib.Path
+        The run folder (from :func:`agents.rundir.new_run_dir`).
+    plan : Plan
+        From :func:`plan_fleet`.
+    detached : bool
+        Start the processes in their own sessions (a background fleet).
+    duration : float, optional
+        The supervisor's ``--duration`` (0: until stopped).
+    control_mode : str, optional
+        The agents' ``--control``.
+    agent_args : list of str, optional
+        More agent flags (link impairment).
+
+    Returns
+    -------
+    Fleet
+        The started processes.
+
+    Raises
+    ------
+    FleetError
+        If the router does not come up (it is stopped again).
+    """
+    run_dir = Path(run_dir).resolve()  # command lines that work from any folder (restarts)
+    if ref.endswith(".toml") and Path(ref).is_file():
+        ref = str(Path(ref).resolve())
+    record = FleetRecord(scenario=ref, fleet=sc.fleet, topology=plan.topology,
+                         topology_reason=plan.reason, endpoint=plan.endpoint, join=plan.join,
+                         started=time.time(), detached=detached)
+    fleet = Fleet(run_dir=run_dir, record=record)
+
+    def spawn(name: str, cmd: list[str], own_session: bool = detached) -> None:
+        log = log_path(run_dir, name)
+        fleet.children[name] = procs.start(cmd, log, detached=own_session)
+        record.procs[name] = ProcEntry(pid=fleet.children[name].pid, cmd=cmd,
+                                       log=str(log.relative_to(run_dir)))
+
+    try:
+        if plan.router is not None:
+            # its own session even under `run`: a Ctrl-C must not take it down before the others
+            spawn("router", [*_cli(), "router", *plan.router.to_argv()], own_session=True)
+            write_pids(run_dir, record)
+            if not _wait_listening(plan.endpoint, fleet.children["router"], ROUTER_WAIT):
+                procs.stop({"router": fleet.children["router"]})
+                raise FleetError(f"the router did not come up on {plan.endpoint} within "
+                                 f"{ROUTER_WAIT:g} s; see {log_path(run_dir, 'router')}")
+        cmd = [*_cli(), "supervisor", "--scenario", ref, "--run-dir", str(run_dir),
+               *plan.seed.to_argv()]
+        if duration is not None:
+            cmd += ["--duration", str(duration)]
+        spawn("supervisor", cmd)
+        if sc.centralized:
+            spawn("controller", [*_cli(), "controller", "--scenario", ref, *plan.member.to_argv()])
+        for rid in sc.ids:
+            cmd = [*_cli(), "agent", "--scenario", ref, "--id", str(rid), *plan.member.to_argv()]
+            if control_mode:
+                cmd += ["--control", control_mode]
+            spawn(f"agent{rid}", [*cmd, *(agent_args or [])])
+        write_pids(run_dir, record)
+    except BaseException:  # Ctrl-C or a failed start half-way: stop what was started
+        procs.stop(dict(reversed(fleet.children.items())), grace=1.0)
+        raise
+    return fleet
+
+
+def stop_fleet(handles: Mapping[str, procs.Handle], *, grace: float = procs.STOP_GRACE,
+               tick: Callable[[], None] | None = None) -> dict[str, procs.Exit]:
+    """Stop a fleet in order: agents and controller, then the supervisor (which closes the
+    recording and writes the report, so it gets :data:`SUPERVISOR_GRACE`), the router last.
+
+    Parameters
+    ----------
+    handles : mapping of str to Popen or int
+        The processes by name.
+    grace : float
+        Grace of the agents, the controller and the router.
+    tick : callable, optional
+        Called while waiting (see :func:`agents.procs.stop`).
+
+    Returns
+    -------
+    dict of str to Exit
+        How each process ended.
+    """
+    last = ("supervisor", "router")
+    out = procs.stop({k: h for k, h in handles.items() if k not in last}, grace, tick=tick)
+    if "supervisor" in handles:
+        out.update(procs.stop({"supervisor": handles["supervisor"]}, SUPERVISOR_GRACE,
+                              tick=tick))
+    if "router" in handles:
+        out.update(procs.stop({"router": handles["router"]}, grace, tick=tick))
+    return out
 
 
 def start_background(ref: str, sc: Scenario, runs_dir: Path, *, control_mode: str | None = None,
-                     agent_args: list[str] | None = None) -> Path:
-    """Start supervisor, controller (if needed) and agents detached; return the run folder."""
+                     agent_args: list[str] | None = None,
+                     settings: SessionSettings | None = None,
+                     topology: TopologyChoice = "auto") -> Path:
+    """Start a fleet detached (``fleet start``, ``start_fleet.sh``); return its run folder,
+    which ``runs/current`` then points at. The supervisor runs until stopped."""
+    plan = plan_fleet(sc.n, settings or SessionSettings(lease_ms=sc.lease_ms), topology)
     run_dir = new_run_dir(runs_dir, sc.name)
-    logs = run_dir / "logs"
-    logs.mkdir()
-    seed = f"tcp/127.0.0.1:{free_port()}"
-    lease = ["--lease-ms", str(sc.lease_ms)]
-    procs: dict[str, dict[str, Any]] = {}
-    cmd = [*_cli(), "supervisor", "--scenario", ref, "--run-dir", str(run_dir), "--listen", seed,
-           "--duration", "0", *lease]
-    procs["supervisor"] = {"cmd": cmd, "pid": _spawn(cmd, logs / "supervisor.log")}
-    if sc.centralized:
-        cmd = [*_cli(), "controller", "--scenario", ref, "--connect", seed, *lease]
-        procs["controller"] = {"cmd": cmd, "pid": _spawn(cmd, logs / "controller.log")}
-    for rid in sc.ids:
-        cmd = [*_cli(), "agent", "--scenario", ref, "--id", str(rid), "--connect", seed, *lease]
-        if control_mode:
-            cmd += ["--control", control_mode]
-        cmd += list(agent_args or [])
-        procs[f"agent{rid}"] = {"cmd": cmd, "pid": _spawn(cmd, logs / f"agent{rid}.log")}
-    _write_pids(run_dir, {"seed": seed, "scenario": ref, "fleet": sc.fleet, "procs": procs})
-    current = Path(runs_dir) / "current"
-    if current.is_symlink() or current.exists():
-        current.unlink()
-    current.symlink_to(run_dir.resolve())
+    start_fleet(ref, sc, run_dir, plan, detached=True, duration=0.0, control_mode=control_mode,
+                agent_args=agent_args)
+    point_current(runs_dir, run_dir)
     return run_dir
 
 
-def _write_pids(run_dir: Path, doc: dict[str, Any]) -> None:
-    tmp = run_dir / "pids.json.tmp"
-    tmp.write_text(json.dumps(doc, indent=2) + "\n")
-    tmp.replace(run_dir / "pids.json")
+# ------------------------------------------------------------------------- drive a fleet
+def _entry(run_dir: Path, who: str) -> tuple[FleetRecord, str, ProcEntry]:
+    record = read_pids(run_dir)
+    name = process_name(who)
+    if name not in record.procs:
+        raise FleetError(f"{run_dir}: no process {name!r}; have {', '.join(record.procs)}")
+    return record, name, record.procs[name]
 
 
-def _read_pids(run_dir: Path) -> dict[str, Any]:
-    path = Path(run_dir) / "pids.json"
-    if not path.exists():
-        raise ScenarioError(f"{run_dir}: no pids.json (was the fleet started with start_fleet.sh?)")
-    doc: dict[str, Any] = json.loads(path.read_text())
-    return doc
+def kill_process(run_dir: Path, who: str, sig_name: str = "KILL") -> Fault:
+    """Send a signal to one process of a fleet and log it in ``faults.jsonl``.
 
+    Parameters
+    ----------
+    run_dir : pathlib.Path
+        The run folder.
+    who : str
+        Robot id, ``agent<ID>``, ``controller``, ``supervisor`` or ``router``.
+    sig_name : str, default "KILL"
+        One of :data:`SIGNALS` (``SIG`` prefix allowed).
 
-def _name(who: str) -> str:
-    return who if who in ("supervisor", "controller") or who.startswith("agent") else f"agent{who}"
+    Returns
+    -------
+    Fault
+        The logged fault.
 
-
-def kill_process(run_dir: Path, who: str, sig_name: str = "KILL") -> dict[str, Any]:
-    """Send a signal to one process of a background fleet and log it in faults.jsonl."""
-    sig_name = sig_name.upper().removeprefix("SIG")
-    if sig_name not in SIGNALS:
-        raise ScenarioError(f"signal must be one of {sorted(SIGNALS)}, got {sig_name!r}")
-    doc = _read_pids(run_dir)
-    name = _name(who)
-    if name not in doc["procs"]:
-        raise ScenarioError(f"{run_dir}: no process {name!r}; have {sorted(doc['procs'])}")
-    pid = int(doc["procs"][name]["pid"])
-    t = time.time()
+    Raises
+    ------
+    FleetError
+        For an unknown signal or process, or a process that is not running.
+    RunDirError
+        If ``pids.json`` is missing or malformed.
+    """
+    sig = sig_name.upper().removeprefix("SIG")
+    if sig not in SIGNALS:
+        raise FleetError(f"signal must be one of {', '.join(SIGNALS)}, got {sig_name!r}")
+    _, name, entry = _entry(run_dir, who)
+    if not procs.alive(entry.pid):
+        raise FleetError(f"{name} (pid {entry.pid}) is not running")
+    fault = Fault(t=time.time(), signal=sig, process=name,  # type: ignore[arg-type]
+                  robot=robot_of(name), pid=entry.pid)
     try:
-        os.kill(pid, SIGNALS[sig_name])
+        os.kill(entry.pid, SIGNALS[sig])
     except ProcessLookupError:
-        raise ScenarioError(f"{name} (pid {pid}) is not running") from None
-    robot = int(name[5:]) if name.startswith("agent") else None
-    fault = {"t": t, "signal": sig_name, "process": name, "robot": robot, "pid": pid}
-    with open(Path(run_dir) / "faults.jsonl", "a", encoding="utf-8") as fh:
-        fh.write(json.dumps(fault) + "\n")
+        raise FleetError(f"{name} (pid {entry.pid}) is not running") from None
+    append_fault(run_dir, fault)
     return fault
 
 
 def restart_process(run_dir: Path, who: str) -> int:
-    """Start a process again with the command line it was started with; return its pid."""
-    doc = _read_pids(run_dir)
-    name = _name(who)
-    if name not in doc["procs"]:
-        raise ScenarioError(f"{run_dir}: no process {name!r}; have {sorted(doc['procs'])}")
-    entry = doc["procs"][name]
-    if _alive(int(entry["pid"])):
-        raise ScenarioError(f"{name} (pid {entry['pid']}) is still running; kill it first")
-    cmd = list(entry["cmd"])
+    """Start a process of a fleet again with the command line it was started with (agents
+    with ``--rejoin``: they take their place in the running fleet first); return its pid.
+
+    Raises
+    ------
+    FleetError
+        For an unknown process or one that is still running.
+    RunDirError
+        If ``pids.json`` is missing or malformed.
+    """
+    run_dir = Path(run_dir)
+    record, name, entry = _entry(run_dir, who)
+    if procs.alive(entry.pid):
+        raise FleetError(f"{name} (pid {entry.pid}) is still running; kill it first")
+    cmd = list(entry.cmd)
     if name.startswith("agent") and "--rejoin" not in cmd:
-        cmd.append("--rejoin")  # a fresh process in a running fleet takes its place first
-    entry["pid"] = _spawn(cmd, Path(run_dir) / "logs" / f"{name}.log")
-    _write_pids(Path(run_dir), doc)
-    with open(Path(run_dir) / "faults.jsonl", "a", encoding="utf-8") as fh:
-        fh.write(json.dumps({"t": time.time(), "signal": "RESTART", "process": name,
-                             "robot": int(name[5:]) if name.startswith("agent") else None,
-                             "pid": entry["pid"]}) + "\n")
-    return int(entry["pid"])
+        cmd.append("--rejoin")
+    child = procs.start(cmd, run_dir / entry.log, detached=True)
+    record.procs[name] = replace(entry, pid=child.pid)
+    write_pids(run_dir, record)
+    append_fault(run_dir, Fault(t=time.time(), signal="RESTART", process=name,
+                                robot=robot_of(name), pid=child.pid))
+    return child.pid
 
 
-def _wait_gone(pids: list[int], timeout: float) -> list[int]:
-    deadline = time.monotonic() + timeout
-    left = [p for p in pids if _alive(p)]
-    while left and time.monotonic() < deadline:
-        time.sleep(0.05)
-        left = [p for p in left if _alive(p)]
-    return left
+def stop_background(run_dir: Path, timeout: float = procs.STOP_GRACE) -> dict[str, procs.Exit]:
+    """Stop every process of a fleet (``stop_fleet.sh``), in the order of :func:`stop_fleet`.
 
-
-def stop_background(run_dir: Path, timeout: float = 10.0) -> dict[str, str]:
-    """Stop agents and controller (SIGTERM), then the supervisor, which writes the report."""
-    doc = _read_pids(run_dir)
-    result: dict[str, str] = {}
-    order = [n for n in doc["procs"] if n != "supervisor"]
-    for group in (order, ["supervisor"]):
-        pids = []
-        for name in group:
-            if name not in doc["procs"]:
-                continue
-            pid = int(doc["procs"][name]["pid"])
-            if not _alive(pid):
-                result[name] = "not running"
-                continue
-            os.kill(pid, signal.SIGCONT)
-            os.kill(pid, signal.SIGTERM)
-            pids.append(pid)
-            result[name] = "stopped"
-        for pid in _wait_gone(pids, timeout if group != ["supervisor"] else 60.0):
-            os.kill(pid, signal.SIGKILL)
-            for name in group:
-                if int(doc["procs"][name]["pid"]) == pid:
-                    result[name] = "killed after timeout"
-    return result
+    Raises
+    ------
+    RunDirError
+        If ``pids.json`` is missing or malformed.
+    """
+    record = read_pids(run_dir)
+    return stop_fleet({name: e.pid for name, e in record.procs.items()}, grace=timeout)

@@ -1,209 +1,362 @@
 """``clusterspace run``: start a whole fleet on this machine, follow it, stop it, report.
 
-Starts the supervisor (which listens on a free loopback port and is the peers' seed), the
-centralized controller where the definition needs one, and one OS process per robot, all
-spawned with ``subprocess`` (never forked from a process with an open Zenoh session). It relays
-the supervisor's progress lines, stops the agents with SIGTERM when the run is finished (or on
-Ctrl-C), then the supervisor, which closes the recording and writes the report.
+It starts the fleet with :func:`agents.fleetctl.start_fleet` (a peer mesh seeded by the
+supervisor, or a Zenoh router with every process its client above
+:data:`agents.fleetctl.ROUTER_THRESHOLD` robots), prints the topology and the endpoint other
+processes can join, then follows the fleet through a read-only Zenoh client of its own (opened
+only after every child is started):
+
+- the run is finished when the supervisor publishes a ``finished`` event, or when the
+  trajectory it publishes (its ``t0``) is ``duration`` seconds old, which is the supervisor's
+  own criterion (today's supervisor only records and prints its ``finished`` note, it does not
+  publish it); ``run`` then waits, at most :data:`FINISH_NOTE_WAIT`, until the supervisor's log
+  shows that note, so the recording marks the end before the agents go;
+- a process that exits is reported at once; one ended by ``kill_agent.sh`` (logged in
+  ``faults.jsonl``) is a drill, not a failure, and a supervisor killed that way may be
+  restarted with ``restart_agent.sh`` while ``run`` goes on;
+- when the supervisor exits on its own (``stop_fleet.sh``, a crash), the run is over.
+
+Meanwhile it relays the supervisor's log (one progress line a second) and the agents' repair,
+rejoin and watchdog events. At the end it stops the agents and the controller, then the
+supervisor (which closes the recording and writes the report), then the router, and exits
+non-zero if any process failed.
 """
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import json
-import os
-import queue
 import signal
-import subprocess
 import sys
-import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
+from types import FrameType
 from typing import IO
 
+from agents import procs
+from agents.fleetctl import Fleet, Plan, TopologyChoice, plan_fleet, start_fleet, stop_fleet
+from agents.rundir import (
+    REPORT_MD,
+    FleetKeys,
+    RunDirError,
+    log_path,
+    new_run_dir,
+    point_current,
+    read_faults,
+)
 from agents.scenario import Scenario
-from transport.config import free_port
+from transport.bridge import Node
+from transport.codec import Event, Trajectory, decode
+from transport.config import SessionSettings
+from transport.exceptions import MessageError, TransportError
 
-__all__ = ["Fleet", "new_run_dir", "run_fleet"]
+__all__ = ["FINISH_NOTE_WAIT", "Follower", "run_fleet"]
 
-#: Seconds a process gets to exit after SIGTERM before it is killed.
-STOP_GRACE = 5.0
-#: The supervisor also closes the recording and writes the report (reference run, plots).
-SUPERVISOR_GRACE = 120.0
+#: Longest wait (s), once the run is over by the clock, for the supervisor to note it.
+FINISH_NOTE_WAIT = 3.0
 
+#: Agent and controller events relayed to the terminal.
+_RELAYED = ("repair", "rejoined", "watchdog", "refused", "controller_halt",
+            "controller_resume", "inject_accepted", "inject_refused")
 
-def new_run_dir(runs_dir: Path, name: str) -> Path:
-    """A fresh ``runs/<scenario>-<time>`` folder (suffixed if the second is taken)."""
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    base = Path(runs_dir) / f"{name}-{stamp}"
-    path, k = base, 1
-    while path.exists():
-        k += 1
-        path = base.with_name(f"{base.name}-{k}")
-    path.mkdir(parents=True)
-    return path
+#: Signals after which a process's end counts as a drill (logged in faults.jsonl).
+_KILLS = {"KILL": -signal.SIGKILL, "TERM": -signal.SIGTERM, "INT": -signal.SIGINT}
 
 
-def _cli() -> list[str]:
-    return [sys.executable, "-m", "agents.cli"]
+class _Tail:
+    """The new complete lines of a growing log file."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self.pos = 0
+        self.rest = b""
+
+    def lines(self) -> list[str]:
+        try:
+            with open(self.path, "rb") as fh:
+                fh.seek(self.pos)
+                data = fh.read()
+        except OSError:
+            return []
+        self.pos += len(data)
+        *done, self.rest = (self.rest + data).split(b"\n")
+        return [ln.decode(errors="replace") for ln in done]
 
 
 @dataclass
-class Fleet:
-    """The processes of one fleet started by :func:`start_fleet`."""
+class Follower:
+    """What ``run`` knows about its fleet while it runs.
 
-    run_dir: Path
-    seed: str
-    supervisor: subprocess.Popen[str]
-    controller: subprocess.Popen[bytes] | None
-    agents: dict[int, subprocess.Popen[bytes]] = field(default_factory=dict)
-    logs: list[IO[bytes]] = field(default_factory=list)
+    Attributes
+    ----------
+    fleet : Fleet
+        The processes.
+    duration : float
+        Seconds after the trajectory start at which the run is finished (0: never).
+    out : text stream
+        Where ``[run]`` lines and relayed lines go.
+    quiet : bool
+        Print only failures and the end.
+    """
 
-    def pids(self) -> dict[str, int]:
-        """Process ids by role name."""
-        out = {"supervisor": self.supervisor.pid}
-        if self.controller is not None:
-            out["controller"] = self.controller.pid
-        out.update({f"agent{rid}": p.pid for rid, p in self.agents.items()})
-        return out
+    fleet: Fleet
+    duration: float
+    out: IO[str]
+    quiet: bool = False
+    t0: float | None = None
+    finished: str = ""
+    noted: bool = False  # the supervisor's log shows its finished note
+    alive: set[str] = field(default_factory=set)
+    failed: dict[str, int] = field(default_factory=dict)
+    reported: set[int] = field(default_factory=set)
 
-    def stop_agents(self) -> dict[str, int | None]:
-        """SIGTERM every agent and the controller, wait, kill stragglers; exit codes."""
-        procs: dict[str, subprocess.Popen[bytes]] = {f"agent{r}": p for r, p in self.agents.items()}
-        if self.controller is not None:
-            procs["controller"] = self.controller
-        return _terminate(procs)
+    def __post_init__(self) -> None:
+        self.keys = FleetKeys(self.fleet.record.fleet)
+        self.tail = _Tail(log_path(self.fleet.run_dir, "supervisor"))
 
-    def close_logs(self) -> None:
-        for f in self.logs:
-            f.close()
+    def say(self, line: str, *, always: bool = False) -> None:
+        """Print a ``[run]`` line (in quiet mode only when ``always``)."""
+        if always or not self.quiet:
+            self.out.write(f"[run] {line}\n")
+            self.out.flush()
 
+    def relay(self) -> None:
+        """Relay the supervisor's new log lines (quiet: only the report's)."""
+        for line in self.tail.lines():
+            if "] finished {" in line:
+                self.noted = True
+            if not self.quiet or "report" in line:
+                self.out.write(line + "\n")
+        self.out.flush()
 
-def _terminate(procs: dict[str, subprocess.Popen[bytes]],
-               grace: float = STOP_GRACE) -> dict[str, int | None]:
-    for p in procs.values():
-        if p.poll() is None:
-            try:
-                p.send_signal(signal.SIGCONT)  # a stopped process cannot handle SIGTERM
-                p.send_signal(signal.SIGTERM)
-            except ProcessLookupError:
-                pass
-    deadline = time.monotonic() + grace
-    codes: dict[str, int | None] = {}
-    for name, p in procs.items():
+    # ------------------------------------------------------------------- zenoh handlers
+    def on_trajectory(self, key: str, payload: bytes, t: float) -> None:
         try:
-            codes[name] = p.wait(timeout=max(0.1, deadline - time.monotonic()))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            codes[name] = p.wait()
-    return codes
+            msg = decode(payload, Trajectory)
+        except MessageError:
+            return
+        self.t0 = msg.t0  # the newest: an injected trajectory restarts the clock, as it does
+        # for the supervisor
+
+    def on_event(self, key: str, payload: bytes, t: float) -> None:
+        try:
+            ev = decode(payload, Event)
+        except MessageError:
+            return
+        if ev.what == "finished" and ev.robot is None and not self.finished:
+            self.finished = "the supervisor's finished event"
+        elif ev.what in _RELAYED:
+            who = f"robot {ev.robot}" if ev.robot is not None else "controller"
+            self.say(f"{who} {ev.what} {json.dumps(ev.detail, default=str)}")
+
+    def on_alive(self, key: str, alive: bool, t: float) -> None:
+        if alive:
+            self.alive.add(key)
+        else:
+            self.alive.discard(key)
+
+    # ------------------------------------------------------------------------- checks
+    def clock_done(self) -> bool:
+        """Whether the trajectory is ``duration`` old."""
+        return (self.duration > 0 and self.t0 is not None
+                and time.time() >= self.t0 + self.duration)
+
+    def check_exits(self, final: bool = False) -> str:
+        """Report processes that ended; return why the run is over, or ``""``.
+
+        A process ended by a signal logged in ``faults.jsonl`` is a drill. The run is over
+        when the current supervisor is gone and that was not a drill. ``final``: after the
+        fleet was stopped, say nothing about clean exits.
+        """
+        try:
+            faults = read_faults(self.fleet.run_dir)
+        except RunDirError:
+            faults = []
+        drills = {(f.pid, _KILLS[f.signal]) for f in faults if f.signal in _KILLS}
+        killed_pids = {f.pid for f in faults if f.signal in _KILLS}
+        handles = self.fleet.handles()
+        for name, child in self.fleet.children.items():
+            code = child.poll()
+            if code is None or child.pid in self.reported:
+                continue
+            self.reported.add(child.pid)
+            if (child.pid, code) in drills or (code == 0 and child.pid in killed_pids):
+                self.say(f"{name} (pid {child.pid}) ended by kill_agent.sh (status {code})")
+            elif code != 0:
+                self.failed[name] = code
+                self.say(f"{name} exited unexpectedly (status {code}); see "
+                         f"{log_path(self.fleet.run_dir, name)}", always=True)
+            elif not final:
+                self.say(f"{name} exited (status 0)")
+        sup = handles.get("supervisor")
+        if sup is not None and not procs.alive(sup):
+            pid = sup if isinstance(sup, int) else sup.pid
+            if pid in killed_pids:
+                return ""  # a drill: restart_agent.sh supervisor may bring it back
+            return "the supervisor exited"
+        return ""
 
 
-def start_fleet(ref: str, sc: Scenario, run_dir: Path, *, duration: float | None = None,
-                control_mode: str | None = None, agent_args: list[str] | None = None,
-                lease_ms: int | None = None) -> Fleet:
-    """Spawn supervisor, controller (if needed) and agents; return without waiting."""
-    port = free_port()
-    seed = f"tcp/127.0.0.1:{port}"
-    logs_dir = run_dir / "logs"
-    logs_dir.mkdir(parents=True, exist_ok=True)
-    lease = ["--lease-ms", str(lease_ms or sc.lease_ms)]
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    sup_cmd = [*_cli(), "supervisor", "--scenario", ref, "--run-dir", str(run_dir),
-               "--listen", seed, *lease]
-    if duration is not None:
-        sup_cmd += ["--duration", str(duration)]
-    sup_log = open(logs_dir / "supervisor.log", "wb")  # noqa: SIM115 - closed by Fleet
-    supervisor = subprocess.Popen(sup_cmd, stdout=subprocess.PIPE, stderr=sup_log, text=True,
-                                  env=env)
-    fleet = Fleet(run_dir=run_dir, seed=seed, supervisor=supervisor, controller=None,
-                  logs=[sup_log])
-    if sc.centralized:
-        log = open(logs_dir / "controller.log", "wb")  # noqa: SIM115
-        fleet.logs.append(log)
-        fleet.controller = subprocess.Popen(
-            [*_cli(), "controller", "--scenario", ref, "--connect", seed, *lease],
-            stdout=log, stderr=subprocess.STDOUT, env=env)
-    for rid in sc.ids:
-        cmd = [*_cli(), "agent", "--scenario", ref, "--id", str(rid), "--connect", seed, *lease]
-        if control_mode:
-            cmd += ["--control", control_mode]
-        cmd += list(agent_args or [])
-        log = open(logs_dir / f"agent{rid}.log", "wb")  # noqa: SIM115
-        fleet.logs.append(log)
-        fleet.agents[rid] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
-    (run_dir / "pids.json").write_text(json.dumps(
-        {"seed": seed, "scenario": ref, "pids": fleet.pids()}, indent=2) + "\n")
-    return fleet
+async def _follow(f: Follower, watch: SessionSettings, stop: asyncio.Event) -> str:
+    """Follow the fleet until it is finished, its supervisor exits or ``stop`` is set."""
+    try:
+        async with Node(watch, name="run") as node:
+            node.subscribe(f.keys.trajectory, f.on_trajectory)
+            node.subscribe(f.keys.events, f.on_event)
+            node.watch_liveliness(f.keys.everything, f.on_alive)
+            last_check = last_note = 0.0
+            while not stop.is_set():
+                f.relay()
+                if f.finished or f.clock_done():
+                    why = f.finished or f"the trajectory is {f.duration:g} s old"
+                    f.say(f"finished: {why}", always=True)
+                    # the supervisor notes the end in its recording on its next tick (so the
+                    # report tells the shutdown from faults): give it that tick
+                    deadline = time.monotonic() + FINISH_NOTE_WAIT
+                    while not f.noted and time.monotonic() < deadline and not stop.is_set():
+                        await asyncio.sleep(0.1)
+                        f.relay()
+                    return "finished"
+                if time.monotonic() - last_check >= 0.5:
+                    last_check = time.monotonic()
+                    why = f.check_exits()
+                    if why:
+                        f.say(why, always=True)
+                        return "supervisor"
+                    lonely = f.keys.supervisor_alive not in f.alive and f.t0 is not None
+                    if lonely and time.monotonic() - last_note >= 1.0:
+                        last_note = time.monotonic()
+                        robots = sum(1 for k in f.alive if f.keys.robot_id_from_key(k) is not None)
+                        f.say(f"no supervisor; {robots} robots alive")
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(stop.wait(), timeout=0.25)
+    except TransportError as exc:
+        f.say(f"cannot follow the fleet: {exc}", always=True)
+        return "error"
+    return "interrupted"
 
 
-def _reader(stream: IO[str], lines: queue.Queue[str | None]) -> None:
-    for line in stream:
-        lines.put(line)
-    lines.put(None)
+def _watch_settings(plan: Plan) -> SessionSettings:
+    """A client of the fleet's endpoint (a peer accepts clients too): no extra mesh peer."""
+    return replace(plan.member, mode="client", connect=(plan.endpoint,), listen=())
 
 
 def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None = None,
               control_mode: str | None = None, agent_args: list[str] | None = None,
+              settings: SessionSettings | None = None, topology: TopologyChoice = "auto",
               quiet: bool = False, out: IO[str] = sys.stdout) -> tuple[int, Path]:
-    """Run a scenario end to end; returns (exit code, run folder)."""
+    """Run a scenario end to end.
+
+    Parameters
+    ----------
+    ref : str
+        Scenario reference handed to the processes.
+    sc : Scenario
+        The scenario.
+    runs_dir : pathlib.Path
+        Parent of the run folder; ``<runs_dir>/current`` is pointed at it.
+    duration : float, optional
+        Seconds after the trajectory start (default the scenario's; 0: until Ctrl-C or
+        ``stop_fleet.sh``).
+    control_mode : str, optional
+        The agents' control mode.
+    agent_args : list of str, optional
+        More agent flags.
+    settings : SessionSettings, optional
+        The user's session flags (see :func:`agents.fleetctl.plan_fleet`).
+    topology : {"auto", "peer", "router"}
+        The topology choice.
+    quiet : bool
+        Print only failures and the end.
+    out : text stream
+        Where to print.
+
+    Returns
+    -------
+    tuple of (int, pathlib.Path)
+        Exit status (0 when every process ended cleanly, 130 after Ctrl-C) and run folder.
+
+    Raises
+    ------
+    ConfigError
+        For contradictory session flags.
+    FleetError
+        If the router does not come up.
+    """
+    plan = plan_fleet(sc.n, settings or SessionSettings(lease_ms=sc.lease_ms), topology)
     run_dir = new_run_dir(runs_dir, sc.name)
-    fleet = start_fleet(ref, sc, run_dir, duration=duration, control_mode=control_mode,
-                        agent_args=agent_args)
-    assert fleet.supervisor.stdout is not None
-    lines: queue.Queue[str | None] = queue.Queue()
-    threading.Thread(target=_reader, args=(fleet.supervisor.stdout, lines), daemon=True).start()
-    interrupted = False
-    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
-    failed: list[str] = []
+    point_current(runs_dir, run_dir)
+    kind = "Zenoh router, every process its client" if plan.topology == "router" else \
+        "peer mesh seeded by the supervisor"
+    out.write(f"[run] topology: {kind} ({plan.reason})\n"
+              f"[run] join this fleet with: {' '.join(plan.join)}\n"
+              f"[run] run folder: {run_dir}\n")
+    out.flush()
+    length = sc.duration if duration is None else float(duration)
     try:
-        while True:
+        fleet = start_fleet(ref, sc, run_dir, plan, detached=False, duration=duration,
+                            control_mode=control_mode, agent_args=agent_args)
+    except KeyboardInterrupt:  # start_fleet stopped what it had started
+        out.write("[run] interrupted while starting the fleet\n")
+        return 130, run_dir
+    f = Follower(fleet, length, out, quiet)
+    interrupted = False
+    why = "error"
+
+    async def main() -> str:
+        nonlocal interrupted
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+
+        def on_signal() -> None:
+            nonlocal interrupted
+            interrupted = True
+            stop.set()
+
+        sigs = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+        for sig in sigs:
+            loop.add_signal_handler(sig, on_signal)
+        try:
+            return await _follow(f, _watch_settings(plan), stop)
+        finally:
+            for sig in sigs:
+                loop.remove_signal_handler(sig)
+
+    def hard_stop(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, hard_stop) for s in (signal.SIGTERM, signal.SIGHUP)}
+    exits: dict[str, procs.Exit] = {}
+    try:
+        try:
+            why = asyncio.run(main())
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:  # whatever happened, the fleet is stopped
+            f.say("interrupted: stopping the fleet" if interrupted else "stopping the fleet",
+                  always=interrupted)
             try:
-                line = lines.get(timeout=0.5)
-            except queue.Empty:
-                line = ""
-            if line is None:
-                break
-            if line and (not quiet or "FINISHED" in line or "LOST" in line):
-                out.write(line)
-                out.flush()
-            if "FINISHED" in (line or ""):
-                break
-            dead = [f"agent{r}" for r, p in fleet.agents.items() if p.poll() not in (None, 0)]
-            if fleet.controller is not None and fleet.controller.poll() not in (None, 0):
-                dead.append("controller")
-            for name in dead:
-                if name not in failed:
-                    failed.append(name)
-                    out.write(f"[run] {name} exited unexpectedly; see {run_dir}/logs/{name}.log\n")
-            if fleet.supervisor.poll() is not None:
-                break
-    except KeyboardInterrupt:
-        interrupted = True
-        out.write("[run] interrupted: stopping the fleet\n")
+                exits = stop_fleet(fleet.handles(), tick=f.relay)
+            except KeyboardInterrupt:  # a second Ctrl-C: no more patience
+                interrupted = True
+                exits = procs.stop(fleet.handles(), grace=0.0)
+        f.relay()
+        f.check_exits(final=True)
     finally:
-        signal.signal(signal.SIGINT, previous)
-        codes = fleet.stop_agents()
-        sup_code = _terminate({"supervisor": fleet.supervisor},  # type: ignore[dict-item]
-                              SUPERVISOR_GRACE)["supervisor"]
-        while True:  # relay what the supervisor printed while writing the report
-            try:
-                line = lines.get(timeout=2.0)
-            except queue.Empty:
-                break
-            if line is None:
-                break
-            if not quiet or "report" in line:
-                out.write(line)
-        fleet.close_logs()
-    bad = {k: v for k, v in codes.items() if v not in (0, None)}
-    if bad:
-        out.write(f"[run] processes that did not exit cleanly: {bad}\n")
-    out.write(f"[run] run folder: {run_dir}\n")
-    if sup_code is not None and sup_code < 0:
-        out.write(f"[run] the supervisor was killed (signal {-sup_code}) before it finished\n")
-        sup_code = 1
-    code = 130 if interrupted else (sup_code or 0)
-    if bad or failed:
-        code = code or 1
-    return code, run_dir
+        for s, h in old.items():
+            signal.signal(s, h)
+    killed = [k for k, e in exits.items() if e.outcome == "killed"]
+    if killed:
+        f.say(f"killed after the grace period: {', '.join(killed)}", always=True)
+    if f.failed:
+        f.say(f"processes that did not exit cleanly: {f.failed}", always=True)
+    report = run_dir / REPORT_MD
+    if report.exists():
+        f.say(f"report: {report}", always=True)
+    f.say(f"run folder: {run_dir}", always=True)
+    if interrupted:
+        return 130, run_dir
+    failed = bool(killed or f.failed) or why == "error"
+    return (1 if failed else 0), run_dir

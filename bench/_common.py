@@ -1,9 +1,10 @@
 """Shared helpers of the runtime benchmarks (bench/hop_latency.py, bench/scale.py).
 
-Process bookkeeping that always cleans up (SIGTERM, wait, SIGKILL the stragglers), readers of
-``/proc`` (CPU time, RSS, machine-wide CPU), percentiles and a description of the machine.
-Nothing here imports project code, so the bare Zenoh relay of ``hop_latency.py`` stays free of
-it.
+Process bookkeeping that always cleans up (SIGTERM, wait, SIGKILL the stragglers: the
+project's one way of doing it, :mod:`agents.procs`), readers of ``/proc`` (CPU time, RSS,
+machine-wide CPU), percentiles and a description of the machine. The only project code used
+is :mod:`agents.procs`, which imports nothing but the standard library, so the bare Zenoh relay
+of ``hop_latency.py`` stays free of the project.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
+
+from agents import procs as _procs
 
 REPO = Path(__file__).resolve().parent.parent
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -167,12 +170,8 @@ class ProcGroup:
 
     def spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Proc:
         """Start ``argv`` with stdout and stderr in ``<log_dir>/<name>.log``."""
-        self.log_dir.mkdir(parents=True, exist_ok=True)
         log = self.log_dir / f"{name}.log"
-        full_env = dict(os.environ, PYTHONUNBUFFERED="1", **(env or {}))
-        with open(log, "ab") as fh:
-            p = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
-                                 stdin=subprocess.DEVNULL, cwd=REPO, env=full_env)
+        p = _procs.start(argv, log, env=env, cwd=REPO)
         proc = Proc(name, p, log, time.time())
         self.procs.append(proc)
         return proc
@@ -183,29 +182,11 @@ class ProcGroup:
     def stop_all(self, timeout: float = 10.0) -> dict[str, int]:
         """SIGCONT + SIGTERM every live process, wait up to ``timeout`` s in all, then SIGKILL
         the ones left (recorded in :attr:`stragglers`). Idempotent. Exit codes by name."""
-        for p in self.procs:
-            if p.popen.poll() is None:
-                with contextlib.suppress(ProcessLookupError):
-                    p.popen.send_signal(signal.SIGCONT)
-                    p.popen.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + timeout
-        pending = [p for p in self.procs if p.name not in self.codes]
-        while pending:
-            for p in list(pending):
-                code = p.popen.poll()
-                if code is not None:
-                    self.codes[p.name] = code
-                    pending.remove(p)
-            if not pending or time.monotonic() >= deadline:
-                break
-            time.sleep(0.05)
-        for p in pending:  # SIGKILL every straggler at once, then reap them
-            self.stragglers.append(p.name)
-            with contextlib.suppress(ProcessLookupError):
-                p.popen.kill()
-        for p in pending:
-            p.popen.wait()
-            self.codes[p.name] = -9
+        pending = {p.name: p.popen for p in self.procs if p.name not in self.codes}
+        for name, ex in _procs.stop(pending, timeout).items():
+            if ex.outcome == "killed":
+                self.stragglers.append(name)
+            self.codes[name] = ex.code if ex.code is not None else -9
         return self.codes
 
     def bad_exits(self) -> dict[str, int]:

@@ -1,7 +1,10 @@
 #!/usr/bin/env bash
 # Start a fleet in the background: the supervisor, the controller where the definition needs
-# one, and one agent process per robot. Prints the run folder; runs/current points at it.
+# one, and one agent process per robot; above 25 robots (or with --router) also a Zenoh router
+# that every process is a client of (--peer keeps the peer mesh). Prints the topology it chose
+# and the endpoint to join (stderr), then the run folder (stdout); runs/current points at it.
 #   launch_scripts/start_fleet.sh SCENARIO [N] [--control event] [--link-delay 20ms ...]
+#       [--router|--peer] [--listen EP] [--connect EP] [--mode client] [--lease-ms MS] ...
 # SCENARIO is a .toml file, a shipped name (paper_chain, ...) or chain/star/potential, in which
 # case N (default 3) sets the number of robots.
 set -euo pipefail

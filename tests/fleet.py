@@ -4,13 +4,15 @@ loopback, plus an observer node in the test process that watches states, events 
 Nothing is mocked: the supervisor, controller and agents are ``python -m agents.cli`` processes,
 each on its own free port, and the observer is a :class:`transport.bridge.Node` connected to the
 supervisor's seed endpoint. Waits are on conditions with timeouts, never fixed sleeps.
+Processes are started and stopped with :mod:`agents.procs`, as ``clusterspace run`` does;
+:class:`ScriptFleet` and :class:`RunFleet` drive fleets started by the launch scripts and by
+``clusterspace run``, reading their run folder with :mod:`agents.rundir`.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import os
 import signal
 import subprocess
@@ -19,14 +21,16 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
+from agents import procs
+from agents.rundir import FleetKeys, read_faults, read_pids
 from agents.scenario import Scenario, resolve_scenario
 from transport.bridge import Node
-from transport.codec import Event, State, decode
+from transport.codec import Event, State, Trajectory, decode
 from transport.config import SessionSettings, free_port
-from transport.keys import FleetKeys
 
-__all__ = ["REPO", "FleetHarness"]
+__all__ = ["REPO", "FleetHarness", "RunFleet", "ScriptFleet"]
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -72,6 +76,8 @@ class FleetHarness:
         self.events: list[Event] = []
         self.alive: dict[str, bool] = {}
         self.alive_log: list[tuple[str, bool, float]] = []
+        self.trajectories: list[tuple[float, Trajectory]] = []  # (receive time, message)
+        self.join_mode: Literal["peer", "client"] = "peer"
         self.node: Node | None = None
         self.changed: asyncio.Event | None = None
 
@@ -79,10 +85,8 @@ class FleetHarness:
     def spawn(self, name: str, args: list[str]) -> Proc:
         """Start ``python -m agents.cli ARGS`` with its output in a log file."""
         log = self.tmp / f"{name}.log"
-        env = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO))
-        with open(log, "ab") as fh:
-            p = subprocess.Popen([sys.executable, "-m", "agents.cli", *args], stdout=fh,
-                                 stderr=subprocess.STDOUT, cwd=REPO, env=env)
+        p = procs.start([sys.executable, "-m", "agents.cli", *args], log,
+                        env={"PYTHONPATH": str(REPO)}, cwd=REPO)
         proc = Proc(name, p, log)
         self.procs[name] = proc
         return proc
@@ -126,22 +130,11 @@ class FleetHarness:
     def signal(self, name: str, sig: signal.Signals) -> None:
         self.procs[name].popen.send_signal(sig)
 
-    def stop_all(self, timeout: float = 5.0) -> dict[str, int]:
-        """SIGCONT + SIGTERM everything, wait, SIGKILL stragglers; exit codes by name."""
-        for p in self.procs.values():
-            if p.popen.poll() is None:
-                p.popen.send_signal(signal.SIGCONT)
-                p.popen.send_signal(signal.SIGTERM)
-        codes = {}
-        deadline = time.monotonic() + timeout
-        for name, p in self.procs.items():
-            try:
-                codes[name] = p.popen.wait(timeout=max(0.1, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.popen.kill()
-                codes[name] = -999
-                p.popen.wait()
-        return codes
+    def stop_all(self, timeout: float = 5.0) -> dict[str, int | None]:
+        """SIGCONT + SIGTERM everything, wait, SIGKILL stragglers; exit codes by name
+        (``-9`` for a process killed after ``timeout``)."""
+        exits = procs.stop({n: p.popen for n, p in self.procs.items()}, timeout)
+        return {n: e.code for n, e in exits.items()}
 
     # ----------------------------------------------------------------------------- observer
     async def observe(self) -> Node:
@@ -151,12 +144,14 @@ class FleetHarness:
         what arrives can count on everything it sent arriving, however busy the machine.
         """
         self.changed = asyncio.Event()
-        node = Node(SessionSettings(connect=(self.seed,), lease_ms=self.lease_ms),
+        node = Node(SessionSettings(mode=self.join_mode, connect=(self.seed,),
+                                    lease_ms=self.lease_ms),
                     name="observer", congestion="block")
         await node.open()
         self.node = node
         node.subscribe(self.keys.all_states, self._on_state)
         node.subscribe(self.keys.events, self._on_event)
+        node.subscribe(self.keys.trajectory, self._on_trajectory)
         node.watch_liveliness(self.keys.prefix + "/**", self._on_alive)
         return node
 
@@ -175,6 +170,13 @@ class FleetHarness:
     def _on_event(self, key: str, payload: bytes, t: float) -> None:
         try:
             self.events.append(decode(payload, Event))
+        except ValueError:
+            return
+        self._poke()
+
+    def _on_trajectory(self, key: str, payload: bytes, t: float) -> None:
+        try:
+            self.trajectories.append((t, decode(payload, Trajectory)))
         except ValueError:
             return
         self._poke()
@@ -214,7 +216,7 @@ class FleetHarness:
     def trajectory_started(self) -> bool:
         return any(e.what == "trajectory" for e in self.events)
 
-    async def close(self) -> dict[str, int]:
+    async def close(self) -> dict[str, int | None]:
         codes = self.stop_all()
         if self.node is not None:
             await self.node.close()
@@ -228,6 +230,8 @@ SCRIPTS = REPO / "launch_scripts"
 class ScriptFleet(FleetHarness):
     """A fleet started and driven through launch_scripts/ (start_fleet.sh, kill_agent.sh,
     restart_agent.sh, stop_fleet.sh), observed the same way."""
+
+    start_args: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -243,43 +247,91 @@ class ScriptFleet(FleetHarness):
                                  f"{res.stderr}")
         return res
 
+    def read_pids(self) -> None:
+        """The fleet's endpoint and processes, from its pids.json."""
+        rec = read_pids(self.run_dir)
+        self.seed = rec.endpoint
+        self.join_mode = "client" if rec.topology == "router" else "peer"
+        self.pids = {name: e.pid for name, e in rec.procs.items()}
+
     async def start(self) -> None:
         """start_fleet.sh, then the observer on the fleet's seed endpoint."""
-        self.script("start_fleet.sh", self.scenario_ref, "--runs-dir", str(self.tmp / "runs"))
-        doc = json.loads((self.run_dir / "pids.json").read_text())
-        self.seed = doc["seed"]
-        self.pids = {name: int(p["pid"]) for name, p in doc["procs"].items()}
+        self.script("start_fleet.sh", self.scenario_ref, "--runs-dir", str(self.tmp / "runs"),
+                    *self.start_args)
+        self.read_pids()
         await self.observe()
 
     def kill(self, who: str, sig: str = "KILL") -> float:
         """kill_agent.sh WHO SIG; returns the fault's wall-clock time from faults.jsonl."""
         self.script("kill_agent.sh", who, sig)
-        last = (self.run_dir / "faults.jsonl").read_text().strip().splitlines()[-1]
-        return float(json.loads(last)["t"])
+        return read_faults(self.run_dir)[-1].t
 
     def restart(self, who: str) -> None:
         self.script("restart_agent.sh", who)
-        doc = json.loads((self.run_dir / "pids.json").read_text())
-        self.pids = {name: int(p["pid"]) for name, p in doc["procs"].items()}
+        self.read_pids()
 
     def running_pids(self) -> dict[str, bool]:
-        out = {}
-        for name, pid in self.pids.items():
-            try:
-                os.kill(pid, 0)
-                stat = Path(f"/proc/{pid}/stat").read_text()
-                out[name] = stat.split(") ", 1)[1][0] != "Z"
-            except (ProcessLookupError, FileNotFoundError):
-                out[name] = False
-        return out
+        return {name: procs.alive(pid) for name, pid in self.pids.items()}
 
-    async def close(self) -> dict[str, int]:  # type: ignore[override]
+    def kill_leftovers(self) -> None:
+        """Never leave a process behind: SIGKILL whatever of the fleet still runs."""
+        procs.stop({n: p for n, p in self.pids.items() if procs.alive(p)}, grace=0.0)
+
+    async def close(self) -> dict[str, int | None]:  # type: ignore[override]
         try:
             self.script("stop_fleet.sh")
         finally:
-            for pid in self.pids.values():  # never leave a process behind
-                with contextlib.suppress(ProcessLookupError):
-                    os.kill(pid, signal.SIGKILL)
+            self.kill_leftovers()
+            if self.node is not None:
+                await self.node.close()
+        return {}
+
+
+@dataclass
+class RunFleet(ScriptFleet):
+    """A fleet started by ``clusterspace run`` (in a child process of the test) and driven
+    with the launch scripts on its run folder."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.run_log = self.tmp / "run.log"
+        self.run: subprocess.Popen[bytes] | None = None
+
+    async def start(self) -> None:
+        """``clusterspace run`` with ``start_args``; wait for its pids.json; observe."""
+        self.run = procs.start([sys.executable, "-m", "agents.cli", "run", self.scenario_ref,
+                                "--runs-dir", str(self.tmp / "runs"), *self.start_args],
+                               self.run_log, env={"PYTHONPATH": str(REPO)}, cwd=REPO)
+        deadline = time.monotonic() + 60
+        while True:  # pids.json is written once every process is started
+            with contextlib.suppress(FileNotFoundError, ValueError):
+                rec = read_pids(self.run_dir)
+                if "supervisor" in rec.procs:
+                    break
+            if self.run.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(f"clusterspace run did not start its fleet:\n"
+                                     f"{self.run_log.read_text()}")
+            await asyncio.sleep(0.05)
+        self.read_pids()
+        await self.observe()
+
+    async def wait_run(self, timeout: float) -> int:
+        """Wait for ``clusterspace run`` to exit; its status."""
+        assert self.run is not None
+        deadline = time.monotonic() + timeout
+        while self.run.poll() is None:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"clusterspace run still running after {timeout} s:\n"
+                                     f"{self.run_log.read_text()[-3000:]}")
+            await asyncio.sleep(0.05)
+        return self.run.returncode
+
+    async def close(self) -> dict[str, int | None]:
+        try:
+            if self.run is not None:
+                procs.stop({"run": self.run}, grace=150)
+        finally:
+            self.kill_leftovers()
             if self.node is not None:
                 await self.node.close()
         return {}

@@ -6,18 +6,26 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
+from agents import procs
+from agents.fleetctl import ROUTER_THRESHOLD, plan_fleet
+from agents.rundir import read_faults, read_pids
 from agents.scenario import scenario_names
-from tests.fleet import REPO
+from tests.fleet import REPO, RunFleet
+from transport.config import SessionSettings
+from transport.exceptions import ConfigError
 
-pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
+pytestmark = pytest.mark.timeout(240)
+integration = pytest.mark.integration
 
 #: Seconds each shipped scenario runs in the test (the shipped duration is 60 s).
 DURATION = 20
 
 
+@integration
 @pytest.mark.parametrize("name", scenario_names())
 def test_run_matches_the_reference_simulator(tmp_path, name):
     res = subprocess.run(
@@ -49,3 +57,101 @@ def test_run_matches_the_reference_simulator(tmp_path, name):
     again = json.loads((run_dir / "report.json").read_text())
     assert again["robots"] == rep["robots"]
     assert again["reference"]["difference_m"] == ref["difference_m"]
+
+
+# --------------------------------------------------------------------- topology and flags
+def test_topology_follows_the_fleet_size_and_the_flags():
+    base = SessionSettings(lease_ms=700)
+    small = plan_fleet(ROUTER_THRESHOLD, base)
+    assert small.topology == "peer" and small.router is None
+    assert small.seed.listen == (small.endpoint,) and small.endpoint.endswith(tuple("0123456789"))
+    assert not small.endpoint.endswith(":0")  # a concrete port others can join
+    assert small.member.connect == (small.endpoint,) and small.member.mode == "peer"
+    assert small.join == ["--connect", small.endpoint]
+    big = plan_fleet(ROUTER_THRESHOLD + 1, base)
+    assert big.topology == "router" and big.router is not None
+    assert f"{ROUTER_THRESHOLD + 1} robots" in big.reason
+    assert big.router.mode == "router" and big.router.listen == (big.endpoint,)
+    assert big.seed == big.member
+    assert big.member.mode == "client" and big.member.connect == (big.endpoint,)
+    assert big.member.listen == () and big.member.lease_ms == 700
+    assert plan_fleet(100, base, "peer").topology == "peer"
+    assert plan_fleet(2, base, "router").topology == "router"
+    fixed = plan_fleet(3, SessionSettings(listen=("tcp/127.0.0.1:7999",)))
+    assert fixed.endpoint == "tcp/127.0.0.1:7999"
+    # every process a client of someone else's router: no router of our own
+    ext = plan_fleet(3, SessionSettings(mode="client", connect=("tcp/127.0.0.1:7447",)))
+    assert ext.topology == "router" and ext.router is None
+    assert ext.member.to_argv()[:4] == ["--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+    assert ext.join == ["--mode", "client", "--connect", "tcp/127.0.0.1:7447"]
+    with pytest.raises(ConfigError, match="--mode router"):
+        plan_fleet(3, SessionSettings(mode="router"))
+    with pytest.raises(ConfigError, match="--connect"):
+        plan_fleet(3, SessionSettings(mode="client"))
+    with pytest.raises(ConfigError, match="--peer"):
+        plan_fleet(3, SessionSettings(mode="client", connect=("tcp/127.0.0.1:1",)), "peer")
+
+
+@integration
+async def test_run_through_its_own_router(tmp_path):
+    """``run --router``: a router process, every other process its client, pids.json says so;
+    the run finishes by itself and stops the router last."""
+    h = RunFleet("chain:3", tmp_path, start_args=["--router", "--duration", "6"])
+    try:
+        await _router_run(h)
+    finally:
+        await h.close()
+    out = h.run_log.read_text()
+    assert "topology: Zenoh router" in out and "--router given" in out, out
+    assert "finished: the trajectory is 6 s old" in out, out
+    assert (h.run_dir / "report.md").exists()
+    assert "killed after the grace period" not in out, out
+
+
+async def _router_run(h: RunFleet) -> None:
+    await h.start()
+    rec = read_pids(h.run_dir)
+    assert rec.topology == "router" and next(iter(rec.procs)) == "router"
+    assert rec.join == ["--mode", "client", "--connect", rec.endpoint]
+    for name, entry in rec.procs.items():
+        if name != "router":
+            i = entry.cmd.index("--mode")
+            assert entry.cmd[i + 1] == "client" and rec.endpoint in entry.cmd, entry.cmd
+    await h.wait_for(h.running, 60, "the trajectory to reach every agent")
+    router = rec.procs["router"].pid
+    assert procs.alive(router)
+    assert await h.wait_run(120) == 0, h.run_log.read_text()[-3000:]
+    assert not procs.alive(router)
+
+
+@integration
+async def test_launch_scripts_drive_a_folder_from_clusterspace_run(tmp_path):
+    """kill_agent.sh, restart_agent.sh and stop_fleet.sh on a ``clusterspace run`` folder
+    (which once failed with KeyError: 'procs'); the kill is a drill, not a failure."""
+    h = RunFleet("chain:3", tmp_path, start_args=["--duration", "0"])
+    try:
+        await h.start()
+        await h.wait_for(h.running, 60, "the trajectory to reach every agent")
+        t_kill = h.kill("2", "KILL")
+        await h.wait_for(lambda: h.changed_at(h.keys.alive(2), False, t_kill) is not None, 10,
+                         "the loss of robot 2")
+        await h.wait_for(lambda: any(e.detail.get("new_leader") == 1 and e.t >= t_kill
+                                     for e in h.events_of("repair", 3)), 10,
+                         "robot 3 to follow robot 1")
+        t_back = time.time()
+        h.restart("2")
+        assert h.pids["agent2"] != read_faults(h.run_dir)[0].pid
+        await h.wait_for(lambda: any(e.t >= t_back for e in h.events_of("rejoined", 2)), 45,
+                         "robot 2 to rejoin")
+        res = h.script("stop_fleet.sh")
+        assert "supervisor: exited" in res.stdout and "report: " in res.stdout, res.stdout
+        code = await h.wait_run(60)
+    finally:
+        await h.close()
+    out = h.run_log.read_text()
+    assert code == 0, out[-3000:]
+    assert "agent2" in out and "ended by kill_agent.sh" in out, out[-3000:]
+    assert "the supervisor exited" in out, out[-3000:]
+    assert [f.signal for f in read_faults(h.run_dir)] == ["KILL", "RESTART"]
+    assert not any(procs.alive(p) for p in h.pids.values())
+    assert (h.run_dir / "report.md").exists()
