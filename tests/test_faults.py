@@ -1,6 +1,10 @@
 """Fault drills with real processes, driven through launch_scripts/kill_agent.sh: lost and
 hung agents are detected, the chain is repaired (or a leader promoted), survivors keep their
-formation, restarted agents rejoin, and centralized fleets stop safely."""
+formation, restarted agents rejoin, and centralized fleets stop safely.
+
+Every wait is on what the test expects to see (a liveliness change, a ``repair`` or
+``rejoined`` event, or enough states of a robot to judge its motion), never on a wall-clock
+window: a busy machine makes a test slower, not wrong."""
 
 from __future__ import annotations
 
@@ -12,6 +16,7 @@ import pytest
 
 from agents.recording import read_recording
 from tests.fleet import ScriptFleet
+from transport.codec import State
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -62,9 +67,18 @@ async def settle(h: ScriptFleet) -> None:
     await h.wait_for(lambda: moved(h, h.sc.ids[0], t) >= 1.0, 20, "the fleet to get going")
 
 
-async def after(h: ScriptFleet, t: float, what: str) -> None:
-    """Wait (on incoming states) until wall-clock time t has passed."""
-    await h.wait_for(lambda: time.time() >= t, max(1.0, t - time.time() + 5), what)
+def states_since(h: ScriptFleet, rid: int, since: float) -> list[State]:
+    return [s for s in h.states.get(rid, []) if s.t >= since]
+
+
+async def steady(h: ScriptFleet, rid: int, since: float, skip_s: float, take_s: float) -> float:
+    """Wait until robot ``rid`` has sent ``skip_s + take_s`` seconds' worth of states (at the
+    scenario's control rate) after ``since``; return the send time of the first state after
+    the skipped ones, where a judged window of ``take_s`` seconds of states begins."""
+    skip, take = round(skip_s * h.sc.rate), max(11, round(take_s * h.sc.rate))
+    await h.wait_for(lambda: len(states_since(h, rid, since)) >= skip + take,
+                     skip_s + take_s + 30, f"{skip_s + take_s:g} s of robot {rid}'s states")
+    return states_since(h, rid, since)[skip].t
 
 
 async def detect(h: ScriptFleet, rid: int, t_kill: float, sig: str) -> float:
@@ -77,9 +91,18 @@ async def detect(h: ScriptFleet, rid: int, t_kill: float, sig: str) -> float:
     return t_det
 
 
+def repair_time(h: ScriptFleet, rid: int, leader: int | None, since: float) -> float | None:
+    """Time of robot ``rid``'s first repair event to ``leader`` after ``since``, or None."""
+    return min((e.t for e in h.events_of("repair", rid)
+                if e.detail.get("new_leader") == leader and e.t >= since), default=None)
+
+
 def repaired(h: ScriptFleet, rid: int, leader: int | None, since: float) -> bool:
-    return any(e.detail.get("new_leader") == leader and e.t >= since
-               for e in h.events_of("repair", rid))
+    return repair_time(h, rid, leader, since) is not None
+
+
+def event_time(h: ScriptFleet, what: str, rid: int | None, since: float) -> float | None:
+    return min((e.t for e in h.events_of(what, rid) if e.t >= since), default=None)
 
 
 @pytest.mark.parametrize("sig", ["KILL", "STOP"])
@@ -89,13 +112,16 @@ async def test_chain_middle_follower(tmp_path, sig):
         await h.start()
         await settle(h)
         t_kill = h.kill("2", sig)
-        t_det = await detect(h, 2, t_kill, sig)
+        await detect(h, 2, t_kill, sig)
         await h.wait_for(lambda: repaired(h, 3, 1, t_kill), 5, "robot 3 to follow robot 1")
+        t_rep = repair_time(h, 3, 1, t_kill)
+        assert t_rep is not None
         alive = h.running_pids()
         assert alive["agent1"] and alive["agent3"] and alive["supervisor"], alive
-        # survivors keep the geometry: 3 sits at offset(1->2) + offset(2->3) = (3.0, north)
-        await after(h, t_det + 6.0, "six seconds after detection")
-        assert pair_error(h, 3, 1, 3.0, NORTH, since=t_det + 5.0) < 0.05
+        # survivors keep the geometry: 3 sits at offset(1->2) + offset(2->3) = (3.0, north),
+        # judged over one second of states after five seconds to settle
+        start = await steady(h, 3, t_rep, 5.0, 1.0)
+        assert pair_error(h, 3, 1, 3.0, NORTH, since=start) < 0.05
         # back: restart the killed process (it takes its place) or resume the hung one
         t_back = time.time()
         if sig == "KILL":
@@ -105,10 +131,12 @@ async def test_chain_middle_follower(tmp_path, sig):
         await h.wait_for(lambda: any(e.t >= t_back for e in h.events_of("rejoined", 2)), 45,
                          "robot 2 to rejoin")
         await h.wait_for(lambda: repaired(h, 3, 2, t_back), 5, "robot 3 to follow robot 2 again")
-        t_ok = time.time()
-        await after(h, t_ok + 2.0, "two seconds of the restored chain")
-        assert pair_error(h, 2, 1, 1.5, NORTH, since=t_ok) < 0.05
-        assert pair_error(h, 3, 2, 1.5, NORTH, since=t_ok + 0.5) < 0.05
+        t_ok = repair_time(h, 3, 2, t_back)
+        assert t_ok is not None
+        start2 = await steady(h, 2, t_ok, 0.0, 2.0)  # two seconds of the restored chain
+        start3 = await steady(h, 3, t_ok, 0.5, 1.5)
+        assert pair_error(h, 2, 1, 1.5, NORTH, since=start2) < 0.05
+        assert pair_error(h, 3, 2, 1.5, NORTH, since=start3) < 0.05
     finally:
         await h.close()
 
@@ -120,14 +148,21 @@ async def test_chain_root_leader_promotes_a_follower(tmp_path, sig):
         await h.start()
         await settle(h)
         t_kill = h.kill("1", sig)
-        t_det = await detect(h, 1, t_kill, sig)
-        await h.wait_for(lambda: any(e.detail.get("role") == "leader" and e.t >= t_kill
-                                     for e in h.events_of("repair", 2)), 5,
-                         "robot 2 to take over the trajectory")
+        await detect(h, 1, t_kill, sig)
+
+        def promoted() -> float | None:
+            return min((e.t for e in h.events_of("repair", 2)
+                        if e.detail.get("role") == "leader" and e.t >= t_kill), default=None)
+
+        await h.wait_for(lambda: promoted() is not None, 5, "robot 2 to take over the trajectory")
+        t_rep = promoted()
+        assert t_rep is not None
+        # five seconds of the promoted leader's states after one to settle, and of robot 3's
+        start2 = await steady(h, 2, t_rep, 1.0, 5.0)
+        start3 = await steady(h, 3, t_rep, 5.0, 1.0)
         assert not [e for e in h.events_of("repair", 3) if e.t >= t_kill]  # 3 still follows 2
-        await after(h, t_det + 6.0, "six seconds after detection")
-        assert moved(h, 2, t_det + 1.0) > 1.0  # the promoted leader goes on
-        assert pair_error(h, 3, 2, 1.5, NORTH, since=t_det + 5.0) < 0.05
+        assert moved(h, 2, start2) > 1.0  # the promoted leader goes on
+        assert pair_error(h, 3, 2, 1.5, NORTH, since=start3) < 0.05
         t_back = time.time()
         if sig == "KILL":
             h.restart("1")
@@ -136,9 +171,10 @@ async def test_chain_root_leader_promotes_a_follower(tmp_path, sig):
         await h.wait_for(lambda: any(e.t >= t_back for e in h.events_of("rejoined", 1)), 45,
                          "robot 1 to rejoin")
         await h.wait_for(lambda: repaired(h, 2, 1, t_back), 5, "robot 2 to follow robot 1 again")
-        t_ok = time.time()
-        await after(h, t_ok + 2.0, "two seconds of the restored chain")
-        assert pair_error(h, 2, 1, 1.5, NORTH, since=t_ok + 0.5) < 0.05
+        t_ok = repair_time(h, 2, 1, t_back)
+        assert t_ok is not None
+        start = await steady(h, 2, t_ok, 0.5, 1.5)  # two seconds of the restored chain
+        assert pair_error(h, 2, 1, 1.5, NORTH, since=start) < 0.05
     finally:
         await h.close()
 
@@ -150,16 +186,17 @@ async def test_star_follower_loss_leaves_the_others_alone(tmp_path):
         await settle(h)
         t_kill = h.kill("3", "KILL")
         t_det = await detect(h, 3, t_kill, "KILL")
-        await after(h, t_det + 3.0, "three seconds after detection")
+        await steady(h, 2, t_det, 0.0, 3.0)  # three seconds of robot 2 after the detection
         assert not [e for e in h.events_of("repair", 2) if e.t >= t_kill]
         assert pair_error(h, 2, 1, 1.5, NORTH, since=t_kill) < 0.05
         t_back = time.time()
         h.restart("3")
-        await h.wait_for(lambda: any(e.t >= t_back for e in h.events_of("rejoined", 3)), 30,
+        await h.wait_for(lambda: event_time(h, "rejoined", 3, t_back) is not None, 30,
                          "robot 3 to rejoin")
-        t_ok = time.time()
-        await after(h, t_ok + 2.0, "two seconds of the whole star")
-        assert pair_error(h, 3, 1, 3.0, NORTH, since=t_ok) < 0.05
+        t_ok = event_time(h, "rejoined", 3, t_back)
+        assert t_ok is not None
+        start = await steady(h, 3, t_ok, 0.0, 2.0)  # two seconds of the whole star
+        assert pair_error(h, 3, 1, 3.0, NORTH, since=start) < 0.05
     finally:
         await h.close()
 
@@ -214,16 +251,27 @@ async def test_supervisor_loss_does_not_stop_the_fleet_and_a_new_one_adopts_it(t
     try:
         await h.start()
         await settle(h)
+        before = {(m.rev, m.t0) for _, m in h.trajectories}
+        assert len(before) == 1, before  # one trajectory, as started by the first supervisor
         t_kill = h.kill("supervisor", "KILL")
-        await after(h, t_kill + 3.0, "three seconds without a supervisor")
-        assert moved(h, 1, t_kill) > 0.8
+        start1 = await steady(h, 1, t_kill, 0.0, 3.0)  # three seconds without a supervisor
+        await steady(h, 2, t_kill, 0.0, 3.0)
+        assert moved(h, 1, start1) > 0.8
         assert pair_error(h, 2, 1, 1.5, NORTH, since=t_kill) < 0.05
         assert all(v for k, v in h.running_pids().items() if k != "supervisor")
-        h.restart("supervisor")
         log = h.run_dir / "logs" / "supervisor.log"
-        await h.wait_for(lambda: "adopted_trajectory" in log.read_text(), 20,
+        offset = log.stat().st_size  # the restarted supervisor appends to the same log
+        t_back = time.time()
+        h.restart("supervisor")
+        await h.wait_for(lambda: "adopted_trajectory" in log.read_text()[offset:], 20,
                          "the new supervisor to adopt the running trajectory")
-        assert "trajectory_start" not in log.read_text().split("adopted_trajectory")[-1]
+        await h.wait_for(lambda: any(t >= t_back for t, _ in h.trajectories), 10,
+                         "the new supervisor to publish the trajectory")
+        # it adopted the fleet's trajectory instead of starting a new one: its own log has
+        # no trajectory_start, and what it publishes is the first supervisor's trajectory
+        assert "trajectory_start" not in log.read_text()[offset:]
+        after = {(m.rev, m.t0) for t, m in h.trajectories if t >= t_back}
+        assert after == before, (before, after)
     finally:
         await h.close()
     # nothing lost: the killed supervisor's recording reads up to the kill, and the report
