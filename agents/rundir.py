@@ -368,6 +368,19 @@ class Fault:
     robot: int | None
     pid: int
 
+    def __getitem__(self, key: str) -> object:
+        """``fault["t"]``: the field ``key``, for callers written for the old dict faults
+        (bench/robustness.py).
+
+        Raises
+        ------
+        KeyError
+            If there is no such field.
+        """
+        if key not in self.__dataclass_fields__:
+            raise KeyError(key)
+        return getattr(self, key)
+
 
 def append_fault(run_dir: Path, fault: Fault) -> None:
     """Append one line to ``faults.jsonl`` (the report reads it to time detections)."""

@@ -100,6 +100,9 @@ def test_faults_append_and_read(tmp_path):
     append_fault(tmp_path, a)
     append_fault(tmp_path, b)
     assert read_faults(tmp_path) == [a, b]
+    assert a["t"] == 1.5 and a["process"] == "agent2"  # dict-style access still works
+    with pytest.raises(KeyError):
+        a["nope"]
     # the report reads the same file as plain JSON lines with these keys
     first = json.loads((tmp_path / FAULTS).read_text().splitlines()[0])
     assert first == {"t": 1.5, "signal": "KILL", "process": "agent2", "robot": 2, "pid": 42}

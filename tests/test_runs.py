@@ -33,7 +33,8 @@ def test_run_matches_the_reference_simulator(tmp_path, name):
          "--runs-dir", str(tmp_path), "--quiet"],
         cwd=REPO, capture_output=True, text=True, timeout=200)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir() and not p.is_symlink()]
+    assert (tmp_path / "current").resolve() == run_dir.resolve()  # runs/current points at it
     rep = json.loads((run_dir / "report.json").read_text())
     ref = rep["reference"]
     assert ref["final_error_run_m"] is not None and ref["final_error_sim_m"] is not None
