@@ -6,8 +6,13 @@ zenoh-python has no asyncio API and runs subscriber callbacks on its own threads
 - the Zenoh callbacks only copy ``(key, payload bytes, receive time)`` out of the sample and
   hand them to the event loop with ``loop.call_soon_threadsafe``; they never block and never
   call Zenoh;
-- every handler runs on the event-loop thread, so agent code needs no locks; a handler that
+- every handler runs on the event-loop thread, holding :attr:`Node.lock`; a handler that
   raises is logged (rate-limited) and counted, and the stream goes on;
+- the one exception is a ``direct=True`` subscription, whose handler runs on the Zenoh thread
+  that received the sample, holding the same :attr:`Node.lock` (the bare-relay path of an
+  event-driven follower: no hand-over to the loop). Such a handler must not block, must not
+  touch asyncio objects, and must not declare anything; loop-side code that shares state with
+  it holds :attr:`Node.lock` too (:meth:`Node.locked`);
 - with ``latest_only=True`` only the newest sample per key is kept while the loop is busy, and
   at most one drain is scheduled per burst (for state streams, where old samples are useless);
 - :meth:`Node.close` (also run by ``async with``, and :meth:`Node.close_sync` for ``finally``
@@ -25,6 +30,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -37,7 +43,7 @@ import zenoh
 from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError, TransportError
 
-__all__ = ["Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats"]
+__all__ = ["LEAN_RUNTIME", "Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats"]
 
 _log = logging.getLogger(__name__)
 
@@ -51,6 +57,12 @@ DataHandler = Callable[[str, bytes, float], None]
 
 #: A liveliness handler: ``on_change(key, alive, detect_time)``, on the event-loop thread.
 LivelinessHandler = Callable[[str, bool, float], None]
+
+#: Zenoh's runtime thread pools for a fleet process (``ZENOH_RUNTIME``, RON syntax): one worker
+#: per pool, and the accept/rx/tx work handed over to the app pool. Set for every session but
+#: a router's unless the environment already sets ``ZENOH_RUNTIME`` (BENCHMARKS.md measures it).
+LEAN_RUNTIME = ("(app: (worker_threads: 1), net: (worker_threads: 1), acc: (handover: app), "
+                "rx: (handover: app), tx: (handover: app))")
 
 # Nodes that are open right now, closed by the exit hook if their owner did not.
 _open_nodes: set[Node] = set()
@@ -66,6 +78,12 @@ def _close_leftover_nodes() -> None:
     for node in nodes:
         _log.warning("closing Zenoh node %r left open at interpreter exit", node.name)
         node.close_sync()
+
+
+def _size_runtime(mode: str) -> None:
+    """Choose Zenoh's thread pools before the first session of this process opens."""
+    if mode != "router" and "ZENOH_RUNTIME" not in os.environ:
+        os.environ["ZENOH_RUNTIME"] = LEAN_RUNTIME
 
 
 def _install_process_hooks() -> None:
@@ -90,6 +108,13 @@ def _install_process_hooks() -> None:
                     _exit_hook_installed = True
                 except RuntimeError:  # interpreter already shutting down
                     pass
+
+
+def _copy_out(sample: Any) -> tuple[str, bytes, float] | None:
+    """``(key, payload, receive time)`` of a PUT sample; None for anything else."""
+    if sample.kind != zenoh.SampleKind.PUT:
+        return None
+    return str(sample.key_expr), sample.payload.to_bytes(), time.time()
 
 
 def _retrieve_exception(future: asyncio.Future[None]) -> None:
@@ -179,6 +204,8 @@ class Node:
         self._live_subscribers: list[Any] = []
         self._live_tokens: list[Any] = []
         self._lock = threading.Lock()
+        #: Held by every handler and by loop code that shares state with direct handlers.
+        self.lock = threading.RLock()
         self._opening = False
         self._abandoned = False
         self._closed = False
@@ -232,6 +259,7 @@ class Node:
         self._opening = True
         loop = asyncio.get_running_loop()
         config = build_config(self._settings)
+        _size_runtime(self._settings.mode)
         _install_process_hooks()
         future = loop.run_in_executor(None, self._open_blocking, config)
         try:
@@ -323,6 +351,42 @@ class Node:
 
     # --- publishing ---
 
+    def declare_publisher(self, key: str) -> None:
+        """Declare the publisher of ``key`` now rather than on its first :meth:`publish`.
+
+        Publishing from a ``direct`` handler (a Zenoh thread) must not declare anything, so a
+        process that does declares its publishers up front.
+
+        Raises
+        ------
+        TransportError
+            If the node is not open or Zenoh refuses the key.
+        """
+        session = self._require_open("declare_publisher")
+        if key in self._publishers:
+            return
+        try:
+            self._publishers[key] = session.declare_publisher(
+                key, congestion_control=self._congestion)
+        except Exception as exc:
+            raise TransportError(
+                f"node {self.name!r}: cannot declare a publisher on {key!r}: {exc}"
+            ) from exc
+
+    def call_soon(self, fn: Callable[[], None]) -> None:
+        """Run ``fn()`` on the event loop, holding :attr:`lock` (callable from any thread)."""
+        loop = self._loop
+        if loop is None or self._closed:
+            return
+
+        def run() -> None:
+            if not self._closed:
+                with self.lock:
+                    fn()
+
+        with contextlib.suppress(RuntimeError):  # loop closed: the node is going away
+            loop.call_soon_threadsafe(run)
+
     def publish(self, key: str, payload: bytes) -> None:
         """Publish ``payload`` on ``key`` (a publisher per key is declared on first use).
 
@@ -367,7 +431,8 @@ class Node:
 
     # --- subscribing ---
 
-    def subscribe(self, key_expr: str, handler: DataHandler, *, latest_only: bool = False) -> None:
+    def subscribe(self, key_expr: str, handler: DataHandler, *, latest_only: bool = False,
+                  direct: bool = False) -> None:
         """Subscribe ``handler`` to ``key_expr``.
 
         Parameters
@@ -383,6 +448,10 @@ class Node:
             Deliver only the newest sample per key among those that arrived while the loop
             was busy (older ones are counted in ``stats.coalesced``); else deliver every
             sample, in order.
+        direct : bool, default False
+            Run ``handler`` on the Zenoh thread that received the sample, holding
+            :attr:`lock`, instead of on the event loop (see the module docstring for what
+            such a handler may do). ``latest_only`` does not apply: every sample is handled.
 
         Raises
         ------
@@ -393,7 +462,9 @@ class Node:
         loop = self._loop
         if loop is None:
             raise TransportError(f"node {self.name!r}: subscribe: no event loop")
-        if latest_only:
+        if direct:
+            callback = self._direct_callback(handler)
+        elif latest_only:
             callback = self._latest_callback(loop, handler)
         else:
             callback = self._fifo_callback(loop, handler)
@@ -414,17 +485,41 @@ class Node:
 
         def on_sample(sample: Any) -> None:  # on a zenoh thread: copy out, hand over, return
             try:
-                if sample.kind != zenoh.SampleKind.PUT:
+                got = _copy_out(sample)
+                if got is None:
                     return
-                key = str(sample.key_expr)
-                payload = sample.payload.to_bytes()
-                now = time.time()
                 stats.received += 1
-                loop.call_soon_threadsafe(deliver, handler, key, payload, now)
+                loop.call_soon_threadsafe(deliver, handler, *got)
             except RuntimeError:  # event loop closed: the node is going away
                 pass
             except Exception as exc:
                 _log.debug("zenoh callback failed: %s", exc)
+
+        return on_sample
+
+    def _direct_callback(self, handler: DataHandler) -> Callable[[Any], None]:
+        stats = self.stats
+        lock = self.lock
+
+        def on_sample(sample: Any) -> None:  # on a zenoh thread: handle it here
+            try:
+                got = _copy_out(sample)
+            except Exception as exc:
+                _log.debug("zenoh callback failed: %s", exc)
+                return
+            if got is None:
+                return
+            key, payload, now = got
+            with lock:
+                if self._closed:
+                    return
+                stats.received += 1
+                stats.delivered += 1
+                try:
+                    handler(key, payload, now)
+                except Exception:
+                    stats.handler_errors += 1
+                    self._log_error("direct handler for %r raised", key, exc_info=True)
 
         return on_sample
 
@@ -449,11 +544,10 @@ class Node:
         def on_sample(sample: Any) -> None:  # on a zenoh thread
             nonlocal scheduled
             try:
-                if sample.kind != zenoh.SampleKind.PUT:
+                got = _copy_out(sample)
+                if got is None:
                     return
-                key = str(sample.key_expr)
-                payload = sample.payload.to_bytes()
-                now = time.time()
+                key, payload, now = got
                 with lock:
                     if key in pending:
                         stats.coalesced += 1
@@ -476,7 +570,8 @@ class Node:
             return
         self.stats.delivered += 1
         try:
-            handler(key, payload, now)
+            with self.lock:
+                handler(key, payload, now)
         except Exception:
             self.stats.handler_errors += 1
             self._log_error("handler for %r raised", key, exc_info=True)
@@ -559,7 +654,8 @@ class Node:
             return
         self.stats.liveliness_events += 1
         try:
-            on_change(key, alive, now)
+            with self.lock:
+                on_change(key, alive, now)
         except Exception:
             self.stats.handler_errors += 1
             self._log_error("liveliness handler for %r raised", key, exc_info=True)
