@@ -21,6 +21,13 @@ import numpy as np
 
 from agents.fleetservice import FleetService
 from agents.recording import Recorder
+from agents.rundir import (
+    LIVELINESS_TOPIC,
+    REJECTED_TOPIC,
+    SUPERVISOR_TOPIC,
+    recording_path,
+    recordings,
+)
 from agents.scenario import Scenario
 from cluster.exceptions import SpecificationError
 from cluster.formation import effective_tree
@@ -45,10 +52,6 @@ __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "recording_path",
 
 _log = logging.getLogger(__name__)
 
-LIVELINESS_TOPIC = "liveliness"
-REJECTED_TOPIC = "rejected"
-SUPERVISOR_TOPIC = "supervisor"
-
 _LIVELINESS_SCHEMA: dict[str, Any] = {
     "type": "object", "title": "clusterspace.Liveliness",
     "properties": {"key": {"type": "string"}, "robot": {"type": ["integer", "null"]},
@@ -63,27 +66,6 @@ _SUPERVISOR_SCHEMA: dict[str, Any] = {
     "type": "object", "title": "clusterspace.SupervisorEvent",
     "properties": {"what": {"type": "string"}, "detail": {"type": "object"}},
 }
-
-
-def recording_path(run_dir: Path) -> Path:
-    """``recording.mcap``, or ``recording-<k>.mcap`` when a restarted supervisor finds
-    earlier recordings in the run folder (nothing recorded is ever overwritten)."""
-    path, k = run_dir / "recording.mcap", 1
-    while path.exists():
-        k += 1
-        path = run_dir / f"recording-{k}.mcap"
-    return path
-
-
-def recordings(run_dir: Path) -> list[Path]:
-    """Every recording of a run folder, oldest first."""
-    found = [p for p in Path(run_dir).glob("recording*.mcap")]
-
-    def order(p: Path) -> int:
-        stem = p.stem.removeprefix("recording")
-        return int(stem[1:]) if stem.startswith("-") and stem[1:].isdigit() else 1
-
-    return sorted(found, key=order)
 
 
 class Supervisor(FleetService):
