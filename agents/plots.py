@@ -1,19 +1,30 @@
-"""Plots of reference-simulator runs (paths with formation snapshots, formation error).
+"""The PNG plots: of reference-simulator runs, and of a run report.
 
-Run reports draw their own plots (:mod:`agents.report`); this module draws what
-``clusterspace simulate`` and the demo show for the paper's experiments.
+:func:`plot_reference` draws what ``clusterspace simulate`` and the demo show for the
+paper's experiments (paths with formation snapshots, formation error); :func:`plot_run`
+draws a run report's ``paths.png``, ``error.png`` and ``lag.png``. matplotlib (the ``plot``
+extra) is imported inside the functions only, so importing this module, or the report that
+uses it, does not import matplotlib.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
+from agents.metrics import GRID_HZ
 from agents.scenario import Scenario
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
 from cluster.simulator import SimResult
 
-__all__ = ["plot_reference", "snapshot_links"]
+if TYPE_CHECKING:
+    from agents.runrecord import RunRecord
+
+__all__ = ["plot_reference", "plot_run", "snapshot_links"]
 
 
 def snapshot_links(sc: Scenario) -> list[tuple[int, int]]:
@@ -65,3 +76,98 @@ def plot_reference(res: SimResult, sc: Scenario, path: Path, snapshot_every: flo
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Path]:
+    """Write a run report's plots into ``run_dir``.
+
+    ``paths.png``: the robots' paths (run solid, reference dashed) with formation snapshots
+    every 10 s; ``error.png``: the worst formation error (cm) over time, with the faults and
+    liveliness changes; ``lag.png``: information age p50 (ms) and motion lag (s) by depth.
+
+    Parameters
+    ----------
+    run_dir : Path
+        Where the PNG files go.
+    rep : mapping
+        The report, with its ``series`` (and the reference's ``sim``, if any).
+    data : RunRecord
+        The run's record (for the paths).
+
+    Returns
+    -------
+    list of Path
+        The files written; none when matplotlib is not installed (the ``plot`` extra).
+    """
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # plotting is an optional extra
+        return []
+    sc = data.scenario
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    ref = rep.get("reference", {}).get("sim")
+    fig, ax = plt.subplots(figsize=(10, 4.5))
+    t0 = data.t0 or 0.0
+    for j, rid in enumerate(sc.ids):
+        rows = data.states.get(rid, [])
+        if rows:
+            P = np.array([r["pose"] for r in rows if r["t"] >= t0] or [[0, 0, 0]])
+            ax.plot(P[:, 0], P[:, 1], color=colors[j % len(colors)], lw=1.2,
+                    label=f"robot {rid}")
+        if ref:
+            S = np.array(ref["poses"])[:, j]
+            ax.plot(S[:, 0], S[:, 1], color=colors[j % len(colors)], lw=0.8, ls="--")
+    for ts in np.arange(0.0, len(rep["series"]["t"]) / GRID_HZ, 10.0):
+        pts = []
+        for rid in sc.ids:
+            rows = data.states.get(rid, [])
+            k = np.searchsorted([r["t"] for r in rows], t0 + ts)
+            if rows and k < len(rows):
+                pts.append(rows[k]["pose"][:2])
+        if len(pts) == sc.n:
+            P = np.array(pts)
+            for a, b in snapshot_links(sc):
+                ax.plot(P[[a, b], 0], P[[a, b], 1], color="0.5", lw=0.6, marker="o", ms=3)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(f"{sc.name}: paths (run solid, reference dashed), snapshots every 10 s")
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(run_dir / "paths.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(8, 3.5))
+    s = rep["series"]
+    ax.plot(s["t"], [np.nan if v is None else v * 100 for v in s["error_max"]], label="run")
+    if ref:
+        ax.plot(ref["t"], np.array(ref["error_max"]) * 100, ls="--", label="reference")
+    for e in rep["events"]:
+        if e["kind"] in ("lost", "alive") or str(e["kind"]).startswith("fault"):
+            ax.axvline(e["t"], color="r" if e["kind"] != "alive" else "g", lw=0.6, alpha=0.6)
+    ax.set_yscale("symlog", linthresh=1.0)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("worst formation error (cm)")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(run_dir / "error.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax1 = plt.subplots(figsize=(6, 3.5))
+    depth = [r["depth"] for r in rep["robots"]]
+    age = [r["info_age_ms"]["p50"] or 0.0 for r in rep["robots"]]
+    lag = [r["motion_lag_s"] if r["motion_lag_s"] is not None else np.nan for r in rep["robots"]]
+    ax1.plot(depth, age, "o-", label="information age p50 (ms)")
+    ax1.set_xlabel("depth in leader tree")
+    ax1.set_ylabel("age p50 (ms)")
+    ax2 = ax1.twinx()
+    ax2.plot(depth, lag, "s--", color="C1", label="motion lag (s)")
+    ax2.set_ylabel("motion lag behind leader (s)")
+    fig.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(run_dir / "lag.png", dpi=110)
+    plt.close(fig)
+    return [run_dir / "paths.png", run_dir / "error.png", run_dir / "lag.png"]

@@ -18,13 +18,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from agents.metrics import formation_errors
 from agents.recording import Recorder
 from agents.scenario import Scenario
 from agents.service import Service
 from agents.shaping import ShapeState
 from cluster.exceptions import SpecificationError
-from cluster.formation import effective_tree
-from cluster.leadfollower import LeadFollower
 from cluster.trajectory import Trajectory, trajectory_from_spec
 from transport.bridge import Node
 from transport.codec import (
@@ -285,25 +284,18 @@ class Supervisor(Service):
 
     # -------------------------------------------------------------------------------- run
     def formation_error(self) -> float | None:
-        """Largest formation error (m) of the robots heard from, or None."""
-        n = self.sc.n
-        if len(self.states) < n and not isinstance(self.sc.definition, LeadFollower):
-            return None
-        d = self.sc.definition
-        now = time.time()
-        shape = self.shape.values(now)
-        poses = np.zeros((n, 3))
+        """Largest formation error (m) of the robots heard from, or None.
+
+        The same errors as the report's (:func:`agents.metrics.formation_errors`): None when
+        no error is defined (no robot heard from, a definition other than lead-follower
+        missing a robot, a singular shape).
+        """
+        poses = np.zeros((self.sc.n, 3))
         for j, s in self.states.items():
             poses[j] = s.pose
-        try:
-            if isinstance(d, LeadFollower):
-                live = set(self.states)
-                if not live:
-                    return None
-                return max(effective_tree(d, shape, live).errors(poses).values(), default=0.0)
-            return float(d.formation_error(poses.reshape(-1), shape).max())
-        except SpecificationError:
-            return None
+        err = formation_errors(self.sc.definition, poses, self.shape.values(time.time()),
+                               set(self.states))
+        return None if bool(np.all(np.isnan(err))) else float(np.nanmax(err))
 
     async def _start(self) -> None:
         """Wait for the fleet, then announce the trajectory (unless one is adopted)."""

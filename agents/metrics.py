@@ -1,0 +1,400 @@
+"""The numbers of a run report, as pure functions on arrays and run records (no file I/O).
+
+Clock offsets (NTP-style, from the ``pong`` events that answer the supervisor's probes),
+percentiles, paths resampled on a uniform grid, formation errors (the one function the
+supervisor's live formation error and the report share), the settled part of a run, and
+the motion-lag estimator (the shift that best aligns two paths, searched over a range that
+follows from the signals' length, with a flag when the best shift lies at the range's edge).
+
+Clock convention
+----------------
+A robot's clock *offset* is its clock minus the supervisor's: positive when the robot's
+clock is ahead. A robot timestamp ``t`` reads ``t - offset`` on the supervisor's clock, so
+a latency measured across the two clocks is corrected by subtracting the offset from the
+robot's timestamps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any, TypedDict
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from cluster.base import ClusterDefinition
+from cluster.exceptions import SpecificationError
+from cluster.formation import effective_tree
+from cluster.leadfollower import LeadFollower
+
+__all__ = [
+    "ABSENT_AFTER",
+    "GRID_HZ",
+    "LAG_RANGE_FRACTION",
+    "LAG_STEP",
+    "ClockOffset",
+    "LagEstimate",
+    "clock_offsets",
+    "final_error",
+    "formation_error_series",
+    "formation_errors",
+    "motion_lag",
+    "ntp_samples",
+    "percentile",
+    "resample",
+    "settled_start",
+    "time_grid",
+]
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+#: Uniform grid (Hz) on which paths are resampled for errors and lag.
+GRID_HZ = 20.0
+#: Robots silent for longer than this (s) count as absent at a grid time.
+ABSENT_AFTER = 0.5
+#: The lag search covers +- this fraction of the signals' duration.
+LAG_RANGE_FRACTION = 1.0 / 3.0
+#: Resolution (s) of the fine lag search (before the parabolic refinement).
+LAG_STEP = 0.005
+#: Fewest seconds of overlap a shift must leave for its cost to count.
+_MIN_OVERLAP_S = 3.0
+#: Fewest seconds of signal the lag estimator works on.
+_MIN_SIGNAL_S = 5.0
+
+
+class ClockOffset(TypedDict):
+    """A robot's clock offset from the supervisor's, as written in ``report.json``."""
+
+    offset_ms: float
+    """Robot clock minus supervisor clock (ms); positive when the robot's clock is ahead."""
+    rtt_ms: float
+    """Median round trip (ms) of the probes the estimate used."""
+    probes: float
+    """Number of probes answered (a count, kept a float as in earlier reports)."""
+
+
+def ntp_samples(t1: ArrayLike, t2: ArrayLike, t3: ArrayLike,
+                t4: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Offset and round trip of clock probes, NTP-style.
+
+    Parameters
+    ----------
+    t1 : array_like, shape (k,)
+        Send times of the pings on the supervisor's clock (s).
+    t2 : array_like, shape (k,)
+        Receive times of the pings on the robot's clock (s).
+    t3 : array_like, shape (k,)
+        Send times of the pongs on the robot's clock (s).
+    t4 : array_like, shape (k,)
+        Receive (record) times of the pongs on the supervisor's clock (s).
+
+    Returns
+    -------
+    offset : ndarray, shape (k,)
+        ``((t2 - t1) + (t3 - t4)) / 2`` (s): robot clock minus supervisor clock, off by
+        half the difference of the two one-way delays, so within ``rtt / 2`` of the truth.
+    rtt : ndarray, shape (k,)
+        ``(t4 - t1) - (t3 - t2)`` (s): the round trip without the robot's answering time.
+    """
+    a, b, c, d = (np.asarray(x, dtype=np.float64) for x in (t1, t2, t3, t4))
+    return ((b - a) + (c - d)) / 2.0, (d - a) - (c - b)
+
+
+def clock_offsets(events: Iterable[Mapping[str, Any]]) -> dict[int, ClockOffset]:
+    """Each robot's clock offset from the supervisor's, from its ``pong`` events.
+
+    Parameters
+    ----------
+    events : iterable of mapping
+        Recorded events: a pong has ``what == "pong"``, ``robot`` (its id), ``recv`` (t4,
+        supervisor clock, s) and ``detail`` with ``t1`` (supervisor clock), ``t2`` and
+        ``t3`` (robot clock), in seconds. Other events, and pongs missing a time, are
+        skipped.
+
+    Returns
+    -------
+    dict of int to ClockOffset
+        Per robot id: the median offset of the quarter of its probes with the shortest
+        round trips (the least queued ones), their median round trip and the probe count.
+        Each probe's offset is within half its round trip of the true offset, so the
+        estimate is within half the longest round trip of the probes used (exact when the
+        two one-way delays are equal). Removing it from a robot's timestamps
+        (``t - offset``) puts them on the supervisor's clock.
+    """
+    rows: dict[int, list[tuple[float, float, float, float]]] = {}
+    for ev in events:
+        if ev.get("what") != "pong" or ev.get("robot") is None:
+            continue
+        det = ev.get("detail", {})
+        try:
+            t1, t2, t3 = float(det["t1"]), float(det["t2"]), float(det["t3"])
+            t4 = float(ev["recv"])
+        except (KeyError, TypeError, ValueError):
+            continue
+        rows.setdefault(int(ev["robot"]), []).append((t1, t2, t3, t4))
+    out: dict[int, ClockOffset] = {}
+    for rid, probes in rows.items():
+        offset, rtt = ntp_samples(*np.array(probes).T)
+        order = np.lexsort((offset, rtt))  # shortest round trips first
+        best = order[: max(1, len(probes) // 4)]
+        out[rid] = {"offset_ms": float(np.median(offset[best])) * 1000.0,
+                    "rtt_ms": float(np.median(rtt[best])) * 1000.0,
+                    "probes": float(len(probes))}
+    return out
+
+
+def percentile(values: Sequence[float], q: float) -> float | None:
+    """The ``q``-th percentile (0-100) of ``values`` (linear interpolation), None if empty."""
+    return None if not values else float(np.percentile(values, q))
+
+
+def time_grid(start: float, end: float, hz: float = GRID_HZ) -> FloatArray:
+    """Uniform times (s) from ``start`` (included) to ``end`` (excluded) at ``hz``, shape (T,)."""
+    return np.arange(start, end, 1.0 / hz)
+
+
+def resample(t: ArrayLike, poses: ArrayLike, grid: ArrayLike,
+             absent_after: float = ABSENT_AFTER) -> tuple[FloatArray, BoolArray]:
+    """A robot's poses on a time grid, and where it was present.
+
+    Parameters
+    ----------
+    t : array_like, shape (k,)
+        Times (s) at which the poses are valid, in any order.
+    poses : array_like, shape (k, 3)
+        ``(x, y, theta)`` in m and rad.
+    grid : array_like, shape (T,)
+        Times (s) to resample at.
+    absent_after : float
+        Seconds after its latest pose at which a robot counts as absent.
+
+    Returns
+    -------
+    poses : ndarray, shape (T, 3)
+        x, y interpolated linearly between the poses around each grid time (held after
+        the last one); theta held from the latest pose. Zeros where no pose precedes.
+    present : ndarray of bool, shape (T,)
+        A pose precedes the grid time by at most ``absent_after``.
+    """
+    g = np.asarray(grid, dtype=np.float64)
+    tt = np.asarray(t, dtype=np.float64).reshape(-1)
+    if tt.size == 0:
+        return np.zeros((g.size, 3)), np.zeros(g.size, dtype=bool)
+    order = np.argsort(tt, kind="stable")
+    tt = tt[order]
+    P = np.asarray(poses, dtype=np.float64).reshape(-1, 3)[order]
+    idx = np.searchsorted(tt, g, side="right") - 1
+    ok = idx >= 0
+    idx = np.clip(idx, 0, tt.size - 1)
+    present = ok & (g - tt[idx] <= absent_after)
+    nxt = np.clip(idx + 1, 0, tt.size - 1)
+    span = np.where(tt[nxt] > tt[idx], tt[nxt] - tt[idx], 1.0)
+    w = np.clip((g - tt[idx]) / span, 0.0, 1.0)[:, None]
+    out = P[idx].copy()
+    out[:, :2] = P[idx, :2] * (1 - w) + P[nxt, :2] * w
+    return out, present
+
+
+def formation_errors(definition: ClusterDefinition, poses: ArrayLike,
+                     shape: Mapping[str, float], live: Collection[int]) -> FloatArray:
+    """Every robot's formation error (m) at one instant; NaN where it is undefined.
+
+    A lead-follower robot's error is its distance from its slot next to its effective
+    leader in the tree repaired for the live robots (0 for the effective root). The other
+    definitions need every robot: their error is ``definition.formation_error`` when all
+    are live, else undefined. A shape the definition refuses (a singular configuration)
+    leaves every error undefined.
+
+    Parameters
+    ----------
+    definition : ClusterDefinition
+    poses : array_like, shape (n, 3)
+        Poses ``(x, y, theta)`` (m, rad) by robot index; rows of absent robots are ignored.
+    shape : mapping of str to float
+        Desired shape variables (m, rad).
+    live : collection of int
+        Indices of the robots present.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Errors in m, NaN for absent robots and where undefined.
+    """
+    n = definition.n
+    err = np.full(n, np.nan)
+    alive = sorted({int(j) for j in live})
+    if not alive:
+        return err
+    P = np.asarray(poses, dtype=np.float64).reshape(n, 3)
+    try:
+        if isinstance(definition, LeadFollower):
+            for j, e in effective_tree(definition, shape, alive).errors(P).items():
+                err[j] = e
+        elif len(alive) == n:
+            err[:] = definition.formation_error(P.reshape(-1), shape)
+    except SpecificationError:
+        err[:] = np.nan
+    return err
+
+
+def formation_error_series(definition: ClusterDefinition, poses: ArrayLike, present: ArrayLike,
+                           shape_at: Callable[[int], Mapping[str, float]]) -> FloatArray:
+    """:func:`formation_errors` at every grid time.
+
+    Parameters
+    ----------
+    definition : ClusterDefinition
+    poses : array_like, shape (T, n, 3)
+        Poses (m, rad) on the grid.
+    present : array_like of bool, shape (T, n)
+        Which robots are present at each grid time.
+    shape_at : callable
+        ``shape_at(k)``: the desired shape variables at grid index ``k``.
+
+    Returns
+    -------
+    ndarray, shape (T, n)
+        Errors in m, NaN where a robot is absent or its error undefined.
+    """
+    P = np.asarray(poses, dtype=np.float64)
+    M = np.asarray(present, dtype=bool)
+    T, n = M.shape
+    err = np.full((T, n), np.nan)
+    for k in range(T):
+        live = np.flatnonzero(M[k]).tolist()
+        if live:
+            err[k] = formation_errors(definition, P[k], shape_at(k), live)
+    return err
+
+
+def final_error(err: ArrayLike, t: ArrayLike, start: float) -> float | None:
+    """RMS over time of the worst robot's formation error from ``start`` on.
+
+    Parameters
+    ----------
+    err : array_like, shape (T, n)
+        Formation errors (m), NaN where undefined.
+    t : array_like, shape (T,)
+        Times (s) of the rows.
+    start : float
+        First time (s) counted.
+
+    Returns
+    -------
+    float or None
+        The RMS (m), None when no row from ``start`` on has a defined error.
+    """
+    E = np.asarray(err, dtype=np.float64)
+    mask = np.asarray(t, dtype=np.float64) >= start
+    if not mask.any():
+        return None
+    worst = np.max(np.where(np.isnan(E[mask]), -np.inf, E[mask]), axis=1)
+    worst = worst[np.isfinite(worst)]
+    return None if worst.size == 0 else float(np.sqrt(np.mean(worst**2)))
+
+
+def settled_start(duration: float) -> float:
+    """Start (s) of the settled part of a run lasting ``duration`` s: the transient before."""
+    return min(20.0, 0.3 * duration)
+
+
+@dataclass(frozen=True)
+class LagEstimate:
+    """A motion lag and the range it was searched over.
+
+    Attributes
+    ----------
+    lag_s : float
+        Delay (s) of the follower's signal behind the leader's (negative: ahead).
+    range_s : float
+        The search covered shifts in ``[-range_s, range_s]`` (s).
+    at_edge : bool
+        The best shift lies at the range's edge (within one fine step): the true lag may
+        be outside the range, and ``lag_s`` is then a bound, not an estimate.
+    """
+
+    lag_s: float
+    range_s: float
+    at_edge: bool
+
+
+def _cost(lead: FloatArray, follow: FloatArray, t: FloatArray, tau: float,
+          min_overlap: int) -> float:
+    """Mean squared difference of the mean-removed signals, ``lead`` delayed by ``tau``."""
+    ts = t - tau
+    ok = (ts >= 0) & (ts <= t[-1])
+    if int(ok.sum()) < min_overlap:
+        return math.inf
+    a = np.interp(ts[ok], t, lead)
+    b = follow[ok]
+    return float(np.mean(((a - a.mean()) - (b - b.mean())) ** 2))
+
+
+def motion_lag(lead: ArrayLike, follow: ArrayLike, hz: float = GRID_HZ,
+               max_lag: float | None = None, step: float = LAG_STEP) -> LagEstimate | None:
+    """Delay of ``follow`` behind ``lead``, two signals sampled together at ``hz``.
+
+    The shift that best aligns the two mean-removed signals (least squares over their
+    overlap, the optimum of the normalised cross-correlation): first over whole samples
+    across the range, then every ``step`` s (linear interpolation) within a sample of the
+    best, refined by a parabola through the best three shifts.
+
+    Parameters
+    ----------
+    lead, follow : array_like, shape (T,)
+        The two signals (for example y in m), same length, at the same times.
+    hz : float
+        Sampling rate (Hz).
+    max_lag : float, optional
+        Largest shift (s) searched either way. Default :data:`LAG_RANGE_FRACTION` of the
+        signals' duration ``(T - 1) / hz``, so every shift leaves two thirds of them to
+        compare.
+    step : float
+        Resolution (s) of the fine search.
+
+    Returns
+    -------
+    LagEstimate or None
+        None when the signals are shorter than 5 s, differ in length, or one of them is
+        (nearly) constant.
+    """
+    a = np.asarray(lead, dtype=np.float64).reshape(-1)
+    b = np.asarray(follow, dtype=np.float64).reshape(-1)
+    if a.size < hz * _MIN_SIGNAL_S or b.size != a.size:
+        return None
+    if np.std(a) < 1e-6 or np.std(b) < 1e-6:
+        return None
+    t = np.arange(a.size) / hz
+    rng = LAG_RANGE_FRACTION * float(t[-1]) if max_lag is None else float(max_lag)
+    min_overlap = math.ceil(hz * _MIN_OVERLAP_S)
+    # coarse: whole samples over the range
+    m = math.floor(rng * hz + 1e-9)
+    coarse = np.arange(-m, m + 1) / hz
+    ccost = np.array([_cost(a, b, t, float(s), min_overlap) for s in coarse])
+    kc = int(np.argmin(ccost))
+    if not np.isfinite(ccost[kc]):
+        return None
+    # fine: every step within a sample of the coarse optimum, inside the range
+    per = max(1, round(1.0 / (hz * step)))
+    centre = round(float(coarse[kc]) / step)
+    lo = max(centre - per, -round(rng / step))
+    hi = min(centre + per, round(rng / step))
+    shifts = np.arange(lo, hi + 1) * step
+    cost = np.array([_cost(a, b, t, float(s), min_overlap) for s in shifts])
+    k = int(np.argmin(cost))
+    if not np.isfinite(cost[k]):
+        return None
+    best = float(shifts[k])
+    # at the edge: the range's, or where a shift further out leaves too little overlap
+    outward = best + math.copysign(step, best)
+    at_edge = (abs(best) >= rng - step * 1.001
+               or not math.isfinite(_cost(a, b, t, outward, min_overlap)))
+    if 0 < k < shifts.size - 1 and np.isfinite(cost[k - 1]) and np.isfinite(cost[k + 1]):
+        c0, c1, c2 = cost[k - 1], cost[k], cost[k + 1]
+        den = c0 - 2 * c1 + c2
+        if den > 0:
+            best += 0.5 * step * float(c0 - c2) / float(den)
+    return LagEstimate(lag_s=best, range_s=rng, at_edge=bool(at_edge))
