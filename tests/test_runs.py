@@ -3,7 +3,6 @@ and a report whose final formation error is within 5 cm of the reference simulat
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 
@@ -11,6 +10,7 @@ import pytest
 
 from agents.scenario import scenario_names
 from tests.fleet import REPO
+from tests.report_schema import check_report_file
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(240)]
 
@@ -26,7 +26,7 @@ def test_run_matches_the_reference_simulator(tmp_path, name):
         cwd=REPO, capture_output=True, text=True, timeout=200)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
-    rep = json.loads((run_dir / "report.json").read_text())
+    rep = check_report_file(run_dir)
     ref = rep["reference"]
     assert ref["final_error_run_m"] is not None and ref["final_error_sim_m"] is not None
     assert ref["difference_m"] <= 0.05, ref
@@ -46,6 +46,6 @@ def test_run_matches_the_reference_simulator(tmp_path, name):
     res = subprocess.run([sys.executable, "-m", "agents.cli", "report", str(run_dir)],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
-    again = json.loads((run_dir / "report.json").read_text())
+    again = check_report_file(run_dir)
     assert again["robots"] == rep["robots"]
     assert again["reference"]["difference_m"] == ref["difference_m"]
