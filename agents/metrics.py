@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cluster.base import ClusterDefinition
-from cluster.exceptions import SpecificationError
+from cluster.exceptions import SingularityError, SpecificationError
 from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
 
@@ -205,8 +205,8 @@ def formation_errors(definition: ClusterDefinition, poses: ArrayLike,
     A lead-follower robot's error is its distance from its slot next to its effective
     leader in the tree repaired for the live robots (0 for the effective root). The other
     definitions need every robot: their error is ``definition.formation_error`` when all
-    are live, else undefined. A shape the definition refuses (a singular configuration)
-    leaves every error undefined.
+    are live, else undefined. A shape the definition refuses, or poses at a singularity of
+    its kinematics (all robots in one spot, say), leave every error undefined.
 
     Parameters
     ----------
@@ -235,7 +235,7 @@ def formation_errors(definition: ClusterDefinition, poses: ArrayLike,
                 err[j] = e
         elif len(alive) == n:
             err[:] = definition.formation_error(P.reshape(-1), shape)
-    except SpecificationError:
+    except (SpecificationError, SingularityError):
         err[:] = np.nan
     return err
 
