@@ -122,8 +122,9 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
             by_seq[(rid, int(r["seq"]))] = corrected(rid, float(r["t"]))
     stats: dict[int, dict[str, Any]] = {}
     for ev in data.events:
-        if ev.get("what") == "stats" and ev.get("robot") is not None:
-            stats[int(ev["robot"])] = ev.get("detail", {})  # type: ignore[arg-type]
+        who = ev.get("robot")
+        if ev.get("what") == "stats" and who is not None:
+            stats[int(who)] = ev.get("detail", {})
     depths = d.depths if isinstance(d, LeadFollower) else np.zeros(n, dtype=int)
     ran = float(rel[-1]) if rel.size else 0.0
     transient = settled_start(min(sc.duration, ran) if ran > 0 else sc.duration)
