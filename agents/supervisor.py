@@ -20,7 +20,9 @@ from typing import Any, TextIO
 import numpy as np
 
 from agents.fleetservice import FleetService
+from agents.metrics import formation_errors
 from agents.recording import Recorder
+from agents.report import write_report
 from agents.rundir import (
     LIVELINESS_TOPIC,
     REJECTED_TOPIC,
@@ -30,8 +32,6 @@ from agents.rundir import (
 )
 from agents.scenario import Scenario
 from cluster.exceptions import SpecificationError
-from cluster.formation import effective_tree
-from cluster.leadfollower import LeadFollower
 from cluster.trajectory import trajectory_from_spec
 from transport.bridge import Node
 from transport.codec import (
@@ -251,25 +251,18 @@ class Supervisor(FleetService):
 
     # -------------------------------------------------------------------------------- run
     def formation_error(self) -> float | None:
-        """Largest formation error (m) of the robots heard from, or None."""
-        n = self.sc.n
-        if len(self.states) < n and not isinstance(self.sc.definition, LeadFollower):
-            return None
-        d = self.sc.definition
-        now = time.time()
-        shape = self.shape.values(now)
-        poses = np.zeros((n, 3))
+        """Largest formation error (m) of the robots heard from, or None.
+
+        The same errors as the report's (:func:`agents.metrics.formation_errors`): None when
+        no error is defined (no robot heard from, a definition other than lead-follower
+        missing a robot, a singular shape).
+        """
+        poses = np.zeros((self.sc.n, 3))
         for j, s in self.states.items():
             poses[j] = s.pose
-        try:
-            if isinstance(d, LeadFollower):
-                live = set(self.states)
-                if not live:
-                    return None
-                return max(effective_tree(d, shape, live).errors(poses).values(), default=0.0)
-            return float(d.formation_error(poses.reshape(-1), shape).max())
-        except SpecificationError:
-            return None
+        err = formation_errors(self.sc.definition, poses, self.shape.values(time.time()),
+                               set(self.states))
+        return None if bool(np.all(np.isnan(err))) else float(np.nanmax(err))
 
     async def _start(self) -> None:
         """Wait for the fleet, then announce the trajectory (unless one is adopted)."""
@@ -315,6 +308,7 @@ class Supervisor(FleetService):
                     and not self.finished):
                 self.finished = True
                 self._note("finished", {"duration": self.duration})
+                self.event("finished", {"duration": self.duration})
                 self._say("FINISHED")
 
     @property
@@ -340,8 +334,6 @@ class Supervisor(FleetService):
             await super().main()
             self.recorder = None
         if self.write_report:
-            from agents.report import write_report
-
             try:
                 write_report(self.run_dir, self.sc)
                 self._say(f"report written to {self.run_dir / 'report.md'}")

@@ -16,6 +16,7 @@ import pytest
 
 from agents.recording import read_recording
 from tests.fleet import ScriptFleet
+from tests.report_schema import check_report_file
 from transport.codec import State
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
@@ -280,3 +281,4 @@ async def test_supervisor_loss_does_not_stop_the_fleet_and_a_new_one_adopts_it(t
     assert len(first) > 100 and first[-1].log_time <= t_kill + 0.01
     assert (h.run_dir / "recording-2.mcap").exists()
     assert "## Timeline of faults and recovery" in (h.run_dir / "report.md").read_text()
+    check_report_file(h.run_dir)

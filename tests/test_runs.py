@@ -3,7 +3,6 @@ and a report whose final formation error is within 5 cm of the reference simulat
 
 from __future__ import annotations
 
-import json
 import subprocess
 import sys
 import time
@@ -15,6 +14,7 @@ from agents.fleetctl import ROUTER_THRESHOLD, plan_fleet
 from agents.rundir import read_faults, read_pids
 from agents.scenario import scenario_names
 from tests.fleet import REPO, RunFleet
+from tests.report_schema import check_report_file
 from transport.config import SessionSettings
 from transport.exceptions import ConfigError
 
@@ -35,7 +35,7 @@ def test_run_matches_the_reference_simulator(tmp_path, name):
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir() and not p.is_symlink()]
     assert (tmp_path / "current").resolve() == run_dir.resolve()  # runs/current points at it
-    rep = json.loads((run_dir / "report.json").read_text())
+    rep = check_report_file(run_dir)
     ref = rep["reference"]
     assert ref["final_error_run_m"] is not None and ref["final_error_sim_m"] is not None
     assert ref["difference_m"] <= 0.05, ref
@@ -55,7 +55,7 @@ def test_run_matches_the_reference_simulator(tmp_path, name):
     res = subprocess.run([sys.executable, "-m", "agents.cli", "report", str(run_dir)],
                          cwd=REPO, capture_output=True, text=True, timeout=120)
     assert res.returncode == 0, res.stderr
-    again = json.loads((run_dir / "report.json").read_text())
+    again = check_report_file(run_dir)
     assert again["robots"] == rep["robots"]
     assert again["reference"]["difference_m"] == ref["difference_m"]
 

@@ -62,7 +62,8 @@ def test_fast_decoder_equals_the_strict_one_on_valid_states(rid, seq, t, pose, v
 
 
 wire_values = st.recursive(
-    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats() | st.text(max_size=5),
+    st.none() | st.booleans() | st.integers(-(2**63), 2**64 - 1) | st.floats()
+    | st.text(max_size=5),
     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner,
                                                                  max_size=4), max_leaves=10)
 fields = st.sampled_from(["v", "k", "id", "seq", "t", "pose", "vel", "src", "role", "x"])
