@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from agents.fleetservice import FleetService
+from agents.ordering import newer
 from agents.scenario import Scenario
 from cluster.exceptions import SpecificationError
 from cluster.law import CentralizedLaw
@@ -76,11 +77,14 @@ class ClusterController(FleetService):
         if rid is None:
             self.reject("id_mismatch", key, "not a robot key")
             return
-        msg = self.decode_or_reject(key, payload, State, rid=rid)
+        msg = self.decode_or_reject(key, payload, State, rid=rid, received=t_recv)
         if msg is None:
             return
         self.received += 1
-        self.states[self.sc.ids.index(msg.id)] = (msg, time.time())
+        j, now = self.sc.ids.index(msg.id), time.time()
+        old = self.states.get(j)
+        if old is None or newer(msg.t, now, old[0].t, old[1]):
+            self.states[j] = (msg, now)
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         rid = self.robot_of(key)

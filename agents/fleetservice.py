@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable, Coroutine
 from typing import Any, TypeVar, cast
 
+from agents.ordering import too_far_ahead
 from agents.scenario import Scenario
 from agents.service import Service
 from agents.shaping import ShapeState
@@ -149,11 +150,13 @@ class FleetService(Service):
                          key, reason, detail, self.rejects.total)
 
     def decode_or_reject(self, key: str, payload: bytes, expect: type[_M], *,
-                         rid: int | None = None) -> _M | None:
+                         rid: int | None = None, received: float | None = None) -> _M | None:
         """Decode ``payload`` as ``expect`` or count why not and return None.
 
         ``rid``: the robot id the key names; a State or Command claiming another is rejected
-        (``id_mismatch``), and so is an id outside the fleet (``unknown_id``).
+        (``id_mismatch``), and so is an id outside the fleet (``unknown_id``). ``received``:
+        the local receive time; a message sent further ahead of it than
+        :data:`agents.ordering.FUTURE_TOLERANCE` is rejected (``future``).
         """
         try:
             # states come 20+ times a second per robot: the fast decoder, same results
@@ -164,6 +167,10 @@ class FleetService(Service):
             return None
         if rid is not None and rid not in self.sc.ids:
             self.reject("unknown_id", key, f"id {rid}")
+            return None
+        sent = getattr(msg, "t", None)
+        if received is not None and isinstance(sent, float) and too_far_ahead(sent, received):
+            self.reject("future", key, f"sent {sent - received:.3g} s ahead of its arrival")
             return None
         return msg
 
@@ -187,6 +194,21 @@ class FleetService(Service):
             "sent": self.sent, "received": self.received, "rejected": self.rejects.total,
             "rejected_by_reason": self.rejects.by_reason, "final": final,
             **self.stats_detail()})
+
+    def answer_clock(self, node: Node) -> None:
+        """Answer the supervisor's clock probes (what every process but it does)."""
+        node.subscribe(self.keys.clock, self.on_ping)
+
+    def on_ping(self, key: str, payload: bytes, t_recv: float) -> None:
+        """Answer a clock probe on ``events`` (NTP-style: t1 sent, t2 received, t3 answered)."""
+        msg = self.decode_or_reject(key, payload, Event)
+        if msg is None:
+            return
+        t1 = msg.detail.get("t1")
+        if msg.what != "ping" or isinstance(t1, bool) or not isinstance(t1, int | float):
+            self.reject("value", key, "not a ping")
+            return
+        self.event("pong", {"t1": float(t1), "t2": t_recv, "t3": time.time()})
 
     # ------------------------------------------------------------ trajectory and shape
     def follow_plan(self, node: Node) -> None:

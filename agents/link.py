@@ -3,10 +3,17 @@ wireless-like links (``--link-delay 20ms --link-loss 0.05``)."""
 
 from __future__ import annotations
 
+import asyncio
 import math
+import random
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
-__all__ = ["LinkImpairment", "parse_duration"]
+__all__ = ["Link", "LinkImpairment", "parse_duration"]
+
+_T = TypeVar("_T")
 
 
 def parse_duration(text: str) -> float:
@@ -55,3 +62,40 @@ class LinkImpairment:
             raise ValueError(f"link delay must be >= 0 s, got {self.delay}")
         if not (0.0 <= self.loss < 1.0):
             raise ValueError(f"link loss must be in [0, 1), got {self.loss}")
+
+
+class Link:
+    """One agent's impaired receive path: drops a share of what arrives, delays the rest.
+
+    Parameters
+    ----------
+    spec : LinkImpairment
+    robot : int
+        The receiving robot's id (each robot draws its own loss sequence from the seed).
+
+    Attributes
+    ----------
+    dropped : int
+        Messages dropped so far.
+    """
+
+    def __init__(self, spec: LinkImpairment, robot: int) -> None:
+        self.spec = spec
+        self.dropped = 0
+        self._rng = random.Random(spec.seed * 1000003 + robot)
+
+    @property
+    def delays(self) -> bool:
+        """Whether messages are delayed (then they are handed over on the event loop)."""
+        return self.spec.delay > 0
+
+    def deliver(self, fn: Callable[[_T, float], None], msg: _T, t_recv: float) -> None:
+        """Call ``fn(msg, t_usable)`` now, after the delay (on the running event loop), or
+        never (a loss)."""
+        if self.spec.loss and self._rng.random() < self.spec.loss:
+            self.dropped += 1
+        elif self.spec.delay > 0:
+            asyncio.get_running_loop().call_later(self.spec.delay, fn, msg,
+                                                  time.time() + self.spec.delay)
+        else:
+            fn(msg, t_recv)

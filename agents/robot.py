@@ -7,53 +7,39 @@ block depends on, as derived from the definition's sparsity (a follower hears it
 leader, a potential-field robot its graph neighbours, a centralized member only its own
 command), and publishes its state with the provenance of the leader state it used.
 
-Timing: the root and centralized members run a fixed-rate loop. A follower in ``periodic``
-mode is phase-locked by default: it ticks :data:`LOCK_MARGIN` s after its leader's state is
-due, so a hop costs transport plus compute rather than a random share of the period
-(``timing="free"`` keeps a free-running loop); it falls back to free-running while its leader
-is silent. In ``event`` mode a follower steps on every new leader state, on the Zenoh thread
-that received it (holding the node's lock), as a bare relay would.
+Timing: the root and centralized members run a fixed-rate loop; a periodic follower is
+phase-locked to its leader by default (:mod:`agents.timing`). In ``event`` mode a follower
+steps on every new leader state, on the Zenoh thread that received it (holding the node's
+lock), as a bare relay would. The simulated base and its hang watchdog: :mod:`agents.base`.
 """
 
 from __future__ import annotations
 
-import asyncio
 import math
-import random
 import time
 from collections.abc import Coroutine
-from typing import Any, Literal, get_args
+from typing import Any
 
+from agents.base import SimulatedBase
 from agents.fleetservice import FleetService
-from agents.link import LinkImpairment
+from agents.link import Link, LinkImpairment
+from agents.ordering import newer
 from agents.repair import Membership, Rejoin
 from agents.roles import Follower, Leader, Member, PotentialMember, Role
 from agents.scenario import CONTROL_MODES, ControlMode, Scenario, ScenarioError
+from agents.timing import TIMINGS, Ticker, Timing
 from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
 from cluster.potential import PotentialField
-from cluster.single import Vec3, advance, make_plant
+from cluster.single import Vec3, make_plant
 from transport.bridge import Node
-from transport.codec import Command, Event, State, encode_state
+from transport.codec import Command, State, encode_state
 from transport.config import SessionSettings
 
-__all__ = ["LOCK_MARGIN", "TIMINGS", "RobotAgent", "Timing"]
+__all__ = ["RobotAgent"]
 
-#: How a periodic follower places its ticks: phase-locked to its leader, or free-running.
-Timing = Literal["locked", "free"]
-#: Allowed values of :data:`Timing`.
-TIMINGS: tuple[Timing, ...] = get_args(Timing)
-
-#: Plant integration step (s); the control period is split into steps no longer than this.
-PLANT_STEP = 0.01
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
-#: A gap this long (s) between two control steps means the process was hung (SIGSTOP).
-HANG_GAP = 1.0
-#: After a hang the base keeps its last command this long (s), then brakes to rest.
-BASE_WATCHDOG = 0.5
-#: A phase-locked follower ticks this long (s) after its leader's state is due.
-LOCK_MARGIN = 0.002
 _ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
@@ -94,15 +80,14 @@ class RobotAgent(FleetService):
             raise ScenarioError(f"control rate must be > 0 Hz, got {rate!r}")
         self.period = 1.0 / self.rate
         self.stale_after = max(0.5, STALE_PERIODS / self.rate)
-        self.link = link or LinkImpairment()
-        self._rng = random.Random(self.link.seed * 1000003 + self.id)
+        self.link = Link(link or LinkImpairment(), self.id)
         d = scenario.definition
         #: robot indices whose state this block needs (derived from the Jacobian's sparsity)
         self.dependencies = frozenset(d.dependencies()[self.index] - {self.index})
         self.plant = make_plant(scenario.model, tuple(scenario.initial[self.index]),
                                 scenario.limits, scenario.lookahead)
+        self.base = SimulatedBase(self.plant)
         self.turns = self.plant.controls_heading
-        self.u: Vec3 = _ZERO
         self.heard: dict[int, tuple[State, float]] = {}  # index -> (state, usable since)
         self.membership: Membership | None = None
         self.member: Member | None = None
@@ -124,7 +109,7 @@ class RobotAgent(FleetService):
         self._subscribed: set[int] = set()
         self._tree_known = False
         self._arrival: float | None = None  # monotonic time the current leader's state came
-        self.dropped_link = self.seq = 0
+        self.seq = self.stale = 0
         self.last_step = time.time()
 
     @property
@@ -135,7 +120,7 @@ class RobotAgent(FleetService):
     def setup(self, node: Node) -> None:
         node.declare_publisher(self.keys.state(self.id))
         self.follow_plan(node)
-        node.subscribe(self.keys.clock, self._on_ping)
+        self.answer_clock(node)
         if self.member is not None:
             node.subscribe(self.keys.cmd(self.id), self._on_command, latest_only=True)
         elif self.membership is None:
@@ -147,7 +132,7 @@ class RobotAgent(FleetService):
         self.event("started", {
             "role": self.role.name, "mode": self.mode, "rate": self.rate, "timing": self.timing,
             "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
-            "link_delay": self.link.delay, "link_loss": self.link.loss})
+            "link_delay": self.link.spec.delay, "link_loss": self.link.spec.loss})
         self.last_step = time.time()
 
     def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
@@ -159,7 +144,7 @@ class RobotAgent(FleetService):
         if index in self._subscribed or self.node is None:
             return
         self._subscribed.add(index)
-        direct = self.mode == "event" and self.link.delay == 0 and self.membership is not None
+        direct = self.mode == "event" and not self.link.delays and self.membership is not None
         self.node.subscribe(self.keys.state(self.sc.ids[index]), self._on_state,
                             latest_only=not direct, direct=direct)
 
@@ -169,24 +154,20 @@ class RobotAgent(FleetService):
         if rid is None:
             self.reject("id_mismatch", key, "not a robot key")
             return
-        msg = self.decode_or_reject(key, payload, State, rid=rid)
+        msg = self.decode_or_reject(key, payload, State, rid=rid, received=t_recv)
         if msg is None:
             return
         self.received += 1
-        if self.link.loss and self._rng.random() < self.link.loss:
-            self.dropped_link += 1
-        elif self.link.delay > 0:
-            asyncio.get_running_loop().call_later(self.link.delay, self._accept_state, msg,
-                                                  time.time() + self.link.delay)
-        else:
-            self._accept_state(msg, t_recv)
+        self.link.deliver(self._accept_state, msg, t_recv)
 
     def _accept_state(self, msg: State, t_recv: float) -> None:
         j = self.sc.ids.index(msg.id)
         old = self.heard.get(j)
-        if old is not None and msg.seq <= old[0].seq and msg.t <= old[0].t:
-            return  # reordered or duplicated
-        self.heard[j] = (msg, time.time())
+        now = time.time()
+        if old is not None and not newer(msg.t, now, old[0].t, old[1]):
+            self.stale += 1  # reordered, duplicated or shadowed (agents/ordering.py)
+            return
+        self.heard[j] = (msg, now)
         if (self.membership is not None and self.node is not None
                 and self.membership.heard(j, msg.role == "rejoining")):
             self.node.call_soon(lambda: self._refresh_tree(time.time()))
@@ -196,25 +177,12 @@ class RobotAgent(FleetService):
                 self._step()  # event-driven: act on the new leader state right away
 
     def _on_command(self, key: str, payload: bytes, t_recv: float) -> None:
-        msg = self.decode_or_reject(key, payload, Command, rid=self.robot_of(key))
+        msg = self.decode_or_reject(key, payload, Command, rid=self.id, received=t_recv)
         if msg is None or self.member is None:
             return
-        if msg.id != self.id:
-            self.reject("id_mismatch", key, f"command for id {msg.id}")
-            return
         self.received += 1
-        self.member.take(msg, time.time())
-
-    def _on_ping(self, key: str, payload: bytes, t_recv: float) -> None:
-        """Answer a clock probe on ``events`` (NTP-style: t1 sent, t2 received, t3 answered)."""
-        msg = self.decode_or_reject(key, payload, Event)
-        if msg is None:
-            return
-        t1 = msg.detail.get("t1")
-        if msg.what != "ping" or isinstance(t1, bool) or not isinstance(t1, int | float):
-            self.reject("value", key, "not a ping")
-            return
-        self.event("pong", {"t1": float(t1), "t2": t_recv, "t3": time.time()})
+        if not self.member.take(msg, time.time()):
+            self.stale += 1
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         rid = self.robot_of(key)
@@ -242,9 +210,8 @@ class RobotAgent(FleetService):
             self._listen(lead)
         self.role = self.leader_role if lead is None else self.follower_role
         first, self._tree_known = not self._tree_known, True
-        if first and isinstance(self.sc.definition, LeadFollower) and \
-                lead == self.sc.definition.leader_of(self.index):
-            return
+        if first and lead == self.membership.definition.leader_of(self.index):
+            return  # the tree as designed: nothing was repaired
         self.event("repair", {
             "old_leader": None if old is None else self.sc.ids[old],
             "new_leader": None if lead is None else self.sc.ids[lead],
@@ -260,29 +227,13 @@ class RobotAgent(FleetService):
         """The current leader's fresh state, or None."""
         return None if self.current_leader is None else self.fresh(self.current_leader, now)
 
-    def _slot(self, now: float) -> tuple[float, float] | None:
-        """Where this robot belongs (x, y), relative to the robot it follows."""
-        if self.role is self.leader_role and self.leader_role is not None:
-            return self.leader_role.reference(now)[0][:2] if self.track.started else None
-        lead = self.leader_state(now)
-        if lead is None or self.membership is None:
-            return None
-        values, _, version = self.shape.current(now)
-        x, y = self.membership.tree(values, version).slot(self.index, lead.pose)
-        return (float(x), float(y))
-
     # ---------------------------------------------------------------------------- control
     def _step(self) -> None:
         """Integrate the robot to now, compute the next command and publish the state."""
         now = time.time()
         dt = min(max(now - self.last_step, 0.0), 30.0)
         self.last_step = now
-        hung = dt > HANG_GAP
-        # a hung process's base keeps its command BASE_WATCHDOG s, then brakes to rest
-        advance(self.plant, self.u, min(dt, BASE_WATCHDOG) if hung else dt, PLANT_STEP)
-        if hung:
-            advance(self.plant, _ZERO, min(dt - BASE_WATCHDOG, 3.0), PLANT_STEP)
-            self.u = _ZERO
+        if self.base.run_for(dt):
             self.event("resumed", {"gap_s": dt})
             if self.membership is not None:
                 self.rejoin.resumed()
@@ -300,12 +251,11 @@ class RobotAgent(FleetService):
         if self.node is not None:
             self.node.publish(self.keys.state(self.id), encode_state(state))
             self.sent += 1
-        u = self.role.command(now, pose, max(dt, 1e-3))
-        self.u = u if all(math.isfinite(v) for v in u) else _ZERO
+        self.base.command(self.role.command(now, pose, max(dt, 1e-3)))
 
     def _rejoin_step(self, now: float) -> None:
         pose = self.plant.pose
-        slot = self._slot(now)
+        slot = self.role.slot(now)
         action = self.rejoin.update(now, (pose[0], pose[1]), slot)
         if action == "place" and slot is not None:
             self.plant.reset((slot[0], slot[1], pose[2]))
@@ -313,25 +263,15 @@ class RobotAgent(FleetService):
         elif action == "joined":
             self.event("rejoined", {"error_m": self.rejoin.error})
 
-    def _next_tick(self, scheduled: float, now: float) -> float:
-        """When the next step is due (monotonic s), given the free-running schedule."""
-        follower = self.role is self.follower_role and self.current_leader is not None
-        if self.timing == "free" or not follower or self._arrival is None \
-                or now - self._arrival > 2 * self.period:
-            return scheduled  # free-running (no leader to lock to, or it is silent)
-        due = self._arrival + LOCK_MARGIN
-        while due <= now:
-            due += self.period
-        return due
-
     async def _control_loop(self) -> None:
         node = self.node
         if node is None:
             return
-        scheduled = time.monotonic()
+        ticker = Ticker(self.period, self.timing, time.monotonic())
         while not self.stopping:
-            event_follower = self.mode == "event" and self.role is self.follower_role
-            if event_follower and time.time() - self.last_step < 2 * self.period:
+            following = self.role is self.follower_role and self.current_leader is not None
+            if self.mode == "event" and following and \
+                    time.time() - self.last_step < 2 * self.period:
                 # leader states step the robot; step here only when none came for two
                 # periods, so a silent leader still gets the stale-state stop
                 if await self.sleep(2 * self.period - (time.time() - self.last_step)):
@@ -340,18 +280,15 @@ class RobotAgent(FleetService):
             with node.lock:
                 self._step()
             now = time.monotonic()
-            scheduled += self.period
-            if scheduled < now - self.period:  # fell behind (busy or stopped): resync
-                scheduled = now
-            scheduled = self._next_tick(scheduled, now)
-            if await self.sleep(scheduled - time.monotonic()):
+            due = ticker.next(now, self._arrival if following else None)
+            if await self.sleep(due - time.monotonic()):
                 break
 
     # ------------------------------------------------------------------------------ stats
     def stats_detail(self) -> dict[str, object]:
         lead = self.current_leader
         return {
-            "dropped_link": self.dropped_link,
+            "dropped_link": self.link.dropped, "stale": self.stale,
             # state samples replaced by a newer one before they were looked at
             "superseded": self.node.stats.coalesced if self.node else 0,
             "role": self.role.name, "leader": None if lead is None else self.sc.ids[lead],

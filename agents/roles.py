@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
+from agents.ordering import newer
 from cluster.formation import formation_poses
 from cluster.law import PotentialBlock
 from cluster.leadfollower import LeadFollower
@@ -62,6 +63,10 @@ class Role(ABC):
     @abstractmethod
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         """World-frame command for the robot at ``pose``."""
+
+    def slot(self, now: float) -> tuple[float, float] | None:
+        """Where this robot belongs (x, y) now, if its role knows (for a rejoin)."""
+        return None
 
 
 class Leader(Role):
@@ -102,6 +107,12 @@ class Leader(Role):
         ox, oy = self.offset(now, th)
         return (x + ox, y + oy, th), rate
 
+    def slot(self, now: float) -> tuple[float, float] | None:
+        if not self.agent.track.started:
+            return None
+        (x, y, _), _ = self.reference(now)
+        return (x, y)
+
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         if not self.agent.track.started:
             return _ZERO
@@ -126,6 +137,15 @@ class Follower(Role):
     def source(self, now: float) -> Provenance | None:
         heard = self.agent.leader_state(now)
         return None if heard is None else provenance(heard)
+
+    def slot(self, now: float) -> tuple[float, float] | None:
+        a = self.agent
+        lead = a.leader_state(now)
+        if lead is None or a.membership is None:
+            return None
+        values, _, version = a.shape.current(now)
+        x, y = a.membership.tree(values, version).slot(a.index, lead.pose)
+        return (float(x), float(y))
 
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         a = self.agent
@@ -201,11 +221,13 @@ class Member(Role):
         self.received = 0.0
         self.tripped = False
 
-    def take(self, msg: Command, now: float) -> None:
-        """A command for this robot arrived (duplicates and reordered ones are dropped)."""
-        if self.cmd is not None and msg.seq <= self.cmd.seq and msg.t <= self.cmd.t:
-            return
+    def take(self, msg: Command, now: float) -> bool:
+        """A command for this robot arrived at ``now``; False if it is not the newest
+        (reordered, duplicated or shadowed: :mod:`agents.ordering`)."""
+        if self.cmd is not None and not newer(msg.t, now, self.cmd.t, self.received):
+            return False
         self.cmd, self.received = msg, now
+        return True
 
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         a = self.agent

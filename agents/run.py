@@ -158,10 +158,10 @@ class Follower:
             self.alive.discard(key)
 
     # ------------------------------------------------------------------------- checks
-    def clock_done(self) -> bool:
-        """Whether the trajectory is ``duration`` old."""
+    def clock_done(self, grace: float = 0.0) -> bool:
+        """Whether the trajectory is ``duration`` (plus ``grace``) s old."""
         return (self.duration > 0 and self.t0 is not None
-                and time.time() >= self.t0 + self.duration)
+                and time.time() >= self.t0 + self.duration + grace)
 
     def check_exits(self, final: bool = False) -> str:
         """Report processes that ended; return why the run is over, or ``""``.
@@ -209,9 +209,13 @@ async def _follow(f: Follower, watch: SessionSettings, stop: asyncio.Event) -> s
             last_check = last_note = 0.0
             while not stop.is_set():
                 f.relay()
-                if f.finished or f.clock_done():
+                # the supervisor's finished event ends the run; the trajectory clock only when
+                # the supervisor is gone or silent for a few seconds past the end
+                grace = 0.0 if f.keys.supervisor_alive not in f.alive else FINISH_NOTE_WAIT
+                if f.finished or f.clock_done(grace):
                     why = f.finished or f"the trajectory is {f.duration:g} s old"
                     f.say(f"finished: {why}", always=True)
+                    f.noted = f.noted or bool(f.finished)  # the event comes with the note
                     # the supervisor notes the end in its recording on its next tick (so the
                     # report tells the shutdown from faults): give it that tick
                     deadline = time.monotonic() + FINISH_NOTE_WAIT

@@ -104,7 +104,7 @@ async def test_run_through_its_own_router(tmp_path):
         await h.close()
     out = h.run_log.read_text()
     assert "topology: Zenoh router" in out and "--router given" in out, out
-    assert "finished: the trajectory is 6 s old" in out, out
+    assert "finished: the supervisor's finished event" in out, out
     assert (h.run_dir / "report.md").exists()
     assert "killed after the grace period" not in out, out
 

@@ -1,0 +1,58 @@
+"""When a periodic follower ticks: phase-locked to its leader's states, or free-running.
+
+A free-running 20 Hz follower keeps a fixed, random phase to its leader's loop, so every hop
+waits a random 0-50 ms that holds for the whole run. A phase-locked follower ticks
+:data:`LOCK_MARGIN` s after its leader's next state is due (the last one's arrival plus whole
+periods), so a hop costs transport plus compute. It falls back to its free-running schedule
+while the leader is silent. :class:`Ticker` is that rule, without I/O (tests/test_timing.py).
+"""
+
+from __future__ import annotations
+
+from typing import Literal, get_args
+
+__all__ = ["LOCK_MARGIN", "TIMINGS", "Ticker", "Timing"]
+
+#: How a periodic follower places its ticks.
+Timing = Literal["locked", "free"]
+#: Allowed values of :data:`Timing`.
+TIMINGS: tuple[Timing, ...] = get_args(Timing)
+
+#: A phase-locked follower ticks this long (s) after its leader's state is due: enough for
+#: the arrival jitter seen on loopback (p99 under 1 ms), far below a period.
+LOCK_MARGIN = 0.002
+
+
+class Ticker:
+    """The tick schedule of one control loop (times in monotonic seconds).
+
+    Parameters
+    ----------
+    period : float
+        Control period (s).
+    timing : {"locked", "free"}
+    start : float
+        Time of the first tick.
+    margin : float
+        :data:`LOCK_MARGIN` by default.
+    """
+
+    def __init__(self, period: float, timing: Timing, start: float,
+                 margin: float = LOCK_MARGIN) -> None:
+        self.period = period
+        self.timing = timing
+        self.margin = margin
+        self.scheduled = start
+
+    def next(self, now: float, arrival: float | None) -> float:
+        """The next tick after one at ``now``; ``arrival``: when the latest state of the
+        leader arrived (None when there is no leader to lock to)."""
+        self.scheduled += self.period
+        if self.scheduled < now - self.period:  # fell behind (busy or stopped): resync
+            self.scheduled = now
+        if self.timing == "free" or arrival is None or now - arrival > 2 * self.period:
+            return self.scheduled  # free-running (no leader, or it is silent)
+        due = arrival + self.margin
+        while due <= now:
+            due += self.period
+        return due
