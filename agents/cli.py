@@ -182,12 +182,13 @@ def _cmd_inject(ns: argparse.Namespace, sc: Scenario, settings: SessionSettings)
     values = _parse_values(ns.values)
     msg: Trajectory | Shape
     if ns.what == "trajectory":
-        from cluster.trajectory import trajectory_from_spec
+        from cluster.trajectory import check_speed, trajectory_from_spec
 
         try:
-            trajectory_from_spec({"x0": 0.0, "y0": 0.0, **values}
-                                 if values.get("type") in ("sine", "line", "still") else values,
-                                 "inject trajectory")
+            traj = trajectory_from_spec({"x0": 0.0, "y0": 0.0, **values}
+                                        if values.get("type") in ("sine", "line", "still")
+                                        else values, "inject trajectory")
+            check_speed(traj, sc.limits.v_max, "inject trajectory")
         except SpecificationError as exc:
             print(f"clusterspace inject: refused: {exc}", file=sys.stderr)
             return EXIT_USAGE

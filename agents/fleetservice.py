@@ -23,6 +23,7 @@ from agents.service import Service
 from agents.shaping import ShapeState
 from agents.tracking import TrajectoryState
 from cluster.exceptions import SpecificationError
+from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
 from transport.codec import (
     Command,
@@ -224,8 +225,9 @@ class FleetService(Service):
             return
         first = not self.track.started
         try:
-            self.check_trajectory(msg)
-            self.track.apply(msg, "injected trajectory")
+            traj = trajectory_from_spec(msg.spec, "injected trajectory")
+            check_speed(traj, self.sc.limits.v_max, f"trajectory rev {msg.rev}")
+            self.track.set(traj, msg.t0, msg.rev)
         except SpecificationError as exc:
             self.reject("value", key, str(exc))
             self.event("refused", {"what": "trajectory", "rev": msg.rev, "reason": str(exc)})
@@ -233,9 +235,6 @@ class FleetService(Service):
         if first:
             self.shape.anchor(msg.t0)
         self.event("trajectory", {"rev": msg.rev, "t0": msg.t0})
-
-    def check_trajectory(self, msg: TrajectoryMsg) -> None:
-        """Refuse a trajectory this process cannot follow (SpecificationError)."""
 
     def on_shape_message(self, key: str, payload: bytes, t_recv: float) -> None:
         """Take a newer reachable shape, or count and report why not."""

@@ -43,6 +43,7 @@ __all__ = [
     "motion_lag",
     "ntp_samples",
     "percentile",
+    "published_count",
     "resample",
     "settled_start",
     "time_grid",
@@ -50,6 +51,28 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+def published_count(rows: Sequence[Mapping[str, Any]]) -> int:
+    """How many states a robot published over a recording, from their sequence numbers.
+
+    ``rows``: its states in order, each with an integer ``seq``. Each run of increasing
+    sequence numbers (a process restarts from 1) counts ``last - first + 1``, so states the
+    recorder never saw (superseded by a newer one while it was busy) still count, and copies
+    or a flood of old states do not.
+    """
+    total = 0
+    first = prev = None
+    for row in rows:
+        seq = int(row["seq"])
+        if prev is None or seq <= prev:
+            if first is not None and prev is not None:
+                total += prev - first + 1
+            first = seq
+        prev = seq
+    if first is not None and prev is not None:
+        total += prev - first + 1
+    return total
+
 
 #: Uniform grid (Hz) on which paths are resampled for errors and lag.
 GRID_HZ = 20.0

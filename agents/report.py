@@ -30,6 +30,7 @@ from agents.metrics import (
     formation_error_series,
     motion_lag,
     percentile,
+    published_count,
     resample,
     settled_start,
     time_grid,
@@ -187,7 +188,9 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
             "formation_error_m": {
                 "rms": float(np.sqrt(np.mean(settled**2))) if settled.size else None,
                 "max": float(settled.max()) if settled.size else None},
-            "messages": {"published": len(data.states.get(rid, [])),
+            "messages": {"published": published_count(data.states.get(rid, [])),
+                         "recorded": len(data.states.get(rid, [])),
+                         "stale_on_key": data.stale_states.get(rid, 0),
                          "sent": st.get("sent"), "received": st.get("received"),
                          "rejected": st.get("rejected", 0),
                          "rejected_by_reason": st.get("rejected_by_reason", {}),

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypedDict, cast
 
+from agents.ordering import newer, too_far_ahead
 from agents.recording import read_metadata, read_recording, recording_complete
 from agents.rundir import LIVELINESS_TOPIC, REJECTED_TOPIC, SUPERVISOR_TOPIC, recordings
 from agents.scenario import Scenario, ScenarioError, parse_scenario_text, resolve_scenario
@@ -105,7 +106,11 @@ class RunRecord:
     t0 : float or None
         Start time (s, supervisor clock) of the first trajectory, None if none was recorded.
     states : dict of int to list of StateRow
-        Per robot id, its states in recording order.
+        Per robot id, its states in recording order: those a receiver would take under the
+        ordering rule of :mod:`agents.ordering` (each newer than the one before it).
+    stale_states : Counter of int
+        Per robot id, recorded states left out by that rule (stale, reordered, duplicated,
+        far in the future: a flood or a forgery on the robot's key).
     events : list of EventRow
         The fleet's events (``stats``, ``pong``, repairs...), in recording order.
     liveliness : list of LivelinessRow
@@ -127,6 +132,7 @@ class RunRecord:
     scenario: Scenario
     t0: float | None
     states: dict[int, list[StateRow]] = field(default_factory=dict)
+    stale_states: Counter[int] = field(default_factory=Counter)
     events: list[EventRow] = field(default_factory=list)
     liveliness: list[LivelinessRow] = field(default_factory=list)
     supervisor: list[SupervisorRow] = field(default_factory=list)
@@ -208,8 +214,15 @@ def load_run(run_dir: Path, scenario: Scenario | None = None) -> RunRecord:
         d = m.data
         rid = keys.robot_id_from_key(m.topic)
         if rid is not None and m.topic == keys.state(rid):
-            rec.states.setdefault(int(d["id"]), []).append(
-                cast(StateRow, {**d, "recv": m.log_time}))
+            rows = rec.states.setdefault(int(d["id"]), [])
+            # what a receiver would have taken (agents/ordering.py): a flood of stale or
+            # far-future states on a robot's key does not count as that robot's states
+            t, recv = float(d["t"]), m.log_time
+            if too_far_ahead(t, recv) or (rows and not newer(t, recv, rows[-1]["t"],
+                                                             rows[-1]["recv"])):
+                rec.stale_states[int(d["id"])] += 1
+                continue
+            rows.append(cast(StateRow, {**d, "recv": recv}))
         elif m.topic == keys.trajectory:
             if rec.t0 is None or int(d.get("rev", 0)) == 1:
                 rec.t0 = float(d["t0"]) if rec.t0 is None else min(rec.t0, float(d["t0"]))

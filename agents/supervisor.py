@@ -21,6 +21,7 @@ import numpy as np
 
 from agents.fleetservice import FleetService
 from agents.metrics import formation_errors
+from agents.ordering import newer, too_far_ahead
 from agents.recording import Recorder
 from agents.report import write_report
 from agents.rundir import (
@@ -32,7 +33,7 @@ from agents.rundir import (
 )
 from agents.scenario import Scenario
 from cluster.exceptions import SpecificationError
-from cluster.trajectory import trajectory_from_spec
+from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
 from transport.codec import (
     KINDS,
@@ -110,7 +111,8 @@ class Supervisor(FleetService):
         self.scenario_ref = scenario_ref or scenario.source
         self.alive: set[int] = set()
         self.controller_alive = False
-        self.states: dict[int, State] = {}
+        self.states: dict[int, State] = {}  # the newest of each robot (agents/ordering.py)
+        self._state_recv: dict[int, float] = {}
         self.messages = 0
         self.recorder: Recorder | None = None
         self.finished = False
@@ -158,8 +160,11 @@ class Supervisor(FleetService):
                      t_recv, pub if isinstance(pub, float) else None)
         if isinstance(msg, State):
             rid = self.keys.robot_id_from_key(key)
-            if rid == msg.id and msg.id in self.sc.ids:
-                self.states[self.sc.ids.index(msg.id)] = msg
+            if rid == msg.id and msg.id in self.sc.ids and not too_far_ahead(msg.t, t_recv):
+                j = self.sc.ids.index(msg.id)
+                old = self.states.get(j)
+                if old is None or newer(msg.t, t_recv, old.t, self._state_recv[j]):
+                    self.states[j], self._state_recv[j] = msg, t_recv
         elif isinstance(msg, Event) and msg.what == "stats":
             self._maybe_adopt(msg)
         elif key == self.keys.inject:
@@ -217,6 +222,7 @@ class Supervisor(FleetService):
                     spec.setdefault("x0", ref[0])
                     spec.setdefault("y0", ref[1])
                 traj = trajectory_from_spec(spec, "injected trajectory")
+                check_speed(traj, self.sc.limits.v_max, "injected trajectory")
             except SpecificationError as exc:
                 self._refuse("trajectory", str(exc))
                 return
@@ -316,7 +322,13 @@ class Supervisor(FleetService):
         return self.keys.supervisor_alive
 
     def setup(self, node: Node) -> None:
-        node.subscribe(self.keys.everything, self._on_any)
+        # states and commands: the newest per key, as the agents take them, so a flood on one
+        # key costs bounded work; everything else in order
+        node.subscribe(self.keys.all_states, self._on_any, latest_only=True)
+        node.subscribe(self.keys.all_cmds, self._on_any, latest_only=True)
+        for key in (self.keys.trajectory, self.keys.shape, self.keys.events, self.keys.clock,
+                    self.keys.inject):
+            node.subscribe(key, self._on_any)
         node.watch_liveliness(self.keys.all_alive, self._on_alive)
         node.watch_liveliness(self.keys.controller_alive, self._on_alive)
 

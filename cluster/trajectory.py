@@ -33,6 +33,7 @@ __all__ = [
     "StillTrajectory",
     "Trajectory",
     "WaypointTrajectory",
+    "check_speed",
     "trajectory_from_spec",
 ]
 
@@ -104,6 +105,17 @@ class Trajectory(ABC):
     @abstractmethod
     def to_spec(self) -> dict[str, Any]:
         """Plain mapping that :func:`trajectory_from_spec` turns back into this trajectory."""
+
+    def max_speed(self, horizon: float = 120.0, step: float = 0.05) -> float:
+        """Largest reference speed (m/s) over ``[0, horizon]`` s, sampled every ``step`` s
+        (exact for the constant-speed kinds; the sine's peak lies on the sampled grid or
+        within ``step`` of it)."""
+        n = max(1, math.ceil(horizon / step))
+        best = 0.0
+        for k in range(n + 1):
+            _, _, vx, vy, _, _ = self._at(k * step)
+            best = max(best, math.hypot(vx, vy))
+        return best
 
     def _heading_spec(self) -> float | str:
         return "tangent" if self.fixed_heading is None else self.fixed_heading
@@ -270,6 +282,21 @@ _KINDS: dict[TrajectoryType, type[Trajectory]] = {
 }
 if set(_KINDS) != set(TRAJECTORY_TYPES):  # pragma: no cover - a programming error
     raise ImportError(f"trajectory classes {sorted(_KINDS)} do not match {TRAJECTORY_TYPES}")
+
+
+def check_speed(trajectory: Trajectory, v_max: float, where: str = "trajectory") -> None:
+    """Refuse a trajectory faster than the robots can go.
+
+    Raises
+    ------
+    SpecificationError
+        Naming the trajectory's top speed and the limit ``v_max`` (m/s).
+    """
+    top = trajectory.max_speed()
+    if top > v_max * (1.0 + 1e-9):
+        raise SpecificationError(
+            f"{where}: its speed reaches {top:.3g} m/s, above the robots' limit "
+            f"limits.v_max = {v_max:g} m/s")
 
 
 def trajectory_from_spec(spec: Mapping[str, Any], where: str = "trajectory") -> Trajectory:
