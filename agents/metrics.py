@@ -53,11 +53,11 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 def published_count(rows: Sequence[Mapping[str, Any]]) -> int:
-    """How many states a robot published over a recording, from their sequence numbers.
+    """How many states a robot published over a run, from their sequence numbers.
 
     ``rows``: its states in order, each with an integer ``seq``. Each run of increasing
     sequence numbers (a process restarts from 1) counts ``last - first + 1``, so states the
-    recorder never saw (superseded by a newer one while it was busy) still count, and copies
+    supervisor never saw (superseded by a newer one while it was busy) still count, and copies
     or a flood of old states do not.
     """
     total = 0

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypedDict, cast
 
-from agents.ordering import newer, too_far_ahead
+from agents.ordering import newer
 from agents.recording import read_metadata, read_recording, recording_complete
 from agents.rundir import LIVELINESS_TOPIC, REJECTED_TOPIC, SUPERVISOR_TOPIC, recordings
 from agents.scenario import Scenario, ScenarioError, parse_scenario_text, resolve_scenario
@@ -109,8 +109,8 @@ class RunRecord:
         Per robot id, its states in recording order: those a receiver would take under the
         ordering rule of :mod:`agents.ordering` (each newer than the one before it).
     stale_states : Counter of int
-        Per robot id, recorded states left out by that rule (stale, reordered, duplicated,
-        far in the future: a flood or a forgery on the robot's key).
+        Per robot id, recorded states left out by that rule (stale, reordered or duplicated:
+        a flood or a replay on the robot's key).
     events : list of EventRow
         The fleet's events (``stats``, ``pong``, repairs...), in recording order.
     liveliness : list of LivelinessRow
@@ -215,11 +215,11 @@ def load_run(run_dir: Path, scenario: Scenario | None = None) -> RunRecord:
         rid = keys.robot_id_from_key(m.topic)
         if rid is not None and m.topic == keys.state(rid):
             rows = rec.states.setdefault(int(d["id"]), [])
-            # what a receiver would have taken (agents/ordering.py): a flood of stale or
-            # far-future states on a robot's key does not count as that robot's states
+            # what a receiver would have taken (agents/ordering.py): a flood of stale copies
+            # on a robot's key does not count as that robot's states (the far-future check is
+            # left out: a robot whose clock is ahead of the supervisor's would lose them all)
             t, recv = float(d["t"]), m.log_time
-            if too_far_ahead(t, recv) or (rows and not newer(t, recv, rows[-1]["t"],
-                                                             rows[-1]["recv"])):
+            if rows and not newer(t, recv, rows[-1]["t"], rows[-1]["recv"]):
                 rec.stale_states[int(d["id"])] += 1
                 continue
             rows.append(cast(StateRow, {**d, "recv": recv}))

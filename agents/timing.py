@@ -46,13 +46,18 @@ class Ticker:
 
     def next(self, now: float, arrival: float | None) -> float:
         """The next tick after one at ``now``; ``arrival``: when the latest state of the
-        leader arrived (None when there is no leader to lock to)."""
-        self.scheduled += self.period
-        if self.scheduled < now - self.period:  # fell behind (busy or stopped): resync
-            self.scheduled = now
+        leader arrived (None when there is no leader to lock to).
+
+        A locked tick is at least half a period after ``now``: the state just used is never
+        ticked for twice, and the free-running schedule goes on from the locked phase.
+        """
         if self.timing == "free" or arrival is None or now - arrival > 2 * self.period:
-            return self.scheduled  # free-running (no leader, or it is silent)
+            self.scheduled += self.period  # free-running (no leader, or it is silent)
+            if self.scheduled < now - self.period:  # fell behind (busy or stopped): resync
+                self.scheduled = now
+            return self.scheduled
         due = arrival + self.margin
-        while due <= now:
+        while due < now + self.period / 2:
             due += self.period
+        self.scheduled = due
         return due
