@@ -1,9 +1,15 @@
 """The ``clusterspace`` command line: run, agent, controller, supervisor, inject, report,
-simulate, router and scenarios.
+simulate, router, keys and scenarios.
 
 Every command that talks to a fleet takes the same Zenoh flags (``--connect``, ``--listen``,
-``--mode``, ``--config``, ``--lease-ms``). Bad scenarios and bad arguments exit with status 2
-and a message naming the file, key or flag.
+``--mode``, ``--config``, ``--lease-ms``, ``--secure DIR``). Bad scenarios and bad arguments
+exit with status 2 and a message naming the file, key or flag.
+
+A secure session (``--secure DIR``, or ``[security] dir`` in the scenario) shows the
+certificate of its command's identity: ``agent`` is ``robot<ID>``, ``controller``,
+``supervisor`` and ``router`` are themselves, ``inject`` is the ``operator`` (who may put on
+``inject`` only, for the supervisor to check) and anything else that only reads (``run``
+following its fleet) is the read-only ``observer``. ``--identity`` overrides it.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ from agents.scenario import Scenario, ScenarioError, resolve_scenario, scenario_
 from cluster.exceptions import SpecificationError
 from transport.config import SessionSettings, add_session_args, settings_from_args
 from transport.exceptions import ConfigError
+from transport.security import robot_identity
 
 __all__ = ["build_parser", "main"]
 
@@ -48,13 +55,56 @@ def _fleet_args(p: argparse.ArgumentParser) -> None:
                      help="embedded peer mesh seeded by the supervisor, however many robots")
     p.set_defaults(topology="auto")
     add_session_args(p)
+    p.add_argument("--secure-keys", dest="secure", action="store_const", const=_AUTO_KEYS,
+                   help=argparse.SUPPRESS)
     p.set_defaults(lease_ms=None)  # None: the scenario's lease
 
 
+#: ``run --secure`` / ``fleet start --secure`` without DIR: throw-away keys in the run folder.
+_AUTO_KEYS = Path("<throw-away keys>")
+
+
+def _secure_arg(argv: list[str]) -> list[str]:
+    """``--secure`` without a DIR on a fleet command becomes ``--secure-keys`` (issue
+    throw-away keys into the run folder)."""
+    out = list(argv)
+    if out[:1] != ["run"] and out[:2] != ["fleet", "start"]:
+        return out
+    for k, arg in enumerate(out):
+        if arg == "--secure" and (k + 1 == len(out) or out[k + 1].startswith("-")):
+            out[k] = "--secure-keys"
+    return out
+
+
+def _with_scenario_security(ns: argparse.Namespace, sc: Scenario) -> None:
+    """``[security] dir`` of the scenario, unless ``--secure`` was given."""
+    if getattr(ns, "secure", None) is None and sc.security_dir is not None:
+        ns.secure = sc.security_dir
+
+
 def _fleet_settings(ns: argparse.Namespace, sc: Scenario) -> SessionSettings:
+    from agents.fleetctl import PENDING_KEYS
+
     if ns.lease_ms is None:
         ns.lease_ms = sc.lease_ms
+    _with_scenario_security(ns, sc)
+    if ns.secure == _AUTO_KEYS:
+        ns.secure = PENDING_KEYS
+    if ns.secure is not None and ns.mode is None:
+        ns.mode = "client" if ns.connect else "router"  # router: the one the fleet starts
     return settings_from_args(ns)
+
+
+def _own_settings(ns: argparse.Namespace, identity: str, sc: Scenario | None = None,
+                  ) -> SessionSettings:
+    """One process's settings; a secure session shows ``identity``'s certificate unless
+    ``--identity`` names another."""
+    if sc is not None:
+        _with_scenario_security(ns, sc)
+    settings = settings_from_args(ns)
+    if settings.secure is not None and settings.identity is None:
+        settings = replace(settings, identity=identity)
+    return settings
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -128,6 +178,21 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("router", help="run a Zenoh router for fleets across machines")
     add_session_args(p)
+
+    p = sub.add_parser("keys", help="issue a fleet's CA and certificates (for --secure)")
+    _scenario_arg(p, positional=True)
+    p.add_argument("--out", type=Path, required=True, help="keys folder to write")
+    p.add_argument("--force", action="store_true", help="replace existing files")
+    p.add_argument("--robot", type=int, action="append", metavar="ID",
+                   help="issue only a certificate for robot ID from the CA in --out "
+                        "(repeatable)")
+    p.add_argument("--rules", action="store_true",
+                   help="write only the router's configuration with the scenario's access "
+                        "rules (access.json5; replaced, it holds no secret)")
+    p.add_argument("--days", type=int, default=365, help="validity in days (default 365)")
+    p.add_argument("--router-host", action="append", default=[], metavar="HOST",
+                   help="another name or address the router is reached at (a SAN of its "
+                        "certificate; localhost, 127.0.0.1 and ::1 always are)")
 
     sub.add_parser("scenarios", help="list and check the shipped scenarios")
 
@@ -250,9 +315,47 @@ def _cmd_simulate(ns: argparse.Namespace, sc: Scenario) -> int:
     return 0
 
 
+def _cmd_keys(ns: argparse.Namespace, sc: Scenario) -> int:
+    from agents.keys import issue_fleet, issue_robot, scenario_access
+    from transport.security import ACCESS_FILE, router_config, write_router_config
+
+    rules = ns.out / ACCESS_FILE
+    if ns.rules:
+        write_router_config(rules, router_config(scenario_access(sc)))
+        print(f"access rules of {sc.name} written to {rules}")
+        return 0
+    if ns.robot:
+        written = []
+        for rid in ns.robot:
+            written += issue_robot(ns.out, rid, sc.fleet, force=ns.force, days=ns.days)
+            if rid not in sc.ids:
+                print(f"note: robot {rid} is not in {sc.source}'s robots.ids: the router's "
+                      "rules grant it nothing until the scenario lists it", file=sys.stderr)
+        print(f"issued {', '.join(str(p) for p in written)}; regenerate the router's rules "
+              f"with `clusterspace keys {ns.scenario} --out {ns.out} --rules`")
+        return 0
+    if rules.exists() and not ns.force:
+        from agents.keys import KeysError
+
+        raise KeysError(f"{rules} exists; nothing was written (use --force to replace)")
+    written = issue_fleet(sc, ns.out, force=ns.force, days=ns.days,
+                          router_hosts=ns.router_host)
+    write_router_config(rules, router_config(scenario_access(sc)))
+    print(f"fleet CA and {len(written) // 2 - 1} identities written to {ns.out}; router "
+          f"rules in {rules}")
+    return 0
+
+
 def _cmd_router(settings: SessionSettings) -> int:
     from agents.service import Service, run_service
     from transport.bridge import Node
+
+    if settings.secure is not None and (
+            settings.config_file is None
+            or "access_control" not in settings.config_file.read_text(encoding="utf-8")):
+        print("clusterspace router: warning: --secure without access rules (--config "
+              "DIR/access.json5 from `clusterspace keys`): any certificate of the CA may put "
+              "and subscribe anything", file=sys.stderr)
 
     class Router(Service):
         name = "router"
@@ -322,10 +425,14 @@ def _dispatch(ns: argparse.Namespace) -> int:
               f"({len(rep['robots'])} robots, {len(rep['events'])} events)")
         return 0
     if cmd == "router":
-        return _cmd_router(settings_from_args(ns))
+        if ns.mode is None and ns.secure is not None:
+            ns.mode = "router"
+        return _cmd_router(_own_settings(ns, "router"))
     if cmd == "fleet":
         return _cmd_fleet(ns)
     sc = resolve_scenario(ns.scenario)
+    if cmd == "keys":
+        return _cmd_keys(ns, sc)
     if cmd == "run":
         from agents.run import run_fleet
 
@@ -346,7 +453,9 @@ def _dispatch(ns: argparse.Namespace) -> int:
         return code
     if cmd == "simulate":
         return _cmd_simulate(ns, sc)
-    settings = settings_from_args(ns)
+    own = {"agent": robot_identity(ns.id) if cmd == "agent" and ns.id >= 0 else "observer",
+           "controller": "controller", "supervisor": "supervisor", "inject": "operator"}
+    settings = _own_settings(ns, own.get(cmd, "observer"), sc)
     if cmd == "agent":
         from agents.robot import RobotAgent
         from agents.service import run_service
@@ -378,10 +487,12 @@ def _dispatch(ns: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``clusterspace`` command."""
-    ns = build_parser().parse_args(argv)
+    from agents.keys import KeysError
+
+    ns = build_parser().parse_args(_secure_arg(sys.argv[1:] if argv is None else argv))
     try:
         return _dispatch(ns)
-    except (ScenarioError, ConfigError, FileNotFoundError) as exc:
+    except (ScenarioError, ConfigError, FileNotFoundError, KeysError) as exc:
         print(f"clusterspace {ns.command}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except SpecificationError as exc:

@@ -6,6 +6,11 @@ asked) and the session flags of each process; :func:`start_fleet` starts the pro
 writes ``pids.json``. Both ``clusterspace run`` (in the foreground, :mod:`agents.run`) and
 ``clusterspace fleet start`` (detached, behind ``launch_scripts/start_fleet.sh``) use them.
 
+ A secure fleet (``--secure [DIR]``) is always a router with clients over ``tls/``: when no
+keys folder is given, :func:`start_fleet` issues throw-away keys into the run folder
+(``keys/``), and it writes the router's configuration with the access rules in force to
+``access.json5`` (:data:`transport.security.ACCESS_FILE`) and starts the router with it.
+
 :func:`kill_process`, :func:`restart_process` and :func:`stop_background` (behind
 ``kill_agent.sh``, ``restart_agent.sh`` and ``stop_fleet.sh``) work on any run folder, however
 its fleet was started; kills and restarts are logged in ``faults.jsonl``.
@@ -42,10 +47,13 @@ from agents.rundir import (
     write_pids,
 )
 from agents.scenario import Scenario
-from transport.config import DEFAULT_LISTEN, SessionSettings, free_port
+from transport.config import DEFAULT_LISTEN, DEFAULT_SECURE_LISTEN, SessionSettings, free_port
 from transport.exceptions import ConfigError
+from transport.security import ACCESS_FILE, router_config, tls_files, write_router_config
 
 __all__ = [
+    "KEYS_DIR",
+    "PENDING_KEYS",
     "ROUTER_THRESHOLD",
     "ROUTER_WAIT",
     "SIGNALS",
@@ -79,6 +87,13 @@ SIGNALS: dict[str, signal.Signals] = {
     "KILL": signal.SIGKILL, "STOP": signal.SIGSTOP, "TERM": signal.SIGTERM,
     "CONT": signal.SIGCONT, "INT": signal.SIGINT}
 
+#: Placeholder keys folder of a secure fleet whose throw-away keys :func:`start_fleet` issues
+#: into the run folder (``--secure`` without DIR); never a real folder.
+PENDING_KEYS = Path("/nonexistent/clusterspace-pending-keys")
+
+#: Folder of a run's throw-away keys, inside the run folder.
+KEYS_DIR = "keys"
+
 #: What the user asked for: ``"auto"`` (router above :data:`ROUTER_THRESHOLD` robots),
 #: ``"peer"`` (``--peer``: always the mesh) or ``"router"`` (``--router``).
 TopologyChoice = Literal["auto", "peer", "router"]
@@ -89,7 +104,7 @@ class FleetError(RuntimeError):
 
 
 # ------------------------------------------------------------------------------------ plan
-@dataclass(frozen=True)
+@dataclass
 class Plan:
     """How a fleet's processes connect.
 
@@ -110,6 +125,9 @@ class Plan:
         The controller's and agents' settings.
     router : SessionSettings or None
         Settings of the router process to start, or None (mesh, or a router of the user's).
+
+    A secure plan whose keys are :data:`PENDING_KEYS` gets its real keys folder from
+    :func:`start_fleet` (the settings above are replaced in place).
     """
 
     topology: Topology
@@ -162,12 +180,30 @@ def plan_fleet(n: int, settings: SessionSettings, choice: TopologyChoice = "auto
     Plan
         The plan.
 
+    Secure settings (``settings.secure``) always give a router: ``mode="router"`` (its
+    ``listen`` endpoints, ``tls/127.0.0.1:0`` by default) starts one, ``mode="client"``
+    joins the user's.
+
     Raises
     ------
     ConfigError
         For contradictory flags (``--mode router``, ``--mode client`` without ``--connect``
-        or with ``--peer``).
+        or with ``--peer``, ``--secure`` with ``--peer``).
     """
+    if settings.secure is not None:
+        if choice == "peer":
+            raise ConfigError("--peer: a secure fleet is a router and its clients (peer links "
+                              "would bypass the router's access rules)")
+        if settings.mode == "router":
+            listen = tuple(_concrete(e) for e in settings.listen) or (
+                _concrete(DEFAULT_SECURE_LISTEN[0]),)
+            endpoint = _local(listen[0])
+            router = replace(settings, listen=listen, identity=None)
+            client = replace(settings, mode="client", connect=(endpoint,), listen=(),
+                             identity=None)
+            return Plan("router", "--secure: every process is a client of a router that "
+                        "enforces the fleet's access rules", endpoint,
+                        ["--mode", "client", "--connect", endpoint], client, client, router)
     if settings.mode == "router":
         raise ConfigError("--mode router: a fleet's processes are peers or clients; "
                           "use --router to start a router for them")
@@ -245,7 +281,7 @@ class Fleet:
 
 def _wait_listening(endpoint: str, proc: subprocess.Popen[bytes], timeout: float) -> bool:
     m = _PORT_RE.match(endpoint)
-    if m is None or not m["head"].startswith("tcp/"):
+    if m is None or not m["head"].startswith(("tcp/", "tls/")):  # TLS: probe its TCP port
         return True  # nothing to probe; clients retry anyway
     host, port = m["host"].strip("[]"), int(m["port"])
     deadline = time.monotonic() + timeout
@@ -294,6 +330,7 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
         If the router does not come up (it is stopped again).
     """
     run_dir = Path(run_dir).resolve()  # command lines that work from any folder (restarts)
+    _secure_plan(sc, run_dir, plan)
     if ref.endswith(".toml") and Path(ref).is_file():
         ref = str(Path(ref).resolve())
     record = FleetRecord(scenario=ref, fleet=sc.fleet, topology=plan.topology,
@@ -333,6 +370,27 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
         procs.stop(dict(reversed(fleet.children.items())), grace=1.0)
         raise
     return fleet
+
+
+def _secure_plan(sc: Scenario, run_dir: Path, plan: Plan) -> None:
+    """For a secure plan: issue throw-away keys into ``run_dir/keys`` if it has none yet,
+    and give its router the configuration with the access rules (``access.json5``)."""
+    if plan.member.secure is None:
+        return
+    from agents.keys import issue_fleet, scenario_access
+
+    keys = plan.member.secure
+    if keys == PENDING_KEYS:
+        keys = run_dir / KEYS_DIR
+        issue_fleet(sc, keys)
+        plan.seed = replace(plan.seed, secure=keys)
+        plan.member = replace(plan.member, secure=keys)
+        if plan.router is not None:
+            plan.router = replace(plan.router, secure=keys)
+    if plan.router is not None:
+        conf = router_config(scenario_access(sc), tls_files(keys, "router"), plan.router.listen)
+        path = write_router_config(run_dir / ACCESS_FILE, conf)
+        plan.router = replace(plan.router, config_file=path)
 
 
 def stop_fleet(handles: Mapping[str, procs.Handle], *, grace: float = procs.STOP_GRACE,

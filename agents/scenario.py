@@ -68,7 +68,7 @@ CONTROL_MODES: Final[tuple[ControlMode, ...]] = get_args(ControlMode)
 GENERATED_KINDS: Final[tuple[GeneratedKind, ...]] = get_args(GeneratedKind)
 
 _TOP = {"name", "description", "duration", "fleet", "definition", "robots", "gains", "limits",
-        "control", "trajectory", "shape", "shape_ramps", "transport"}
+        "control", "trajectory", "shape", "shape_ramps", "transport", "security"}
 _DEF_KEYS = {
     "triangle": {"type", "heading_offset"},
     "lead_follower": {"type", "parents", "bearing"},
@@ -79,6 +79,7 @@ _DEF_KEYS = {
 _ROBOT_KEYS = {"ids", "initial", "model", "lookahead", "perturbation", "seed"}
 _CONTROL_KEYS = {"rate", "mode", "law", "command_timeout"}
 _TRANSPORT_KEYS = {"lease_ms"}
+_SECURITY_KEYS = {"dir"}
 
 
 class ScenarioError(SpecificationError):
@@ -123,6 +124,10 @@ class Scenario:
         Run time after the trajectory starts (s).
     lease_ms : int
         Zenoh lease (ms): how fast a hung process is detected.
+    security_dir : pathlib.Path or None
+        ``[security] dir``: the fleet's keys folder (``clusterspace keys``), relative to the
+        scenario file's folder; every process of the fleet then runs secure, as with
+        ``--secure DIR`` (which takes precedence). None: not secure unless asked.
     """
 
     name: str
@@ -145,6 +150,7 @@ class Scenario:
     shape: ShapeSchedule
     duration: float
     lease_ms: int = 500
+    security_dir: Path | None = None
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -393,12 +399,22 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
     if isinstance(lease, bool) or not isinstance(lease, int) or not 100 <= lease <= 60000:
         raise _err(source, "transport.lease_ms", f"expected an integer 100..60000, got {lease!r}")
 
+    security = _table(doc, "security", source, _SECURITY_KEYS)
+    security_dir: Path | None = None
+    if "dir" in security:
+        sdir = security["dir"]
+        if not isinstance(sdir, str) or not sdir:
+            raise _err(source, "security.dir", f"expected a folder path (string), got {sdir!r}")
+        src = Path(source)
+        base_dir = src.parent if src.suffix == ".toml" else Path.cwd()
+        security_dir = (base_dir / sdir).resolve()
+
     return Scenario(
         name=name, description=desc, source=source, fleet=fleet, definition=definition,
         definition_spec=dspec, ids=tuple(ids), initial=initial, model=model,
         lookahead=lookahead, gains=gains, limits=limits, rate=rate, control_mode=cmode,
         law=law, command_timeout=cmd_timeout, trajectory=trajectory, shape=schedule,
-        duration=duration, lease_ms=lease, raw=doc,
+        duration=duration, lease_ms=lease, security_dir=security_dir, raw=doc,
     )
 
 

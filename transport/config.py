@@ -11,6 +11,11 @@ seed is enough) and gossip scouting, which stays on, turns that into a full mesh
 attempts to a seed that is not up yet are retried in the background (peer and router) so the
 start order of the processes does not matter; a client waits for its router at most
 :data:`CLIENT_CONNECT_TIMEOUT_MS` and then fails.
+
+``--secure DIR`` makes a *secure* session (:mod:`transport.security`): a client (or the
+router) on ``tls/`` endpoints only, with mutual TLS using the certificate of its identity
+from DIR, and no scouting at all (multicast and gossip off), so that every message goes
+through the router, which enforces the fleet's access rules.
 """
 
 from __future__ import annotations
@@ -27,12 +32,14 @@ import zenoh
 
 from cluster.options import check_option
 from transport.exceptions import ConfigError
+from transport.security import TlsMode, check_identity, tls_config, tls_files
 
 __all__ = [
     "CLIENT_CONNECT_TIMEOUT_MS",
     "CONNECT_RETRY",
     "DEFAULT_LEASE_MS",
     "DEFAULT_LISTEN",
+    "DEFAULT_SECURE_LISTEN",
     "MODES",
     "Mode",
     "SessionSettings",
@@ -73,6 +80,9 @@ CONNECT_RETRY: dict[str, float] = {
 }
 
 # <proto>/<host>:<port>[?<metadata>][#<config>], host a name, an IPv4 address or [IPv6].
+#: The default listen endpoint of a secure router: a free port on loopback, over TLS.
+DEFAULT_SECURE_LISTEN: tuple[str, ...] = ("tls/127.0.0.1:0",)
+
 _ENDPOINT_RE = re.compile(
     r"(?P<proto>[a-z][a-z0-9+-]*)/"
     r"(?P<host>\[[0-9A-Fa-f:.%A-Za-z]+\]|[A-Za-z0-9_.-]+)"
@@ -144,6 +154,15 @@ class SessionSettings:
         Link lease (``transport/link/tx/lease``), 100 to 60000 ms.
     multicast : bool, default False
         Enable multicast scouting (off by default: the processes are connected explicitly).
+    secure : pathlib.Path or None, default None
+        A keys folder (``clusterspace keys``): the session is secure. It must then be a
+        client or the router, every endpoint ``tls/...``, multicast off; a router's default
+        listen endpoint is ``tls/127.0.0.1:0``.
+    identity : str or None, default None
+        Whose certificate a secure session shows (``robot<ID>``, ``controller``,
+        ``supervisor``, ``router``, ``observer``, ``operator``); each command sets its own
+        when None, and :func:`build_config` takes the read-only ``observer`` for a secure
+        session that still names none.
 
     Raises
     ------
@@ -157,6 +176,8 @@ class SessionSettings:
     config_file: Path | None = None
     lease_ms: int = DEFAULT_LEASE_MS
     multicast: bool = False
+    secure: Path | None = None
+    identity: str | None = None
 
     def __post_init__(self) -> None:
         """Validate every field and resolve the mode-dependent listen default."""
@@ -167,8 +188,15 @@ class SessionSettings:
                 raise ConfigError(f"{name}: must be a tuple of endpoints, got {value!r}")
             for endpoint in value:
                 validate_endpoint(endpoint, name)
+        if self.secure is not None:
+            if not isinstance(self.secure, (str, Path)):
+                raise ConfigError(f"secure: must be a path to a keys folder, got {self.secure!r}")
+            object.__setattr__(self, "secure", Path(self.secure).resolve())
+        if self.identity is not None:
+            check_identity(self.identity)
         if isinstance(self.listen, _DefaultListen):
-            resolved: tuple[str, ...] = () if self.mode == "client" else DEFAULT_LISTEN
+            default = DEFAULT_SECURE_LISTEN if self.secure is not None else DEFAULT_LISTEN
+            resolved: tuple[str, ...] = () if self.mode == "client" else default
             object.__setattr__(self, "listen", resolved)
         else:
             object.__setattr__(self, "listen", tuple(self.listen))
@@ -185,6 +213,21 @@ class SessionSettings:
             )
         if not isinstance(self.multicast, bool):
             raise ConfigError(f"multicast: must be a bool, got {self.multicast!r}")
+        if self.secure is not None:
+            self._check_secure()
+
+    def _check_secure(self) -> None:
+        """A secure session: client or router, TLS endpoints only, no multicast scouting."""
+        if self.mode == "peer":
+            raise ConfigError("secure: a secure session is a client of the fleet's router (or "
+                              "the router), not a peer: peer links would bypass the router's "
+                              "access rules; use --mode client --connect tls/HOST:PORT")
+        if self.multicast:
+            raise ConfigError("secure: cannot be combined with multicast scouting")
+        for name in ("connect", "listen"):
+            for endpoint in getattr(self, name):
+                if not endpoint.startswith("tls/"):
+                    raise ConfigError(f"secure: {name} endpoint {endpoint!r} is not tls/HOST:PORT")
 
     def to_argv(self) -> list[str]:
         """Give these settings back as command-line flags, for a child process.
@@ -209,6 +252,10 @@ class SessionSettings:
         argv += ["--lease-ms", str(self.lease_ms)]
         if self.multicast:
             argv.append("--multicast")
+        if self.secure is not None:
+            argv += ["--secure", str(self.secure)]
+        if self.identity is not None:
+            argv += ["--identity", self.identity]
         return argv
 
 
@@ -224,8 +271,10 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
     """Add the Zenoh session flags to ``parser``.
 
     The flags are ``--connect ENDPOINT`` and ``--listen ENDPOINT`` (both repeatable),
-    ``--no-listen``, ``--mode {peer,client,router}``, ``--config FILE`` (a Zenoh JSON5 file),
-    ``--lease-ms MS`` and ``--multicast``.
+    ``--no-listen``, ``--mode {peer,client,router}`` (default peer, client with
+    ``--secure``), ``--config FILE`` (a Zenoh JSON5 file), ``--lease-ms MS``, ``--multicast``,
+    ``--secure DIR`` (a keys folder: mutual TLS through the fleet's router) and
+    ``--identity NAME`` (whose certificate of DIR to show; each command has its own default).
 
     Parameters
     ----------
@@ -254,7 +303,8 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
         default=False,
         help="listen on no endpoint at all",
     )
-    group.add_argument("--mode", choices=MODES, default="peer", help="zenoh mode (default: peer)")
+    group.add_argument("--mode", choices=MODES, default=None,
+                       help="zenoh mode (default: peer; client with --secure)")
     group.add_argument(
         "--config",
         metavar="FILE",
@@ -274,6 +324,21 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         default=False,
         help="enable multicast scouting (off by default)",
+    )
+    group.add_argument(
+        "--secure",
+        metavar="DIR",
+        type=Path,
+        default=None,
+        help="keys folder (clusterspace keys): mutual TLS over tls/ endpoints, through a "
+        "router that enforces the fleet's access rules",
+    )
+    group.add_argument(
+        "--identity",
+        metavar="NAME",
+        default=None,
+        help="with --secure: whose certificate to show (robot<ID>, controller, supervisor, "
+        "router, observer, operator; default: the command's own)",
     )
 
 
@@ -299,12 +364,15 @@ def settings_from_args(ns: argparse.Namespace) -> SessionSettings:
     no_listen = bool(getattr(ns, "no_listen", False))
     if no_listen and listen:
         raise ConfigError("--no-listen: cannot be combined with --listen")
+    secure = getattr(ns, "secure", None)
     kwargs: dict[str, Any] = {
-        "mode": getattr(ns, "mode", "peer"),
+        "mode": getattr(ns, "mode", None) or ("client" if secure is not None else "peer"),
         "connect": tuple(getattr(ns, "connect", None) or ()),
         "config_file": getattr(ns, "config", None),
         "lease_ms": getattr(ns, "lease_ms", DEFAULT_LEASE_MS),
         "multicast": bool(getattr(ns, "multicast", False)),
+        "secure": secure,
+        "identity": getattr(ns, "identity", None),
     }
     if no_listen:
         kwargs["listen"] = ()
@@ -326,6 +394,8 @@ _FLAGS = {
     "config_file": "--config",
     "lease_ms": "--lease-ms",
     "multicast": "--multicast",
+    "secure": "--secure",
+    "identity": "--identity",
 }
 
 
@@ -354,6 +424,9 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
     - ``scouting/multicast/enabled`` to ``settings.multicast`` (gossip scouting stays on, so
       peers that each know one seed form a full mesh);
     - ``transport/link/tx/lease`` to ``settings.lease_ms``;
+    - for a secure session, ``transport/link/tls/*`` from :func:`transport.security.tls_config`
+      (the CA, its identity's certificate and key, ``enable_mtls``, ``verify_name_on_connect``)
+      and ``scouting/gossip/enabled`` false;
     - unless the file sets them: ``connect/retry`` to :data:`CONNECT_RETRY`, and
       ``connect/timeout_ms`` / ``connect/exit_on_failure`` to ``-1`` / ``false`` for peers and
       routers (a missing seed is retried in the background, ``zenoh.open`` does not block) and
@@ -373,8 +446,13 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
     Raises
     ------
     ConfigError
-        If the file cannot be read or Zenoh refuses a value (the message names the key).
+        If the file cannot be read, Zenoh refuses a value (the message names the key), or a
+        secure session misses one of its TLS files.
     """
+    files = None
+    if settings.secure is not None:
+        # least privilege: a session that names no identity is the read-only observer
+        files = tls_files(settings.secure, settings.identity or "observer")
     if settings.config_file is not None:
         try:
             config = zenoh.Config.from_file(str(settings.config_file))
@@ -388,7 +466,11 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
     _insert(config, "connect/endpoints", list(settings.connect))
     _insert(config, "listen/endpoints", list(settings.listen))
     _insert(config, "scouting/multicast/enabled", settings.multicast)
-    _insert(config, "scouting/gossip/enabled", True)
+    _insert(config, "scouting/gossip/enabled", files is None)
+    if files is not None:
+        side: TlsMode = "router" if settings.mode == "router" else "client"
+        for key, value in tls_config(files, side).items():
+            _insert(config, f"transport/link/tls/{key}", value)
     _insert(config, "transport/link/tx/lease", settings.lease_ms)
     client = settings.mode == "client"
     if _unset(config, "connect/retry"):
