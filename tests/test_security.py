@@ -39,6 +39,8 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
 SC = resolve_scenario("chain:3")
 KEYS = FleetKeys(SC.fleet)
+#: Rounds of markers a "nothing forbidden arrives" probe waits for.
+MARKERS = 5
 
 
 @pytest.fixture(scope="module")
@@ -193,10 +195,13 @@ async def test_node_with_foreign_keys_cannot_open(router, other_ca):
 
 
 # ---------------------------------------------------------------------------- the rules
-async def _forgery_probe(make: Callable[[str], object]) -> tuple[Inbox, Inbox]:
+async def _forgery_probe(make: Callable[[str], object]
+                         ) -> tuple[Inbox, Inbox, Callable[[], None]]:
     """robot 2 puts on robot 1's state and on command, trajectory, shape, clock, inject
-    keys; robot 1 then sends its own state until robot 3 (subscribed to robot/1/state) and
-    the supervisor (subscribed to everything) both got it."""
+    keys; robot 1 then sends its own state; repeated until robot 3 (subscribed to
+    robot/1/state) and the supervisor (subscribed to everything) both got it
+    :data:`MARKERS` times (so the forgeries of several rounds were sent after both
+    subscriptions were in place)."""
     r1, r2, r3, sup = [await make(i)  # type: ignore[misc]
                        for i in ("robot1", "robot2", "robot3", "supervisor")]
     follower, everything = Inbox(), Inbox()
@@ -212,15 +217,17 @@ async def _forgery_probe(make: Callable[[str], object]) -> tuple[Inbox, Inbox]:
             r2.publish(key, payload)
         r1.publish(KEYS.state(1), b"genuine")
 
-    await follower.until(lambda: b"genuine" in follower.payloads(), "robot 1's state at 3",
-                         poke)
-    await everything.until(lambda: b"genuine" in everything.payloads(),
+    def count(inbox: Inbox) -> int:
+        return inbox.payloads().count(b"genuine")
+
+    await follower.until(lambda: count(follower) >= MARKERS, "robot 1's state at 3", poke)
+    await everything.until(lambda: count(everything) >= MARKERS,
                            "robot 1's state at the supervisor", poke)
-    return follower, everything
+    return follower, everything, poke
 
 
 async def test_robot_cannot_forge_states_commands_trajectory_or_shape(nodes):
-    follower, everything = await _forgery_probe(nodes)
+    follower, everything, _ = await _forgery_probe(nodes)
     assert set(follower.payloads()) == {b"genuine"}
     assert {k for k, _ in everything.got} == {KEYS.state(1)}
     assert set(everything.payloads()) == {b"genuine"}
@@ -238,11 +245,12 @@ async def test_control_without_rules_forgeries_arrive(open_router, keys_dir):
         return node
 
     try:
-        follower, everything = await _forgery_probe(make)
-        # the forgeries were sent before each marker: without rules they are all there
-        assert b"forged-state" in follower.payloads()
-        assert {KEYS.cmd(1), KEYS.trajectory, KEYS.shape, KEYS.clock, KEYS.inject} <= {
-            k for k, _ in everything.got}
+        follower, everything, poke = await _forgery_probe(make)
+        await follower.until(lambda: b"forged-state" in follower.payloads(),
+                             "the forged state at robot 3", poke)
+        forged = {KEYS.cmd(1), KEYS.trajectory, KEYS.shape, KEYS.clock, KEYS.inject}
+        await everything.until(lambda: forged <= {k for k, _ in everything.got},
+                               "the forgeries at the supervisor", poke)
     finally:
         for node in opened:
             await node.close()
@@ -263,7 +271,7 @@ async def test_observer_puts_nothing_operator_only_inject(nodes):
         op.publish(KEYS.inject, b"operator-inject")
         r1.publish(KEYS.state(1), b"marker")
 
-    await inbox.until(lambda: b"marker" in inbox.payloads()
+    await inbox.until(lambda: inbox.payloads().count(b"marker") >= MARKERS
                       and b"operator-inject" in inbox.payloads(), "marker and inject", poke)
     assert b"observer" not in inbox.payloads()
     assert set(inbox.payloads()) == {b"marker", b"operator-inject"}
@@ -279,7 +287,8 @@ async def test_robot_receives_only_what_it_may(nodes):
         r3.publish(KEYS.state(3), b"state3")
         sup.publish(KEYS.trajectory, b"marker")
 
-    await root.until(lambda: b"marker" in root.payloads(), "the trajectory at robot 1", poke)
+    await root.until(lambda: root.payloads().count(b"marker") >= MARKERS,
+                     "the trajectory at robot 1", poke)
     assert root.payloads(KEYS.state(3)) == []
 
 
