@@ -387,6 +387,8 @@ def _secure_plan(sc: Scenario, run_dir: Path, plan: Plan) -> None:
         plan.member = replace(plan.member, secure=keys)
         if plan.router is not None:
             plan.router = replace(plan.router, secure=keys)
+    if "--secure" not in plan.join:
+        plan.join = [*plan.join, "--secure", str(keys)]
     if plan.router is not None:
         conf = router_config(scenario_access(sc), tls_files(keys, "router"), plan.router.listen)
         path = write_router_config(run_dir / ACCESS_FILE, conf)

@@ -331,7 +331,8 @@ def add_session_args(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         help="keys folder (clusterspace keys): mutual TLS over tls/ endpoints, through a "
-        "router that enforces the fleet's access rules",
+        "router that enforces the fleet's access rules (run, fleet start: without DIR, "
+        "throw-away keys are issued into the run folder)",
     )
     group.add_argument(
         "--identity",
