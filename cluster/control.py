@@ -1,6 +1,6 @@
 """Cluster-space control laws, for a whole cluster or for one robot's block, with the same code.
 
-The kinematic controller of DESIGN.md section 1.4: ``cdot_cmd = cdot_des + Kp wrap(c_des - c)
+The controller of docs/conventions.md: ``cdot_cmd = cdot_des + Kp wrap(c_des - c)
 (+ Ki integral)``, mapped to robot space through the inverse Jacobian. A centralized process maps
 the whole cluster through the dense ``J^-1(c)``; a lead-follower robot maps its own block through
 its local inverse block (its leader's velocity plus ``C dc_i``); a potential-field robot takes its

@@ -1,6 +1,6 @@
 """Tests of every cluster definition's kinematics: round trips, analytic Jacobians, inverses.
 
-Every definition and option of ``cluster/`` is held to DESIGN.md section 1 on 1000 seeded random
+Every definition and option of ``cluster/`` is held to docs/conventions.md on 1000 seeded random
 configurations each: ``INVKIN(KIN(r)) == r`` and ``KIN(INVKIN(c)) == c`` to 1e-9 (angles
 compared wrapped), ``J @ J^-1 == I`` (square definitions), ``J^-1 @ J == I`` (over-defined
 potential fields), ``J @ J^+ == I`` (distance metric, which has no inverse and says so), and
@@ -372,7 +372,7 @@ def test_triangle_inverse_is_exact_for_unequal_sides(p: float, q: float, beta: f
 
 
 def test_triangle_published_split_fails_where_ours_does_not() -> None:
-    """DESIGN.md 1.1: for p=3, q=5, beta=pi/3 the published round trip is off by ~0.3 m."""
+    """docs/conventions.md: for p=3, q=5, beta=pi/3 the published round trip is off by ~0.3 m."""
     D = TriangleCentroid()
     c = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 3.0, 5.0, PI / 3])
     published_err = np.abs(wrapped_diff(D.kin(published_half_angle_invkin(c)), c, D.angular))
