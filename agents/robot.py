@@ -31,7 +31,7 @@ from agents.timing import TIMINGS, Ticker, Timing
 from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
 from cluster.potential import PotentialField
-from cluster.single import Vec3, make_plant
+from cluster.single import make_plant
 from transport.bridge import Node
 from transport.codec import Command, State, encode_state
 from transport.config import SessionSettings
@@ -40,7 +40,6 @@ __all__ = ["RobotAgent"]
 
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
-_ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
 class RobotAgent(FleetService):
