@@ -27,7 +27,7 @@ from agents.scenario import Scenario, ScenarioError, resolve_scenario, scenario_
 from cluster.exceptions import SpecificationError
 from transport.config import SessionSettings, add_session_args, settings_from_args
 from transport.exceptions import ConfigError
-from transport.security import robot_identity
+from transport.security import KeysError, robot_identity
 
 __all__ = ["build_parser", "main"]
 
@@ -45,7 +45,7 @@ def _scenario_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
 
 def _fleet_args(p: argparse.ArgumentParser) -> None:
     """Topology choice and session flags of a whole fleet (``run``, ``fleet start``)."""
-    from agents.fleetctl import ROUTER_THRESHOLD
+    from agents.topology import ROUTER_THRESHOLD
 
     top = p.add_mutually_exclusive_group()
     top.add_argument("--router", dest="topology", action="store_const", const="router",
@@ -336,8 +336,6 @@ def _cmd_keys(ns: argparse.Namespace, sc: Scenario) -> int:
               f"with `clusterspace keys {ns.scenario} --out {ns.out} --rules`")
         return 0
     if rules.exists() and not ns.force:
-        from agents.keys import KeysError
-
         raise KeysError(f"{rules} exists; nothing was written (use --force to replace)")
     written = issue_fleet(sc, ns.out, force=ns.force, days=ns.days,
                           router_hosts=ns.router_host)
@@ -464,7 +462,7 @@ def _dispatch(ns: argparse.Namespace) -> int:
         sc.index_of(ns.id)
         return run_service(RobotAgent(sc, ns.id, settings, control_mode=ns.control,
                                       rate=ns.rate, link=_link(ns), rejoin=ns.rejoin,
-                                      timing=ns.timing))
+                                      timing=ns.timing), fast_exit=True)
     if cmd == "controller":
         from agents.controller import ClusterController
         from agents.service import run_service
@@ -472,7 +470,7 @@ def _dispatch(ns: argparse.Namespace) -> int:
         if not sc.centralized:
             raise ScenarioError(f"{sc.source}: {type(sc.definition).__name__} runs distributed; "
                                 "it has no central controller")
-        return run_service(ClusterController(sc, settings, rate=ns.rate))
+        return run_service(ClusterController(sc, settings, rate=ns.rate), fast_exit=True)
     if cmd == "supervisor":
         from agents.service import run_service
         from agents.supervisor import Supervisor
@@ -488,8 +486,6 @@ def _dispatch(ns: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``clusterspace`` command."""
-    from agents.keys import KeysError
-
     ns = build_parser().parse_args(_secure_arg(sys.argv[1:] if argv is None else argv))
     try:
         return _dispatch(ns)

@@ -47,6 +47,7 @@ from agents.rundir import (
     write_pids,
 )
 from agents.scenario import Scenario
+from agents.topology import ROUTER_THRESHOLD
 from transport.config import DEFAULT_LISTEN, DEFAULT_SECURE_LISTEN, SessionSettings, free_port
 from transport.exceptions import ConfigError
 from transport.security import ACCESS_FILE, router_config, tls_files, write_router_config
@@ -71,10 +72,6 @@ __all__ = [
     "stop_fleet",
 ]
 
-#: Above this many robots a fleet runs through a Zenoh router (every process its client)
-#: instead of a full peer mesh: the README's measurements show a router is much cheaper
-#: from about 25 agents on.
-ROUTER_THRESHOLD = 25
 
 #: Longest wait (s) for a fleet's router to accept connections before the rest starts.
 ROUTER_WAIT = 20.0

@@ -38,6 +38,7 @@ from transport.security import (
     CA_CERT,
     CA_KEY,
     FIXED_IDENTITIES,
+    KeysError,
     access_control,
     check_identity,
     fleet_grants,
@@ -59,10 +60,6 @@ DEFAULT_DAYS = 365
 
 _LOOPBACK_NAMES = ("localhost",)
 _LOOPBACK_IPS = ("127.0.0.1", "::1")
-
-
-class KeysError(ValueError):
-    """Keys cannot be issued: a file exists (and no ``force``), the CA is missing, ..."""
 
 
 def fleet_identities(sc: Scenario) -> list[str]:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import signal
 import sys
 from abc import ABC, abstractmethod
@@ -126,10 +127,23 @@ class Service(ABC):
         return self.exit_code
 
 
-def run_service(service: Service) -> int:
-    """Run a service in a fresh event loop and return its exit code."""
+def run_service(service: Service, *, fast_exit: bool = False) -> int:
+    """Run a service in a fresh event loop and return its exit code.
+
+    ``fast_exit``: once the service has stopped (its Zenoh session closed, its files closed),
+    flush the logs and end the process at once with ``os._exit`` instead of tearing the
+    interpreter down module by module. A fleet of 50 agents stopped together otherwise spends
+    seconds of CPU on teardown (BENCHMARKS.md); for a process that holds nothing else it is the
+    same exit, sooner.
+    """
     logging.basicConfig(
         level=logging.INFO, stream=sys.stderr,
         format=f"%(asctime)s {service.name} %(levelname)s %(message)s",
     )
-    return asyncio.run(service.run())
+    code = asyncio.run(service.run())
+    if fast_exit:
+        logging.shutdown()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    return code

@@ -39,6 +39,7 @@ __all__ = [
     "TLS_MODES",
     "FixedIdentity",
     "Grant",
+    "KeysError",
     "TlsFiles",
     "TlsMode",
     "access_control",
@@ -50,6 +51,10 @@ __all__ = [
     "tls_files",
     "write_router_config",
 ]
+
+
+class KeysError(ValueError):
+    """Keys cannot be issued: a file exists (and no ``force``), the CA is missing, ..."""
 
 #: File of the fleet CA's certificate in a keys folder.
 CA_CERT: Final = "ca.pem"
