@@ -42,9 +42,10 @@ Measured, per configuration:
   robot's span in the window). Window analysis is :func:`bench.scale.analyse`.
 
 Each figure is a median (or percentile) from one run of each configuration; the VMs are
-shared, so small ratios (within about 10 %) are noise. Progress goes to stderr, one Markdown
-table per N to stdout with secure/plain (and tls/plain) ratios. Every process is stopped on
-every exit path.
+shared, so small ratios (within about 10 %) are noise. CPU times come in clock ticks (10 ms):
+an agent at 2 % of a core uses 20 ticks in a 10 s window, so one tick is 5 % of its figure.
+Progress goes to stderr, one Markdown table per N to stdout with secure/plain (and tls/plain)
+ratios. Every process is stopped on every exit path.
 """
 
 from __future__ import annotations
@@ -361,8 +362,11 @@ def print_tables(results: list[Run], args: argparse.Namespace) -> None:
             continue
         print(f"\nN = {n}:\n")
         print(side_by_side(runs, args.modes, args.fleets))
-    print("\nplain = tcp/ without access control; secure = tls/ with mutual TLS and the "
-          "scenario's access rules (default deny); tls = mutual TLS without access rules. "
+    kinds = {"plain": "plain = tcp/ without access control",
+             "tls": "tls = mutual TLS without access rules",
+             "secure": "secure = tls/ with mutual TLS and the scenario's access rules "
+                       "(default deny)"}
+    print("\n" + "; ".join(kinds[f] for f in args.fleets) + ". "
           "hop latency = follower State.t - send time of the leader state it used "
           "(src.leader_seq), every follower pooled; observer latency = receive time - "
           "State.t; CPU per published state = an agent's CPU time in the window / the states "
