@@ -21,6 +21,11 @@ def _fmt(v: Any, scale: float = 1.0, digits: int = 1) -> str:
     return f"{v * scale:.{digits}f}"
 
 
+def _timing(timings: list[str]) -> str:
+    names = {"locked": "phase-locked to their leader", "free": "free-running"}
+    return " and ".join(names.get(t, t) for t in timings) or "n/a"
+
+
 def render_markdown(rep: Mapping[str, Any]) -> str:
     """The text of ``report.md`` for a report (the content of ``report.json``).
 
@@ -42,7 +47,17 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
              f"- recorded {rep['recorded_s']:.1f} s of {rep['duration_s']:g} s"
              f"{'' if rep['recording_complete'] else ' (recording cut short: read up to the cut)'}",
              f"- injected link impairment: delay {rep['link']['delay_s'] or 0:g} s, "
-             f"loss {rep['link']['loss'] or 0:g}", ""]
+             f"loss {rep['link']['loss'] or 0:g}",
+             f"- agents ran: control {', '.join(rep['agent_control']['mode']) or 'n/a'}; "
+             f"periodic followers {_timing(rep['agent_control']['timing'])}", ""]
+    rules = rep.get("access_rules")
+    if rules is not None:
+        lines += ["## Access rules in force (secure fleet: mutual TLS, default deny)", "",
+                  "| identities | allow | flows | messages | keys |", "|---|---|---|---|---|"]
+        lines += [f"| {', '.join(r['identities'])} | {r['permission']} | "
+                  f"{', '.join(r['flows'])} | {', '.join(r['messages'])} | "
+                  f"{', '.join(r['key_exprs'])} |" for r in rules]
+        lines.append("")
     ref = rep.get("reference")
     if ref:
         ok = "PASS" if ref["within_tolerance"] else "FAIL"

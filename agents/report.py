@@ -40,6 +40,7 @@ from agents.runrecord import RunRecord, StateRow, load_run
 from agents.scenario import Scenario
 from cluster.leadfollower import LeadFollower
 from cluster.simulator import simulate
+from transport.security import ACCESS_FILE
 
 __all__ = ["REFERENCE_TOLERANCE", "RunData", "build_report", "load_run", "write_report"]
 
@@ -206,6 +207,8 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
         "rejected_at_supervisor": dict(data.rejected),
         "clock_offsets": {str(k): v for k, v in sorted(clocks.items())},
         "link": _link(data),
+        "agent_control": _agent_control(data),
+        "access_rules": _access_rules(data.files[0].parent if data.files else None),
     }
     run_final = (final_error(err, rel, max(transient, 0.8 * float(rel[-1]))) if rel.size
                  else None)
@@ -215,6 +218,44 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     if with_reference:
         report["reference"] = _reference(sc, run_final, float(rel[-1]) if rel.size else 0.0)
     return report
+
+
+def _agent_control(data: RunRecord) -> dict[str, list[str]]:
+    """How the agents ran, from their ``started`` events: control modes and the timing of
+    periodic followers (``locked`` or ``free``)."""
+    modes: set[str] = set()
+    timings: set[str] = set()
+    for ev in data.events:
+        if ev.get("what") == "started" and ev.get("robot") is not None:
+            det = ev.get("detail", {})
+            if isinstance(det.get("mode"), str):
+                modes.add(det["mode"])
+            if isinstance(det.get("timing"), str):
+                timings.add(det["timing"])
+    return {"mode": sorted(modes), "timing": sorted(timings)}
+
+
+def _access_rules(run_dir: Path | None) -> list[dict[str, Any]] | None:
+    """The access rules a secure fleet's router enforced (``access.json5`` in the run
+    folder: default deny, then these allow rules), or None for a plain fleet."""
+    if run_dir is None or not (run_dir / ACCESS_FILE).is_file():
+        return None
+    text = (run_dir / ACCESS_FILE).read_text(encoding="utf-8")
+    acl = json.loads("\n".join(ln for ln in text.splitlines()
+                               if not ln.lstrip().startswith("//"))).get("access_control", {})
+    rules = {r["id"]: r for r in acl.get("rules", [])}
+    subjects = {sub["id"]: sub for sub in acl.get("subjects", [])}
+    out: list[dict[str, Any]] = []
+    for pol in acl.get("policies", []):
+        who = sorted({cn for sid in pol.get("subjects", [])
+                      for cn in subjects.get(sid, {}).get("cert_common_names", [])})
+        for rid in pol.get("rules", []):
+            r = rules.get(rid, {})
+            out.append({"identities": who, "permission": r.get("permission", ""),
+                        "flows": list(r.get("flows", [])),
+                        "messages": list(r.get("messages", [])),
+                        "key_exprs": list(r.get("key_exprs", []))})
+    return out
 
 
 def _link(data: RunRecord) -> dict[str, Any]:
