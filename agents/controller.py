@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.fleetservice import FleetService
+from agents.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.ordering import newer
 from agents.scenario import Scenario
 from cluster.exceptions import SpecificationError
@@ -41,6 +41,8 @@ class ClusterController(FleetService):
     rate : float, optional
         Control rate (Hz), default the scenario's.
     """
+
+    close_timeout = CLOSE_TIMEOUT
 
     def __init__(self, scenario: Scenario, settings: SessionSettings,
                  rate: float | None = None) -> None:

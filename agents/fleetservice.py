@@ -40,7 +40,7 @@ from transport.config import SessionSettings
 from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 
-__all__ = ["STATS_PERIOD", "FleetService"]
+__all__ = ["CLOSE_TIMEOUT", "STATS_PERIOD", "FleetService"]
 
 _log = logging.getLogger(__name__)
 
@@ -48,6 +48,8 @@ _M = TypeVar("_M", State, Command, TrajectoryMsg, Shape, Event)
 
 #: Seconds between two ``stats`` events.
 STATS_PERIOD = 2.0
+#: How long a process that exits right after stopping waits for its session to close (s).
+CLOSE_TIMEOUT = 1.5
 
 
 class FleetService(Service):
@@ -67,6 +69,9 @@ class FleetService(Service):
     """
 
     stats_period: float | None = STATS_PERIOD
+    #: Longest wait (s) for the Zenoh session to close when stopping (None: as long as it
+    #: takes). Agents and the controller bound it: they end with ``os._exit`` right after.
+    close_timeout: float | None = None
 
     def __init__(self, scenario: Scenario, settings: SessionSettings, name: str,
                  robot: int | None = None) -> None:
@@ -105,7 +110,8 @@ class FleetService(Service):
 
     # ------------------------------------------------------------------------ life cycle
     async def main(self) -> None:
-        async with Node(self.settings, name=self.name) as node:
+        async with Node(self.settings, name=self.name,
+                        close_timeout=self.close_timeout) as node:
             self.node = node
             node.declare_publisher(self.keys.events)
             node.declare_token(self.token)

@@ -21,7 +21,7 @@ from collections.abc import Coroutine
 from typing import Any
 
 from agents.base import SimulatedBase
-from agents.fleetservice import FleetService
+from agents.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.link import Link, LinkImpairment
 from agents.ordering import newer
 from agents.repair import Membership, Rejoin
@@ -63,6 +63,8 @@ class RobotAgent(FleetService):
     timing : {"locked", "free"}
         How a periodic follower places its ticks.
     """
+
+    close_timeout = CLOSE_TIMEOUT
 
     def __init__(self, scenario: Scenario, robot_id: int, settings: SessionSettings, *,
                  control_mode: ControlMode | None = None, rate: float | None = None,
@@ -288,12 +290,10 @@ class RobotAgent(FleetService):
         lead = self.current_leader
         return {
             "dropped_link": self.link.dropped, "stale": self.stale,
-            # state samples replaced by a newer one before they were looked at
             "superseded": self.node.stats.coalesced if self.node else 0,
             "role": self.role.name, "leader": None if lead is None else self.sc.ids[lead],
-            "traj_rev": self.track.rev, "traj_t0": self.track.t0,
-            "traj_spec": self.track.spec if self.track.rev else None,
-            "shape_rev": self.shape.rev, "mode": self.mode, "rate": self.rate,
-            "timing": self.timing,
+            "traj_rev": self.track.rev, "traj_t0": self.track.t0, "shape_rev": self.shape.rev,
+            "traj_spec": self.track.spec if self.track.rev else None, "timing": self.timing,
+            "mode": self.mode, "rate": self.rate,
             "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
             "subscriptions": list(self.node.subscriptions) if self.node else []}

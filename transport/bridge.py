@@ -156,6 +156,10 @@ class Node:
         Name used in log messages.
     congestion : {"drop", "block"}, default "drop"
         Congestion control of this node's publishers (see :data:`Congestion`).
+    close_timeout : float or None, default None
+        Longest wait (s) for :meth:`close_sync` to undeclare everything and close the
+        session; past it the teardown goes on in a daemon thread and ``close_sync`` returns
+        (for a process that exits right after). None: wait for it.
 
     Attributes
     ----------
@@ -172,11 +176,12 @@ class Node:
     """
 
     def __init__(self, settings: SessionSettings, *, name: str = "",
-                 congestion: Congestion = "drop") -> None:
+                 congestion: Congestion = "drop", close_timeout: float | None = None) -> None:
         if not isinstance(settings, SessionSettings):
             raise ConfigError(f"settings: expected SessionSettings, got {settings!r}")
         check_option("congestion", congestion, get_args(Congestion), ConfigError)
         self._settings = settings
+        self.close_timeout = close_timeout
         self._congestion = (zenoh.CongestionControl.BLOCK if congestion == "block"
                             else zenoh.CongestionControl.DROP)
         self.name = name
@@ -315,6 +320,21 @@ class Node:
             self._subscribers.clear()
             self._live_tokens.clear()
             self._publishers.clear()
+        if self.close_timeout is None:
+            self._teardown(entities, session)
+            return
+        # bounded: a fleet of 100 stopping at once through one busy router can keep a close
+        # waiting for seconds; the process must still exit (it ends with os._exit)
+        closer = threading.Thread(target=self._teardown, args=(entities, session),
+                                  name=f"zenoh-close-{self.name}", daemon=True)
+        closer.start()
+        closer.join(self.close_timeout)
+        if closer.is_alive():
+            _log.warning("node %r: the zenoh session is still closing after %.1f s; going on",
+                         self.name, self.close_timeout)
+
+    def _teardown(self, entities: list[Any], session: Any) -> None:
+        """Undeclare ``entities`` and close ``session`` (never raises)."""
         for entity in entities:
             try:
                 entity.undeclare()
