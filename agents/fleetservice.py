@@ -127,7 +127,8 @@ class FleetService(Service):
                 self.finish()
                 if self.stats_period is not None:
                     self.publish_stats(final=True)
-        self.node = None
+        with node.lock:  # a direct handler still running sees either the node or None
+            self.node = None
 
     async def every(self, period: float, fn: Callable[[], None], *,
                     first: float = 0.0) -> None:
@@ -187,11 +188,12 @@ class FleetService(Service):
 
     def event(self, what: str, detail: dict[str, object]) -> None:
         """Publish an event on the fleet's ``events`` key."""
-        if self.node is None:
+        node = self.node
+        if node is None:
             return
         ev = Event(t=time.time(), what=what, robot=self.robot, detail=dict(detail))
         try:
-            self.node.publish(self.keys.events, encode(ev))
+            node.publish(self.keys.events, encode(ev))
         except MessageError:
             _log.exception("%s: could not encode event %s", self.name, what)
 

@@ -12,9 +12,12 @@ send time far in the future. The rule:
    seen; on equal order times, the later send time. A message that is not newer than the one
    kept is stale and dropped.
 
-So a restart (``seq`` back to 1, ``t`` going on) and a jump ahead in ``seq`` are ordinary, a
-forged message can shadow the real sender only until the sender's next message sent after the
-forgery arrived, and a reordered or duplicated message is dropped. ``tests/test_ordering.py``
+So a restart (``seq`` back to 1, ``t`` going on) and a jump ahead in ``seq`` are ordinary, and
+a forged message can shadow the real sender only until the sender's next message sent after
+the forgery arrived. A reordered or duplicated message is dropped when the sender's clock is
+not ahead of the receiver's by more than the transport delay; from a sender whose clock is
+ahead, messages are ordered by arrival (one publisher's samples arrive in order over Zenoh's
+TCP links, so that only matters when there are several paths). ``tests/test_ordering.py``
 holds these properties.
 """
 

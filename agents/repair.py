@@ -48,7 +48,8 @@ class Membership:
         #: back (their token is alive again) but not yet holding their place
         self.pending: set[int] = set()
         self.lost_ever: set[int] = set()
-        self._cache: tuple[frozenset[int], int, RepairedTree] | None = None
+        self._changes = 0  # bumped on every change of the members: the tree cache's key
+        self._cache: tuple[int, int, RepairedTree] | None = None
 
     @property
     def members(self) -> frozenset[int]:
@@ -60,12 +61,14 @@ class Membership:
         self.alive.discard(j)
         self.pending.discard(j)
         self.lost_ever.add(j)
+        self._changes += 1
 
     def appeared(self, j: int) -> None:
         """Robot ``j``'s token is alive (again): a robot that was lost must first rejoin."""
         if j in self.lost_ever and j not in self.alive:
             self.pending.add(j)
         self.alive.add(j)
+        self._changes += 1
 
     def heard(self, j: int, rejoining: bool) -> bool:
         """Robot ``j`` published a state with or without role ``rejoining``.
@@ -79,18 +82,19 @@ class Membership:
             return False
         if rejoining and j not in self.pending:
             self.pending.add(j)
-            return True
-        if not rejoining and j in self.pending:
+        elif not rejoining and j in self.pending:
             self.pending.discard(j)
-            return True
-        return False
+        else:
+            return False
+        self._changes += 1
+        return True
 
     def tree(self, shape: Mapping[str, float], version: int) -> RepairedTree:
-        """The effective tree for the members and the shape of version ``version``."""
-        members = self.members
+        """The effective tree for the members and the shape of version ``version`` (built
+        again only when either changed: a control step does not rebuild any key)."""
         c = self._cache
-        if c is None or c[0] != members or c[1] != version:
-            c = (members, version, effective_tree(self.definition, shape, members))
+        if c is None or c[0] != self._changes or c[1] != version:
+            c = (self._changes, version, effective_tree(self.definition, shape, self.members))
             self._cache = c
         return c[2]
 
@@ -119,10 +123,11 @@ class Rejoin:
         """Whether the robot is not a member yet."""
         return self.phase != "joined"
 
-    def resumed(self, placed: bool = True) -> None:
-        """The process was hung and runs again: it must earn its place again. A resumed
-        robot is where it is (``placed``); a restarted one must first be placed."""
-        self.phase = "holding" if placed else "placing"
+    def resumed(self) -> None:
+        """The process was hung and runs again: it must earn its place again, from where it
+        is (a robot that was still to be placed still is)."""
+        if self.phase != "placing":
+            self.phase = "holding"
         self.since = None
 
     def update(self, now: float, pose: tuple[float, float],

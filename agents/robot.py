@@ -33,7 +33,7 @@ from cluster.options import check_option
 from cluster.potential import PotentialField
 from cluster.single import make_plant
 from transport.bridge import Node
-from transport.codec import Command, State, encode_state
+from transport.codec import State, encode_state
 from transport.config import SessionSettings
 
 __all__ = ["RobotAgent"]
@@ -106,6 +106,8 @@ class RobotAgent(FleetService):
         else:  # pragma: no cover - scenario validation prevents this
             raise ScenarioError(f"{type(d).__name__} cannot run distributed")
         self.rejoin = Rejoin(rejoin and self.membership is not None)
+        #: an event-mode follower handles its leader's states on the Zenoh thread
+        self.direct = self.mode == "event" and not self.link.delays and self.membership is not None
         self.current_leader: int | None = None
         self._subscribed: set[int] = set()
         self._tree_known = False
@@ -117,13 +119,12 @@ class RobotAgent(FleetService):
     def token(self) -> str:
         return self.keys.alive(self.id)
 
-    # ------------------------------------------------------------------------------ setup
     def setup(self, node: Node) -> None:
         node.declare_publisher(self.keys.state(self.id))
         self.follow_plan(node)
         self.answer_clock(node)
         if self.member is not None:
-            node.subscribe(self.keys.cmd(self.id), self._on_command, latest_only=True)
+            node.subscribe(self.keys.cmd(self.id), self.member.on_command, latest_only=True)
         elif self.membership is None:
             for j in sorted(self.dependencies):
                 self._listen(j)
@@ -145,9 +146,8 @@ class RobotAgent(FleetService):
         if index in self._subscribed or self.node is None:
             return
         self._subscribed.add(index)
-        direct = self.mode == "event" and not self.link.delays and self.membership is not None
         self.node.subscribe(self.keys.state(self.sc.ids[index]), self._on_state,
-                            latest_only=not direct, direct=direct)
+                            latest_only=not self.direct, direct=self.direct)
 
     # ---------------------------------------------------------------------------- handlers
     def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
@@ -169,21 +169,17 @@ class RobotAgent(FleetService):
             self.stale += 1  # reordered, duplicated or shadowed (agents/ordering.py)
             return
         self.heard[j] = (msg, now)
-        if (self.membership is not None and self.node is not None
-                and self.membership.heard(j, msg.role == "rejoining")):
-            self.node.call_soon(lambda: self._refresh_tree(time.time()))
+        node = self.node
+        if self.membership is not None and self.membership.heard(j, msg.role == "rejoining"):
+            if not self.direct:
+                self._refresh_tree(now)  # on the loop: apply the repair before stepping
+            elif node is not None:  # on a Zenoh thread: repair (and subscribe) on the loop,
+                node.call_soon(lambda: self._refresh_tree(time.time()))
+                return  # and do not step against a tree not applied yet
         if j == self.current_leader and self.role is self.follower_role:
             self._arrival = time.monotonic() - max(0.0, time.time() - t_recv)
             if self.mode == "event":
                 self._step()  # event-driven: act on the new leader state right away
-
-    def _on_command(self, key: str, payload: bytes, t_recv: float) -> None:
-        msg = self.decode_or_reject(key, payload, Command, rid=self.id, received=t_recv)
-        if msg is None or self.member is None:
-            return
-        self.received += 1
-        if not self.member.take(msg, time.time()):
-            self.stale += 1
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         rid = self.robot_of(key)
@@ -249,10 +245,13 @@ class RobotAgent(FleetService):
         state = State(id=self.id, seq=self.seq, t=now, pose=pose, vel=vel,
                       src=self.role.source(now),
                       role="rejoining" if self.rejoin.rejoining else self.role.name)
-        if self.node is not None:
-            self.node.publish(self.keys.state(self.id), encode_state(state))
-            self.sent += 1
-        self.base.command(self.role.command(now, pose, max(dt, 1e-3)))
+        node = self.node
+        try:
+            if node is not None:
+                node.publish(self.keys.state(self.id), encode_state(state))
+                self.sent += 1
+        finally:  # a state that cannot be sent must not leave the base on an old command
+            self.base.command(self.role.command(now, pose, max(dt, 1e-3)))
 
     def _rejoin_step(self, now: float) -> None:
         pose = self.plant.pose
@@ -279,13 +278,14 @@ class RobotAgent(FleetService):
                     break
                 continue
             with node.lock:
-                self._step()
+                if not (self.mode == "event" and following
+                        and time.time() - self.last_step < 2 * self.period):
+                    self._step()  # (an event step may have come while waiting for the lock)
             now = time.monotonic()
             due = ticker.next(now, self._arrival if following else None)
             if await self.sleep(due - time.monotonic()):
                 break
 
-    # ------------------------------------------------------------------------------ stats
     def stats_detail(self) -> dict[str, object]:
         lead = self.current_leader
         return {

@@ -19,6 +19,7 @@ agent, which hands each role what it needs through the agent's attributes.
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, Literal
 
@@ -220,6 +221,16 @@ class Member(Role):
         self.cmd: Command | None = None
         self.received = 0.0
         self.tripped = False
+
+    def on_command(self, key: str, payload: bytes, t_recv: float) -> None:
+        """Handler of this robot's ``cmd`` key: decode, check, keep the newest."""
+        a = self.agent
+        msg = a.decode_or_reject(key, payload, Command, rid=a.id, received=t_recv)
+        if msg is None:
+            return
+        a.received += 1
+        if not self.take(msg, time.time()):
+            a.stale += 1
 
     def take(self, msg: Command, now: float) -> bool:
         """A command for this robot arrived at ``now``; False if it is not the newest
