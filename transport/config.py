@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
 import re
 import socket
 from dataclasses import dataclass, field
@@ -484,7 +485,13 @@ def build_config(settings: SessionSettings) -> zenoh.Config:
 
 
 def free_port(host: str = "127.0.0.1") -> int:
-    """Find a TCP port that is free right now on ``host``.
+    """Find a TCP port that is free right now on ``host``, outside the ephemeral range.
+
+    The port is picked at random below the kernel's ephemeral range
+    (``/proc/sys/net/ipv4/ip_local_port_range``, 32768-60999 by default), so the ports the
+    kernel hands out for ``:0`` listeners and outgoing connections can never take it between
+    this call and the moment a process binds it (a session listening on ``:0`` once got the
+    port just chosen for a fleet's seed).
 
     Parameters
     ----------
@@ -494,10 +501,30 @@ def free_port(host: str = "127.0.0.1") -> int:
     Returns
     -------
     int
-        A port number the OS just handed out (it may be taken again by the time it is used;
-        good enough for tests and local launches).
+        A port number that was free when checked (good enough for tests and local launches).
+
+    Raises
+    ------
+    OSError
+        If no free port was found.
     """
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind((host, 0))
-        port: int = sock.getsockname()[1]
-    return port
+    low = _ephemeral_low()
+    rng = random.Random()
+    for _ in range(200):
+        port = rng.randrange(max(1024, low - 12000), low)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            try:
+                sock.bind((host, port))
+            except OSError:
+                continue
+        return port
+    raise OSError(f"no free TCP port found on {host} below {low}")
+
+
+def _ephemeral_low() -> int:
+    """The first port of the kernel's ephemeral range (32768 where it cannot be read)."""
+    try:
+        with open("/proc/sys/net/ipv4/ip_local_port_range", encoding="ascii") as fh:
+            return max(2048, int(fh.read().split()[0]))
+    except (OSError, ValueError, IndexError):
+        return 32768
