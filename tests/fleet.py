@@ -318,13 +318,11 @@ class RunFleet(ScriptFleet):
     async def wait_run(self, timeout: float) -> int:
         """Wait for ``clusterspace run`` to exit; its status."""
         assert self.run is not None
-        deadline = time.monotonic() + timeout
-        while self.run.poll() is None:
-            if time.monotonic() > deadline:
-                raise AssertionError(f"clusterspace run still running after {timeout} s:\n"
-                                     f"{self.run_log.read_text()[-3000:]}")
-            await asyncio.sleep(0.05)
-        return self.run.returncode
+        try:  # Popen.wait returns at its timeout, so the thread never outlives the test
+            return await asyncio.to_thread(self.run.wait, timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"clusterspace run still running after {timeout} s:\n"
+                                 f"{self.run_log.read_text()[-3000:]}") from None
 
     async def close(self) -> dict[str, int | None]:
         try:

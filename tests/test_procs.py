@@ -20,7 +20,7 @@ pytestmark = pytest.mark.timeout(60)
 
 #: A child that installs a SIGTERM handler (exit status 3, or ignore), says so, then waits.
 CHILD = """
-import signal, sys, time
+import signal, sys
 mode = sys.argv[1]
 if mode == "exit3":
     signal.signal(signal.SIGTERM, lambda *a: sys.exit(3))
@@ -28,7 +28,7 @@ elif mode == "ignore":
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 print("ready", flush=True)
 while True:
-    time.sleep(1)
+    signal.pause()  # until a signal ends it (an ignored SIGTERM does not wake it)
 """
 
 
