@@ -1,5 +1,5 @@
 """The ``clusterspace`` command line: run, agent, controller, supervisor, inject, report,
-simulate, router, keys and scenarios.
+simulate, router, keys, scenarios, view and top.
 
 Every command that talks to a fleet takes the same Zenoh flags (``--connect``, ``--listen``,
 ``--mode``, ``--config``, ``--lease-ms``, ``--secure DIR``). Bad scenarios and bad arguments
@@ -23,6 +23,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from agents.rundir import RunDirError
 from agents.scenario import Scenario, ScenarioError, resolve_scenario, scenario_names
 from cluster.exceptions import SpecificationError
 from transport.config import SessionSettings, add_session_args, settings_from_args
@@ -58,6 +59,39 @@ def _fleet_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--secure-keys", dest="secure", action="store_const", const=_AUTO_KEYS,
                    help=argparse.SUPPRESS)
     p.set_defaults(lease_ms=None)  # None: the scenario's lease
+    p.add_argument("--view", action="store_true",
+                   help="also start the Foxglove viewer (clusterspace view), stopped with the "
+                        "fleet")
+    p.add_argument("--view-port", type=_port, default=None, metavar="PORT",
+                   help="the viewer's WebSocket port (default 8765; implies --view)")
+
+
+def _port(text: str) -> int:
+    try:
+        port = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"expected a port in 0..65535, got {port}")
+    return port
+
+
+def _view_port(ns: argparse.Namespace) -> int | None:
+    """The viewer port of ``run --view`` / ``fleet start --view``, or None for no viewer."""
+    from agents.view import DEFAULT_PORT
+
+    if ns.view_port is not None:
+        return int(ns.view_port)
+    return DEFAULT_PORT if ns.view else None
+
+
+def _watch_args(p: argparse.ArgumentParser) -> None:
+    """What ``view`` and ``top`` take: the fleet to join and session flags."""
+    p.add_argument("target", nargs="?", default=None,
+                   help="run folder (default runs/current) or scenario of a running fleet")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"),
+                   help="where to look for the scenario's running fleet")
+    add_session_args(p)
 
 
 #: ``run --secure`` / ``fleet start --secure`` without DIR: throw-away keys in the run folder.
@@ -195,6 +229,14 @@ def build_parser() -> argparse.ArgumentParser:
                         "certificate; localhost, 127.0.0.1 and ::1 always are)")
 
     sub.add_parser("scenarios", help="list and check the shipped scenarios")
+
+    p = sub.add_parser("view", help="serve a running fleet to Foxglove over WebSocket")
+    _watch_args(p)
+    p.add_argument("--port", type=_port, default=8765, help="WebSocket port (default 8765)")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on")
+
+    p = sub.add_parser("top", help="a running fleet as a table in the terminal")
+    _watch_args(p)
 
     p = sub.add_parser("fleet", help="drive a background fleet (used by launch_scripts/)")
     fsub = p.add_subparsers(dest="action", required=True)
@@ -378,13 +420,18 @@ def _cmd_fleet(ns: argparse.Namespace) -> int:
             link = _link(ns)
             extra = (["--link-delay", ns.link_delay, "--link-loss", str(ns.link_loss)]
                      if link.delay or link.loss else [])
+            view_port = _view_port(ns)
             run_dir = fleetctl.start_background(ns.scenario, sc, ns.runs_dir,
                                                 control_mode=ns.control, agent_args=extra,
                                                 settings=_fleet_settings(ns, sc),
-                                                topology=ns.topology)
+                                                topology=ns.topology, view_port=view_port)
             rec = read_pids(run_dir)
             print(f"topology: {rec.topology} ({rec.topology_reason})\n"
                   f"join this fleet with: {' '.join(rec.join)}", file=sys.stderr)
+            if view_port is not None:
+                from agents.run import viewer_line
+
+                print(viewer_line(view_port, run_dir), file=sys.stderr)
             print(run_dir)
             return 0
         run_dir = ns.run_dir.resolve()
@@ -405,6 +452,25 @@ def _cmd_fleet(ns: argparse.Namespace) -> int:
     report = run_dir / REPORT_MD
     print(f"report: {report}" if report.exists() else f"no report in {run_dir}")
     return 0
+
+
+def _cmd_watch(ns: argparse.Namespace) -> int:
+    """``view`` and ``top``: find the fleet, then serve it or draw it."""
+    from agents.target import resolve_target
+
+    target = resolve_target(ns.target, settings_from_args(ns), user_connects=bool(ns.connect),
+                            runs_dir=ns.runs_dir)
+    if ns.command == "top":
+        from agents.top import run_top
+
+        return run_top(target)
+    from agents.view import ViewerError, run_view
+
+    try:
+        return run_view(target, host=ns.host, port=ns.port)
+    except ViewerError as exc:
+        print(f"clusterspace view: {exc}", file=sys.stderr)
+        return EXIT_USAGE
 
 
 def _dispatch(ns: argparse.Namespace) -> int:
@@ -429,6 +495,8 @@ def _dispatch(ns: argparse.Namespace) -> int:
         return _cmd_router(_own_settings(ns, "router"))
     if cmd == "fleet":
         return _cmd_fleet(ns)
+    if cmd in ("view", "top"):
+        return _cmd_watch(ns)
     sc = resolve_scenario(ns.scenario)
     if cmd == "keys":
         return _cmd_keys(ns, sc)
@@ -445,7 +513,7 @@ def _dispatch(ns: argparse.Namespace) -> int:
             code, _ = run_fleet(ns.scenario, sc, ns.runs_dir, duration=ns.duration,
                                 control_mode=ns.control, agent_args=extra,
                                 settings=_fleet_settings(ns, sc), topology=ns.topology,
-                                quiet=ns.quiet)
+                                quiet=ns.quiet, view_port=_view_port(ns))
         except FleetError as exc:
             print(f"clusterspace run: {exc}", file=sys.stderr)
             return 1
@@ -489,7 +557,7 @@ def main(argv: list[str] | None = None) -> int:
     ns = build_parser().parse_args(_secure_arg(sys.argv[1:] if argv is None else argv))
     try:
         return _dispatch(ns)
-    except (ScenarioError, ConfigError, FileNotFoundError, KeysError) as exc:
+    except (ScenarioError, ConfigError, FileNotFoundError, KeysError, RunDirError) as exc:
         print(f"clusterspace {ns.command}: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except SpecificationError as exc:

@@ -293,9 +293,10 @@ def _wait_listening(endpoint: str, proc: subprocess.Popen[bytes], timeout: float
 
 def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: bool,
                 duration: float | None = None, control_mode: str | None = None,
-                agent_args: list[str] | None = None) -> Fleet:
+                agent_args: list[str] | None = None, view_port: int | None = None) -> Fleet:
     """Start the router (if the plan has one), the supervisor, the controller (if the
-    definition needs one) and one agent per robot; write ``pids.json``; return at once.
+    definition needs one), one agent per robot and, with ``view_port``, the Foxglove viewer
+    (``clusterspace view``, process ``viewer``); write ``pids.json``; return at once.
 
     Parameters
     ----------
@@ -315,6 +316,8 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
         The agents' ``--control``.
     agent_args : list of str, optional
         More agent flags (link impairment).
+    view_port : int, optional
+        Start the viewer on this WebSocket port (0: any free port, see its log).
 
     Returns
     -------
@@ -362,6 +365,8 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
             if control_mode:
                 cmd += ["--control", control_mode]
             spawn(f"agent{rid}", [*cmd, *(agent_args or [])])
+        if view_port is not None:
+            spawn("viewer", [*_cli(), "view", ref, *plan.join, "--port", str(view_port)])
         write_pids(run_dir, record)
     except BaseException:  # Ctrl-C or a failed start half-way: stop what was started
         procs.stop(dict(reversed(fleet.children.items())), grace=1.0)
@@ -424,13 +429,14 @@ def stop_fleet(handles: Mapping[str, procs.Handle], *, grace: float = procs.STOP
 def start_background(ref: str, sc: Scenario, runs_dir: Path, *, control_mode: str | None = None,
                      agent_args: list[str] | None = None,
                      settings: SessionSettings | None = None,
-                     topology: TopologyChoice = "auto") -> Path:
+                     topology: TopologyChoice = "auto", view_port: int | None = None) -> Path:
     """Start a fleet detached (``fleet start``, ``start_fleet.sh``); return its run folder,
-    which ``runs/current`` then points at. The supervisor runs until stopped."""
+    which ``runs/current`` then points at. The supervisor runs until stopped; ``view_port``
+    also starts the viewer (see :func:`start_fleet`)."""
     plan = plan_fleet(sc.n, settings or SessionSettings(lease_ms=sc.lease_ms), topology)
     run_dir = new_run_dir(runs_dir, sc.name)
     start_fleet(ref, sc, run_dir, plan, detached=True, duration=0.0, control_mode=control_mode,
-                agent_args=agent_args)
+                agent_args=agent_args, view_port=view_port)
     point_current(runs_dir, run_dir)
     return run_dir
 

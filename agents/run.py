@@ -52,7 +52,7 @@ from transport.codec import Event, Trajectory, decode
 from transport.config import SessionSettings
 from transport.exceptions import MessageError, TransportError
 
-__all__ = ["FINISH_NOTE_WAIT", "Follower", "run_fleet"]
+__all__ = ["FINISH_NOTE_WAIT", "Follower", "run_fleet", "viewer_line"]
 
 #: Longest wait (s), once the run is over by the clock, for the supervisor to note it.
 FINISH_NOTE_WAIT = 3.0
@@ -242,6 +242,13 @@ async def _follow(f: Follower, watch: SessionSettings, stop: asyncio.Event) -> s
     return "interrupted"
 
 
+def viewer_line(port: int, run_dir: Path) -> str:
+    """Where a viewer started with the fleet serves (printed by ``run`` and ``fleet start``)."""
+    where = f"ws://127.0.0.1:{port}" if port else "the port in its log"
+    return (f"viewer: Foxglove WebSocket at {where} (open docs/foxglove-layout.json); "
+            f"log {log_path(run_dir, 'viewer')}")
+
+
 def _watch_settings(plan: Plan) -> SessionSettings:
     """A client of the fleet's endpoint (a peer accepts clients too): no extra mesh peer."""
     return replace(plan.member, mode="client", connect=(plan.endpoint,), listen=())
@@ -250,7 +257,8 @@ def _watch_settings(plan: Plan) -> SessionSettings:
 def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None = None,
               control_mode: str | None = None, agent_args: list[str] | None = None,
               settings: SessionSettings | None = None, topology: TopologyChoice = "auto",
-              quiet: bool = False, out: IO[str] = sys.stdout) -> tuple[int, Path]:
+              quiet: bool = False, out: IO[str] = sys.stdout,
+              view_port: int | None = None) -> tuple[int, Path]:
     """Run a scenario end to end.
 
     Parameters
@@ -276,6 +284,8 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
         Print only failures and the end.
     out : text stream
         Where to print.
+    view_port : int, optional
+        Also start the Foxglove viewer on this port (stopped with the fleet).
 
     Returns
     -------
@@ -301,10 +311,14 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
     length = sc.duration if duration is None else float(duration)
     try:
         fleet = start_fleet(ref, sc, run_dir, plan, detached=False, duration=duration,
-                            control_mode=control_mode, agent_args=agent_args)
+                            control_mode=control_mode, agent_args=agent_args,
+                            view_port=view_port)
     except KeyboardInterrupt:  # start_fleet stopped what it had started
         out.write("[run] interrupted while starting the fleet\n")
         return 130, run_dir
+    if view_port is not None:
+        out.write(f"[run] {viewer_line(view_port, run_dir)}\n")
+        out.flush()
     f = Follower(fleet, length, out, quiet)
     interrupted = False
     why = "error"

@@ -32,6 +32,8 @@ from agents.rundir import (
     recordings,
 )
 from agents.scenario import Scenario
+from agents.scene import SCHEMAS, SceneWriter
+from agents.watch import FleetWatch
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
@@ -52,6 +54,9 @@ from transport.exceptions import MessageError
 __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "recording_path", "recordings"]
 
 _log = logging.getLogger(__name__)
+
+#: Seconds between two rounds of the recording's Foxglove channels (agents/scene.py).
+SCENE_PERIOD = 0.2
 
 _LIVELINESS_SCHEMA: dict[str, Any] = {
     "type": "object", "title": "clusterspace.Liveliness",
@@ -117,6 +122,10 @@ class Supervisor(FleetService):
         self.recorder: Recorder | None = None
         self.finished = False
         self._adopt: asyncio.Event | None = None
+        # the recording's Foxglove channels (agents/scene.py), the viewer's messages
+        self.watch = FleetWatch(scenario)
+        self.watch.track, self.watch.shape = self.track, self.shape
+        self._scene = SceneWriter(self.watch, self._record_scene)
 
     # ------------------------------------------------------------------------- recording
     def _topic_for(self, key: str) -> str:
@@ -128,6 +137,10 @@ class Supervisor(FleetService):
             return
         self.recorder.add_channel(topic, schema, js)
         self.recorder.write(topic, obj, log_time=log_time, publish_time=publish_time)
+
+    def _record_scene(self, topic: str, obj: dict[str, Any], t: float) -> None:
+        schema = SCHEMAS[topic]
+        self._record(topic, schema["title"], schema, obj, t)
 
     def _note(self, what: str, detail: dict[str, Any]) -> None:
         """Record (and print) a supervisor event."""
@@ -158,9 +171,12 @@ class Supervisor(FleetService):
         pub = getattr(msg, "t", None)
         self._record(key, f"clusterspace.{kind.__name__}", json_schema(kind), to_jsonable(msg),
                      t_recv, pub if isinstance(pub, float) else None)
+        if isinstance(msg, Event):
+            self.watch.take_event(msg)
         if isinstance(msg, State):
             rid = self.keys.robot_id_from_key(key)
             if rid == msg.id and msg.id in self.sc.ids and not too_far_ahead(msg.t, t_recv):
+                self.watch.take_state(msg, t_recv)
                 j = self.sc.ids.index(msg.id)
                 old = self.states.get(j)
                 if old is None or newer(msg.t, t_recv, old.t, self._state_recv[j]):
@@ -171,6 +187,7 @@ class Supervisor(FleetService):
             self._on_inject(msg)
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
+        self.watch.on_alive(key, alive, t)
         rid = self.keys.robot_id_from_key(key)
         if key == self.keys.controller_alive:
             self.controller_alive = alive
@@ -333,7 +350,8 @@ class Supervisor(FleetService):
         node.watch_liveliness(self.keys.controller_alive, self._on_alive)
 
     def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
-        return [("ticker", self._ticker())]
+        return [("ticker", self._ticker()),
+                ("scene", self.every(SCENE_PERIOD, lambda: self._scene.tick(time.time())))]
 
     def finish(self) -> None:
         self._note("stopped", {"reason": self.stop_reason})
