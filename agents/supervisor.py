@@ -55,8 +55,10 @@ __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "recording_path",
 
 _log = logging.getLogger(__name__)
 
-#: Seconds between two rounds of the recording's Foxglove channels (agents/scene.py).
-SCENE_PERIOD = 0.2
+#: Seconds between two rounds of the recording's Foxglove channels (agents/scene.py), per
+#: robot (a round costs about 0.35 ms of CPU per robot), and at least.
+SCENE_PERIOD_PER_ROBOT = 0.01
+SCENE_PERIOD_MIN = 0.2
 
 _LIVELINESS_SCHEMA: dict[str, Any] = {
     "type": "object", "title": "clusterspace.Liveliness",
@@ -351,7 +353,8 @@ class Supervisor(FleetService):
 
     def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
         return [("ticker", self._ticker()),
-                ("scene", self.every(SCENE_PERIOD, lambda: self._scene.tick(time.time())))]
+                ("scene", self.every(max(SCENE_PERIOD_MIN, SCENE_PERIOD_PER_ROBOT * self.sc.n),
+                                     lambda: self._scene.tick(time.time())))]
 
     def finish(self) -> None:
         self._note("stopped", {"reason": self.stop_reason})

@@ -24,14 +24,16 @@ from agents.target import Target
 from agents.watch import FleetWatch, follow
 from transport.exceptions import TransportError
 
-__all__ = ["DEFAULT_PORT", "PERIOD", "View", "ViewerError", "run_view"]
+__all__ = ["DEFAULT_PORT", "PERIOD", "PERIOD_PER_ROBOT", "View", "ViewerError", "run_view"]
 
 _log = logging.getLogger(__name__)
 
 #: The WebSocket port Foxglove expects by default.
 DEFAULT_PORT = 8765
-#: Seconds between two rounds of periodic messages.
+#: Seconds between two rounds of periodic messages (at least; a round costs about 0.35 ms of
+#: CPU per robot, so a large fleet gets :data:`PERIOD_PER_ROBOT` s per robot).
 PERIOD = 0.1
+PERIOD_PER_ROBOT = 0.005
 
 
 class ViewerError(RuntimeError):
@@ -93,7 +95,8 @@ class View(Service):
                   f"ws://{self.host}:{server.port} (layout: docs/foxglove-layout.json)",
                   file=self.out, flush=True)
             why = await follow(self.watch, self.target.settings, self.stop_event,
-                               tick=self._writer.tick, period=PERIOD, name="viewer")
+                               tick=self._writer.tick, name="viewer",
+                               period=max(PERIOD, PERIOD_PER_ROBOT * self.watch.sc.n))
             print(f"[view] {why}", file=self.out, flush=True)
         except TransportError as exc:
             _log.error("viewer: cannot follow the fleet: %s", exc)
