@@ -4,7 +4,7 @@ A run folder ``runs/<scenario>-<YYYYmmdd-HHMMSS>[-k]/`` holds::
 
     pids.json          every process of the fleet: pid, command line, log (see FleetRecord)
     logs/<name>.log    stdout and stderr of each process (supervisor, controller, router,
-                       agent<ID>)
+                       agent<ID>, viewer)
     faults.jsonl       one line per kill/restart made with kill_agent.sh / restart_agent.sh
     recording.mcap     the supervisor's recording; a restarted supervisor writes
                        recording-2.mcap, recording-3.mcap, ... (nothing is overwritten)
@@ -164,9 +164,9 @@ def recordings(run_dir: Path) -> list[Path]:
 # ------------------------------------------------------------------------------- process names
 def process_name(who: str) -> str:
     """The process name for a user's ``who``: ``"2"`` -> ``"agent2"``; ``supervisor``,
-    ``controller``, ``router`` and ``agent<ID>`` are kept."""
+    ``controller``, ``router``, ``viewer`` and ``agent<ID>`` are kept."""
     who = str(who).strip()
-    if who in ("supervisor", "controller", "router") or who.startswith("agent"):
+    if who in ("supervisor", "controller", "router", "viewer") or who.startswith("agent"):
         return who
     return f"agent{who}"
 

@@ -5,6 +5,7 @@
 # and the endpoint to join (stderr), then the run folder (stdout); runs/current points at it.
 #   launch_scripts/start_fleet.sh SCENARIO [N] [--control event] [--link-delay 20ms ...]
 #       [--router|--peer] [--listen EP] [--connect EP] [--mode client] [--lease-ms MS] ...
+#       [--view] [--view-port PORT]   (also the Foxglove viewer, default ws://127.0.0.1:8765)
 # SCENARIO is a .toml file, a shipped name (paper_chain, ...) or chain/star/potential, in which
 # case N (default 3) sets the number of robots.
 set -euo pipefail

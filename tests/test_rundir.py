@@ -133,7 +133,8 @@ def test_new_run_dir_and_current(tmp_path):
 
 def test_process_names():
     assert process_name("2") == "agent2"
-    assert [process_name(w) for w in ("agent7", "router", "controller", "supervisor")] == \
-        ["agent7", "router", "controller", "supervisor"]
+    assert [process_name(w) for w in ("agent7", "router", "controller", "supervisor",
+                                      "viewer")] == \
+        ["agent7", "router", "controller", "supervisor", "viewer"]
     assert robot_of("agent12") == 12
     assert robot_of("router") is None and robot_of("agentx") is None
