@@ -38,12 +38,14 @@ from transport.bridge import Node
 from transport.codec import Event, Shape, State, decode, decode_state
 from transport.codec import Trajectory as TrajectoryMsg
 from transport.config import SessionSettings
-from transport.exceptions import MessageError
+from transport.exceptions import MessageError, TransportError
 from transport.keys import FleetKeys
 
 __all__ = [
     "EVENTS_KEPT",
+    "OPEN_WAIT",
     "SHOWN_EVENTS",
+    "SILENT_AFTER",
     "Edge",
     "EdgeState",
     "FleetWatch",
@@ -67,6 +69,8 @@ _RATE_WINDOW = 2.0
 _SEQS_KEPT = 64
 #: A live robot silent for this long (s) is shown as ``silent``.
 SILENT_AFTER = 1.0
+#: How long (s) :func:`follow` keeps trying to open its session.
+OPEN_WAIT = 60.0
 
 #: How a robot is doing: ``alive`` (token and recent states), ``silent`` (token but no state
 #: for :data:`SILENT_AFTER` s), ``rejoining`` (restarted, taking its place), ``lost`` (its token
@@ -416,11 +420,13 @@ def _summary(ev: Event) -> str:
 
 async def follow(watch: FleetWatch, settings: SessionSettings, stop: asyncio.Event, *,
                  tick: Callable[[float], None], period: float, name: str = "watch",
-                 end_when_gone: float | None = 1.0) -> str:
+                 end_when_gone: float | None = 1.0, open_wait: float = OPEN_WAIT) -> str:
     """Follow a fleet until ``stop`` is set or the fleet is gone; call ``tick`` meanwhile.
 
     The node subscribes to states (newest per key), events, trajectory, shape and the fleet's
-    liveliness; it declares no token and publishes nothing.
+    liveliness; it declares no token and publishes nothing. A session that cannot be opened
+    (the fleet's endpoint not listening yet, as when the view starts with its fleet on a
+    loaded machine) is tried again every half second for ``open_wait`` s.
 
     Parameters
     ----------
@@ -439,6 +445,8 @@ async def follow(watch: FleetWatch, settings: SessionSettings, stop: asyncio.Eve
         Node name in logs.
     end_when_gone : float or None
         End this many seconds after every process of the fleet is gone (None: never).
+    open_wait : float
+        How long (s) to keep trying to open the session.
 
     Returns
     -------
@@ -448,25 +456,45 @@ async def follow(watch: FleetWatch, settings: SessionSettings, stop: asyncio.Eve
     Raises
     ------
     TransportError
-        If the session cannot be opened.
+        If the session cannot be opened within ``open_wait`` s.
     """
-    k = watch.keys
-    async with Node(settings, name=name) as node:
-        node.subscribe(k.all_states, watch.on_state, latest_only=True)
-        node.subscribe(k.events, watch.on_event)
-        node.subscribe(k.trajectory, watch.on_trajectory)
-        node.subscribe(k.shape, watch.on_shape)
-        node.watch_liveliness(k.everything, watch.on_alive)
-        gone_since: float | None = None
-        while not stop.is_set():
-            now = time.time()
-            with node.lock:
-                tick(now)
-                gone = watch.fleet_gone
-            gone_since = (gone_since or time.monotonic()) if gone else None
-            if (end_when_gone is not None and gone_since is not None
-                    and time.monotonic() - gone_since >= end_when_gone):
-                return "fleet gone"
+    deadline = time.monotonic() + open_wait
+    while True:
+        node = Node(settings, name=name)
+        try:
+            await node.open()
+        except TransportError:
+            if stop.is_set() or time.monotonic() >= deadline:
+                raise
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), timeout=period)
+                await asyncio.wait_for(stop.wait(), timeout=0.5)
+            continue
+        try:
+            return await _follow_on(watch, node, stop, tick, period, end_when_gone)
+        finally:
+            await node.close()
+
+
+async def _follow_on(watch: FleetWatch, node: Node, stop: asyncio.Event,
+                     tick: Callable[[float], None], period: float,
+                     end_when_gone: float | None) -> str:
+    """The body of :func:`follow` on an open node."""
+    k = watch.keys
+    node.subscribe(k.all_states, watch.on_state, latest_only=True)
+    node.subscribe(k.events, watch.on_event)
+    node.subscribe(k.trajectory, watch.on_trajectory)
+    node.subscribe(k.shape, watch.on_shape)
+    node.watch_liveliness(k.everything, watch.on_alive)
+    gone_since: float | None = None
+    while not stop.is_set():
+        now = time.time()
+        with node.lock:
+            tick(now)
+            gone = watch.fleet_gone
+        gone_since = (gone_since or time.monotonic()) if gone else None
+        if (end_when_gone is not None and gone_since is not None
+                and time.monotonic() - gone_since >= end_when_gone):
+            return "fleet gone"
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), timeout=period)
     return "stopped"
