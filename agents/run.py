@@ -57,6 +57,10 @@ __all__ = ["FINISH_NOTE_WAIT", "Follower", "run_fleet"]
 #: Longest wait (s), once the run is over by the clock, for the supervisor to note it.
 FINISH_NOTE_WAIT = 3.0
 
+#: How long ``run`` tries to open its session on the fleet's endpoint while the supervisor
+#: runs (a client's single attempt waits 10 s; a loaded machine can start slower).
+FOLLOW_OPEN_WAIT = 60.0
+
 #: Agent and controller events relayed to the terminal.
 _RELAYED = ("repair", "rejoined", "watchdog", "refused", "controller_halt",
             "controller_resume", "inject_accepted", "inject_refused")
@@ -200,45 +204,63 @@ class Follower:
 
 
 async def _follow(f: Follower, watch: SessionSettings, stop: asyncio.Event) -> str:
-    """Follow the fleet until it is finished, its supervisor exits or ``stop`` is set."""
-    try:
-        async with Node(watch, name="run") as node:
-            node.subscribe(f.keys.trajectory, f.on_trajectory)
-            node.subscribe(f.keys.events, f.on_event)
-            node.watch_liveliness(f.keys.everything, f.on_alive)
-            last_check = last_note = 0.0
-            while not stop.is_set():
+    """Follow the fleet until it is finished, its supervisor exits or ``stop`` is set.
+
+    The session is a client of the fleet's endpoint, which a slow machine may open late (the
+    supervisor seeds a peer fleet): opening is retried for :data:`FOLLOW_OPEN_WAIT` s while
+    the supervisor runs.
+    """
+    deadline = time.monotonic() + FOLLOW_OPEN_WAIT
+    opened = False
+    while True:
+        try:
+            async with Node(watch, name="run") as node:
+                opened = True
+                return await _watch(f, node, stop)
+        except TransportError as exc:
+            sup = f.fleet.handles().get("supervisor")
+            if (opened or stop.is_set() or time.monotonic() >= deadline or sup is None
+                    or not procs.alive(sup)):
+                f.say(f"{'lost' if opened else 'cannot follow'} the fleet: {exc}", always=True)
+                return "error"
+            f.say(f"the fleet's endpoint is not open yet ({exc}); trying again")
+
+
+async def _watch(f: Follower, node: Node, stop: asyncio.Event) -> str:
+    """The body of :func:`_follow` on an open session."""
+    node.subscribe(f.keys.trajectory, f.on_trajectory)
+    node.subscribe(f.keys.events, f.on_event)
+    node.watch_liveliness(f.keys.everything, f.on_alive)
+    last_check = last_note = 0.0
+    while not stop.is_set():
+        f.relay()
+        # the supervisor's finished event ends the run; the trajectory clock only when
+        # the supervisor is gone or silent for a few seconds past the end
+        grace = 0.0 if f.keys.supervisor_alive not in f.alive else FINISH_NOTE_WAIT
+        if f.finished or f.clock_done(grace):
+            why = f.finished or f"the trajectory is {f.duration:g} s old"
+            f.say(f"finished: {why}", always=True)
+            f.noted = f.noted or bool(f.finished)  # the event comes with the note
+            # the supervisor notes the end in its recording on its next tick (so the
+            # report tells the shutdown from faults): give it that tick
+            deadline = time.monotonic() + FINISH_NOTE_WAIT
+            while not f.noted and time.monotonic() < deadline and not stop.is_set():
+                await asyncio.sleep(0.1)
                 f.relay()
-                # the supervisor's finished event ends the run; the trajectory clock only when
-                # the supervisor is gone or silent for a few seconds past the end
-                grace = 0.0 if f.keys.supervisor_alive not in f.alive else FINISH_NOTE_WAIT
-                if f.finished or f.clock_done(grace):
-                    why = f.finished or f"the trajectory is {f.duration:g} s old"
-                    f.say(f"finished: {why}", always=True)
-                    f.noted = f.noted or bool(f.finished)  # the event comes with the note
-                    # the supervisor notes the end in its recording on its next tick (so the
-                    # report tells the shutdown from faults): give it that tick
-                    deadline = time.monotonic() + FINISH_NOTE_WAIT
-                    while not f.noted and time.monotonic() < deadline and not stop.is_set():
-                        await asyncio.sleep(0.1)
-                        f.relay()
-                    return "finished"
-                if time.monotonic() - last_check >= 0.5:
-                    last_check = time.monotonic()
-                    why = f.check_exits()
-                    if why:
-                        f.say(why, always=True)
-                        return "supervisor"
-                    lonely = f.keys.supervisor_alive not in f.alive and f.t0 is not None
-                    if lonely and time.monotonic() - last_note >= 1.0:
-                        last_note = time.monotonic()
-                        robots = sum(1 for k in f.alive if f.keys.robot_id_from_key(k) is not None)
-                        f.say(f"no supervisor; {robots} robots alive")
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), timeout=0.25)
-    except TransportError as exc:
-        f.say(f"cannot follow the fleet: {exc}", always=True)
-        return "error"
+            return "finished"
+        if time.monotonic() - last_check >= 0.5:
+            last_check = time.monotonic()
+            why = f.check_exits()
+            if why:
+                f.say(why, always=True)
+                return "supervisor"
+            lonely = f.keys.supervisor_alive not in f.alive and f.t0 is not None
+            if lonely and time.monotonic() - last_note >= 1.0:
+                last_note = time.monotonic()
+                robots = sum(1 for k in f.alive if f.keys.robot_id_from_key(k) is not None)
+                f.say(f"no supervisor; {robots} robots alive")
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), timeout=0.25)
     return "interrupted"
 
 
