@@ -253,8 +253,10 @@ class FleetWatch:
     def take_state(self, msg: State, t_recv: float) -> None:
         """Take a decoded state (dropped if stale, unknown or sent from the future)."""
         view = self.robots.get(msg.id)
-        if view is None or too_far_ahead(msg.t, t_recv):
-            self.rejected += view is None
+        if view is None:  # not a robot of this fleet
+            self.rejected += 1
+            return
+        if too_far_ahead(msg.t, t_recv):
             return
         view.arrivals.append(t_recv)
         view.first_arrival = view.first_arrival or t_recv
