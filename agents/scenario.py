@@ -26,7 +26,14 @@ from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
 from cluster.formation import formation_poses
 from cluster.leadfollower import LeadFollower
-from cluster.options import LAW_MODES, ROBOT_MODELS, LawMode, RobotModel, check_option
+from cluster.options import (
+    GRADIENTS,
+    LAW_MODES,
+    ROBOT_MODELS,
+    LawMode,
+    RobotModel,
+    check_option,
+)
 from cluster.potential import PotentialField
 from cluster.structure import VirtualStructure
 from cluster.trajectory import ShapeRamp, ShapeSchedule, Trajectory, trajectory_from_spec
@@ -73,7 +80,7 @@ _DEF_KEYS = {
     "triangle": {"type", "heading_offset"},
     "lead_follower": {"type", "parents", "bearing"},
     "potential_field": {"type", "edges", "goals", "leaders", "metric", "xi", "xi_goal",
-                        "heading_gain", "repulsion_radius", "repulsion_gain"},
+                        "heading_gain", "repulsion_radius", "repulsion_gain", "gradient"},
     "virtual_structure": {"type", "points", "heading_offset"},
 }
 _ROBOT_KEYS = {"ids", "initial", "model", "lookahead", "perturbation", "seed"}
@@ -290,9 +297,12 @@ def _build_definition(spec: dict[str, Any], ids: list[int], source: str) -> Clus
             gains = {k: _number(spec[k], source, f"definition.{k}")
                      for k in ("xi", "xi_goal", "heading_gain", "repulsion_radius",
                                "repulsion_gain") if k in spec}
+            gradient = _option(source, "definition.gradient", spec.get("gradient", "robot"),
+                               GRADIENTS)
             return PotentialField(
                 len(ids), [tuple(e) for e in edges], [tuple(g) for g in goals],  # type: ignore[misc]
-                leaders=lead, metric=spec.get("metric", "vector"), labels=ids, **gains)
+                leaders=lead, metric=spec.get("metric", "vector"), gradient=gradient,
+                labels=ids, **gains)
         pts = _pairs(spec.get("points"), source, "definition.points", numbers=True)
         if len(pts) != len(ids):
             raise _err(source, "definition.points",

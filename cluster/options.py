@@ -26,11 +26,13 @@ from cluster.exceptions import SpecificationError
 
 __all__ = [
     "BEARINGS",
+    "GRADIENTS",
     "LAW_MODES",
     "METRICS",
     "ROBOT_MODELS",
     "TRAJECTORY_TYPES",
     "Bearing",
+    "Gradient",
     "LawMode",
     "Metric",
     "RobotModel",
@@ -42,6 +44,9 @@ __all__ = [
 Bearing = Literal["global", "body"]
 #: Potential-field variables: relative vectors, or distances (rotation left free).
 Metric = Literal["vector", "distance"]
+#: Potential-field law: the robot-space gradient ``-dU/dr``, or the paper's cluster-space
+#: gradient ``F = -dU/dc`` mapped through ``J^-1`` (:class:`cluster.potential.PotentialField`).
+Gradient = Literal["robot", "cluster"]
 #: Simulated robot models (:func:`cluster.robots.make_robots`).
 RobotModel = Literal["holonomic", "diffdrive"]
 #: How a fleet law runs (:func:`cluster.law.make_law`): by definition, or forced.
@@ -53,6 +58,8 @@ TrajectoryType = Literal["sine", "line", "circle", "waypoints", "still"]
 BEARINGS: Final[tuple[Bearing, ...]] = get_args(Bearing)
 #: Allowed values of :data:`Metric`.
 METRICS: Final[tuple[Metric, ...]] = get_args(Metric)
+#: Allowed values of :data:`Gradient`.
+GRADIENTS: Final[tuple[Gradient, ...]] = get_args(Gradient)
 #: Allowed values of :data:`RobotModel`.
 ROBOT_MODELS: Final[tuple[RobotModel, ...]] = get_args(RobotModel)
 #: Allowed values of :data:`LawMode`.

@@ -4,8 +4,16 @@ Cluster variables are relative positions ``d_ij = p_j - p_i`` over the edges of 
 graph, goal variables ``d_ig = v_k - p_i`` to virtual leaders ``v_k`` (the goal moving along
 the trajectory, plus optional extra leaders), and the robots' headings. The Jacobian is the
 incidence-matrix form of eq. (19). The control law is the gradient of the quadratic potential of
-eq. (20), ``U = sum 1/2 xi |d - d_des|^2``, plus the goal's feed-forward velocity; each robot's
+eq. (20), ``U = sum 1/2 xi |d - d_des|^2``, plus each robot's own virtual leader's velocity
+fed forward; each robot's
 part of the gradient involves only the edges that touch it, so it needs only its neighbours.
+
+Two laws (``gradient``): ``"robot"`` (the default) descends ``U`` in robot space, ``rdot =
+-dU/dr = J^T F``, which needs only graph neighbours but converges at the rates of the
+eigenvalues of ``J J^T`` (on the paper's Fig. 11 tree the slowest mode is 0.268 xi);
+``"cluster"`` is the paper's law, ``F = -dU/dc`` in cluster space mapped through ``J^-1``, so
+every cluster variable converges at its own gain, at the price of robots needing the variables
+their row of ``J^-1`` uses (on a tree, the edges to the goal; :meth:`PotentialField.dependencies`).
 
 Variants: ``metric="distance"`` uses ``|d_ij|`` instead of the vector (rotation left free, the
 paper's [20]; extra virtual leaders pin it, [9]); short-range repulsion between neighbours.
@@ -23,11 +31,11 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cluster.angles import rot2, wrap
-from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
+from cluster.base import ClusterDefinition, Sparsity, as_cluster_vector, as_robot_vector
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
-from cluster.options import METRICS, Metric, check_option
+from cluster.options import GRADIENTS, METRICS, Gradient, Metric, check_option
 
-__all__ = ["METRICS", "PotentialField", "potential_velocity"]
+__all__ = ["GRADIENTS", "METRICS", "PotentialField", "potential_velocity"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -126,6 +134,9 @@ class PotentialField(ClusterDefinition):
         Gains of the edge and goal potentials and of the heading loop (1/s).
     repulsion_radius, repulsion_gain : float
         Short-range repulsion between graph neighbours (off when 0).
+    gradient : {"robot", "cluster"}
+        The control law: robot-space gradient, or the paper's cluster-space gradient through
+        ``J^-1`` (see the module's docstring).
     labels : sequence of int, optional
         Robot ids, default 1..n.
     """
@@ -143,10 +154,12 @@ class PotentialField(ClusterDefinition):
         heading_gain: float = 1.0,
         repulsion_radius: float = 0.0,
         repulsion_gain: float = 0.0,
+        gradient: Gradient = "robot",
         labels: Sequence[int] | None = None,
     ) -> None:
         super().__init__(n, labels)
         self.metric: Metric = check_option("metric", metric, METRICS)
+        self.gradient: Gradient = check_option("gradient", gradient, GRADIENTS)
         self.edges = self._pairs(edges, "edges", n, n)
         self.leaders = np.zeros((1, 2)) if leaders is None else np.asarray(leaders, float)
         if self.leaders.ndim != 2 or self.leaders.shape[1] != 2 or not self.leaders.shape[0]:
@@ -179,7 +192,9 @@ class PotentialField(ClusterDefinition):
                     "PotentialField: every connected group of robots needs a goal (vector "
                     f"metric); robots {self._ungoaled()} are not tied to any goal"
                 )
-            self._pinv = np.linalg.pinv(inc)
+            pinv = np.linalg.pinv(inc)
+            pinv[np.abs(pinv) < 1e-12] = 0.0  # exact zeros: the sparsity J^-1 is known to have
+            self._pinv = pinv
 
     @staticmethod
     def _pairs(pairs: Sequence[tuple[int, int]], what: str, n: int, m: int) -> IntArray:
@@ -284,6 +299,34 @@ class PotentialField(ClusterDefinition):
         th = float(x[2])
         drot = np.array([[-np.sin(th), -np.cos(th)], [np.cos(th), -np.sin(th)]])
         return np.asarray(xd[:2] + xd[2] * self.leaders @ drot.T, dtype=np.float64)
+
+    def feed_forward(self, leader_rates: ArrayLike) -> FloatArray:
+        """Each robot's feed-forward velocity from the virtual leaders' velocities.
+
+        A robot with goals moves with its own virtual leaders (the mean of their velocities
+        when it has several); a robot without a goal moves with the mean of all virtual
+        leaders (the formation's translation).
+
+        Parameters
+        ----------
+        leader_rates : array_like, shape (L, 2)
+            Virtual-leader velocities (m/s), from :meth:`leader_rates`.
+
+        Returns
+        -------
+        ndarray, shape (n, 2)
+            Feed-forward velocity of every robot (m/s).
+        """
+        Vd = np.asarray(leader_rates, dtype=np.float64).reshape(-1, 2)
+        out = np.tile(Vd.mean(axis=0), (self.n, 1))
+        if self.goals.size:
+            total = np.zeros((self.n, 2))
+            count = np.zeros(self.n)
+            np.add.at(total, self.goals[:, 0], Vd[self.goals[:, 1]])
+            np.add.at(count, self.goals[:, 0], 1.0)
+            has = count > 0
+            out[has] = total[has] / count[has, None]
+        return out
 
     # ----------------------------------------------------------------------------- kinematics
     def kin(self, r: ArrayLike, leaders: ArrayLike | None = None) -> FloatArray:
@@ -479,18 +522,81 @@ class PotentialField(ClusterDefinition):
         gmask = np.isin(self.goals[:, 0], idx)
         V = self.leader_points(ref)
         Vd = self.leader_rates(ref, ref_rate)
+        cluster_law = self.gradient == "cluster"
         grad = potential_velocity(
             P[:, :2], self.edges[emask], ed[emask], self.goals[gmask, 0],
-            V[self.goals[gmask, 1]], gd[gmask], xi=self.xi, xi_goal=self.xi_goal,
-            metric=self.metric, repulsion_radius=self.repulsion_radius,
-            repulsion_gain=self.repulsion_gain,
+            V[self.goals[gmask, 1]], gd[gmask], xi=0.0 if cluster_law else self.xi,
+            xi_goal=0.0 if cluster_law else self.xi_goal, metric=self.metric,
+            repulsion_radius=self.repulsion_radius, repulsion_gain=self.repulsion_gain,
         )
         c_des, cd_des = self.desired(ref, ref_rate, shape)
         th_des = c_des[-self.n :]
         out = np.zeros((idx.size, 3))
-        out[:, :2] = grad[idx] + Vd.mean(axis=0)
+        if cluster_law:
+            out[:, :2] = grad[idx] + self.cluster_gradient_velocity(P, V, Vd, ed, gd)[idx]
+        else:
+            out[:, :2] = grad[idx] + self.feed_forward(Vd)[idx]
         out[:, 2] = cd_des[-self.n :][idx] + self.heading_gain * wrap(th_des[idx] - P[idx, 2])
         return out
+
+    def cluster_gradient_velocity(self, P: FloatArray, V: FloatArray, Vd: FloatArray,
+                                  ed: FloatArray, gd: FloatArray) -> FloatArray:
+        """The paper's law: ``pdot = J^-1 (F - B vdot)`` with ``F = -dU/dc``.
+
+        ``F`` holds ``xi (c_des - c)`` for the edge variables and ``xi_goal (c_des - c)`` for
+        the goals; ``B vdot`` is how the moving virtual leaders change the goal variables
+        (``vdot_k`` for a vector goal, ``u . vdot_k`` with ``u`` the unit vector to the leader
+        for a distance goal), so that each cluster variable obeys ``cdot = F``. ``J^-1`` is
+        the constant left inverse (vector metric) or the pseudo-inverse of ``J(r)`` over the
+        positions (distance metric).
+
+        Parameters
+        ----------
+        P : ndarray, shape (n, 3)
+            Robot poses (only the robots of a row's dependencies need be current).
+        V, Vd : ndarray, shape (L, 2)
+            Virtual-leader positions (m) and velocities (m/s).
+        ed, gd : ndarray
+            Desired edge and goal values, as :meth:`split_shape` returns them.
+
+        Returns
+        -------
+        ndarray, shape (n, 2)
+            Position velocity of every robot (m/s).
+        """
+        i, j = self.edges[:, 0], self.edges[:, 1]
+        gi, gk = self.goals[:, 0], self.goals[:, 1]
+        d = P[j, :2] - P[i, :2]
+        dg = V[gk] - P[gi, :2]
+        if self._k == 2:
+            rhs = np.concatenate([self.xi * (ed - d), self.xi_goal * (gd - dg) - Vd[gk]])
+            return np.asarray(self._pinv @ rhs, dtype=np.float64)
+        nd = np.hypot(d[:, 0], d[:, 1])
+        ng = np.hypot(dg[:, 0], dg[:, 1])
+        if np.any(nd < 1e-9) or np.any(ng < 1e-9):
+            raise SingularityError("PotentialField: robots coincide with a neighbour or their "
+                                   "virtual leader; the distance law's J^-1 is undefined")
+        u, ug = d / nd[:, None], dg / ng[:, None]
+        E, G = len(self.edges), len(self.goals)
+        Jp = np.zeros((E + G, 2 * self.n))
+        for e in range(E):
+            Jp[e, 2 * i[e] : 2 * i[e] + 2] = -u[e]
+            Jp[e, 2 * j[e] : 2 * j[e] + 2] = u[e]
+        for g in range(G):
+            Jp[E + g, 2 * gi[g] : 2 * gi[g] + 2] = -ug[g]
+        rhs = np.concatenate([self.xi * (ed - nd), self.xi_goal * (gd - ng)
+                              - np.einsum("ij,ij->i", ug, Vd[gk])])
+        return np.asarray((np.linalg.pinv(Jp) @ rhs).reshape(self.n, 2), dtype=np.float64)
+
+    def dependencies(self, sparsity: Sparsity | None = None) -> dict[int, frozenset[int]]:
+        """Robot-space gradient: the graph neighbours (the base rule). Cluster-space gradient:
+        every robot that a variable used by the robot's rows of ``J^-1`` depends on."""
+        if self.gradient == "robot":
+            return super().dependencies(sparsity)
+        sp = self.sparsity() if sparsity is None else sparsity
+        uses, touches = sp.inverse_block_pattern(), sp.block_pattern()
+        return {r: frozenset(np.flatnonzero(touches[uses[r]].any(axis=0)).tolist()) | {r}
+                for r in range(self.n)}
 
     def formation_error(self, r: ArrayLike, shape: Mapping[str, float]) -> FloatArray:
         """For each robot, the largest error (m) of the edge variables that touch it."""
