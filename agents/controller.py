@@ -6,6 +6,8 @@ Jacobian at the control rate, and publishes each robot's velocity command. When 
 (its liveliness token goes) or its state goes stale, the controller cannot compute the cluster
 variables any more: it commands every robot to stop, says why in an event, and resumes when
 the fleet is whole again. Agents stop by themselves when commands stop coming (watchdog).
+Near a singularity its commands slow down (:mod:`cluster.conditioning`) and it puts a
+``near_singular`` event, and ``singularity_clear`` once clear again.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import numpy as np
 from agents.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.ordering import newer
 from agents.scenario import Scenario
+from cluster.conditioning import COND_SLOW, ConditionWatch
 from cluster.exceptions import SpecificationError
 from cluster.law import CentralizedLaw
 from transport.bridge import Node
@@ -50,6 +53,7 @@ class ClusterController(FleetService):
         self.rate = float(rate or scenario.rate)
         self.law = CentralizedLaw(scenario.definition, scenario.gains, scenario.limits,
                                   controls_heading=scenario.model != "diffdrive")
+        self.watch = ConditionWatch()
         self.states: dict[int, tuple[State, float]] = {}
         self.alive: set[int] = set()
         self.seq = 0
@@ -150,7 +154,16 @@ class ClusterController(FleetService):
         if not np.all(np.isfinite(cmds)):
             self._halt("non-finite command")
             cmds = np.zeros((n, 3))
+        self._watch_condition()
         self._publish_all(cmds, origin)
+
+    def _watch_condition(self) -> None:
+        """Say when the fleet drifts toward a singularity and is slowed (and when not)."""
+        law = self.law
+        warn = self.watch.update(law.condition)
+        if warn is not None:
+            self.event(warn, {"condition": law.condition, "speed_scale": law.scale,
+                              "threshold": COND_SLOW})
 
     def stats_detail(self) -> dict[str, object]:
         return {"halted": self.halted_reason or "", "rate": self.rate}

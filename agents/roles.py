@@ -5,7 +5,9 @@ A robot agent (:mod:`agents.robot`) runs exactly one role at a time:
 - :class:`Leader`: the root of a lead-follower tree tracks the trajectory (at its own slot
   when it was promoted after the root was lost);
 - :class:`Follower`: regulates its ``(d, psi, phi)`` block relative to its effective leader,
-  feeding the leader's published velocity forward (the local inverse block), on floats;
+  feeding the leader's published velocity forward (the local inverse block), on floats; it
+  slows down near a singularity and says so (``near_singular`` / ``singularity_clear``
+  events, :mod:`cluster.conditioning`);
 - :class:`PotentialMember`: a potential-field robot descends the potential of its graph
   neighbours' positions;
 - :class:`Member`: a robot of a centralized cluster applies the controller's latest command,
@@ -26,6 +28,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from agents.ordering import newer
+from cluster.conditioning import COND_SLOW, ConditionWatch
 from cluster.formation import formation_poses
 from cluster.law import PotentialBlock
 from cluster.leadfollower import LeadFollower
@@ -134,6 +137,7 @@ class Follower(Role):
         self.law = FollowerLaw(sc.gains, sc.limits, body=body, controls_heading=agent.turns)
         lab = sc.definition.labels[agent.index]
         self.keys = (f"d{lab}", f"psi{lab}", f"phi{lab}")
+        self.watch = ConditionWatch()
 
     def source(self, now: float) -> Provenance | None:
         heard = self.agent.leader_state(now)
@@ -161,7 +165,12 @@ class Follower(Role):
         c_des, cd_des = self.law.targets(
             shape[kd], shape[kp], shape[kf],
             (rates.get(kd, 0.0), rates.get(kp, 0.0), rates.get(kf, 0.0)), ref_th, ref_w)
-        return self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
+        u = self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
+        warn = self.watch.update(self.law.condition)
+        if warn is not None:
+            a.event(warn, {"condition": self.law.condition, "speed_scale": self.law.scale,
+                           "threshold": COND_SLOW, "leader": heard.id})
+        return u
 
 
 class PotentialMember(Role):

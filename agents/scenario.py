@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cluster.base import ClusterDefinition
+from cluster.conditioning import check_shape_condition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
 from cluster.formation import formation_poses
@@ -397,8 +398,13 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
                                _number(r.get("duration", 0.0), source, f"{where}.duration")))
     schedule = ShapeSchedule(base, tuple(ramps))
     try:
+        check_shape_condition(definition, base)
+    except SpecificationError as exc:
+        raise _err(source, "[shape]", str(exc)) from None
+    try:
         for t in np.linspace(0.0, duration, 41):
             definition.check_shape(schedule.at(float(t))[0])
+            check_shape_condition(definition, schedule.at(float(t))[0], f"shape at t={t:.3g} s")
     except SpecificationError as exc:
         raise _err(source, "shape_ramps", f"the ramped shape becomes unreachable: {exc}") from None
 

@@ -4,8 +4,9 @@ Every process keeps one :class:`ShapeState`. It starts from the scenario's shape
 whose times count from the trajectory's start, and applies ``Shape`` messages in revision
 order: each change ramps from the values in force at the message's send time to the new ones
 over ``ramp`` seconds. Since every process applies the same messages the same way, they agree
-on the shape at any time. A change the definition cannot reach is refused (SpecificationError)
-and the last good shape stays.
+on the shape at any time. A change the definition cannot reach, or one whose configuration is
+near-singular (:func:`cluster.conditioning.check_shape_condition`), is refused
+(SpecificationError) and the last good shape stays.
 
 :meth:`ShapeState.current` is what a control step calls: between ramps the shape is constant,
 and it hands back the same values, with the same version number, without recomputing them.
@@ -18,6 +19,7 @@ import math
 import numpy as np
 
 from cluster.base import ClusterDefinition
+from cluster.conditioning import check_shape_condition
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import ShapeRamp, ShapeSchedule
 from transport.codec import Shape
@@ -117,7 +119,9 @@ class ShapeState:
                       for k, v in msg.values.items())
         schedule = ShapeSchedule(dict(current), ramps)
         for u in np.linspace(0.0, 1.0, RAMP_CHECKS if msg.ramp > 0 else 2):
-            self.definition.check_shape(schedule.at(start + u * msg.ramp + (u == 1.0))[0])
+            values = schedule.at(start + u * msg.ramp + (u == 1.0))[0]
+            self.definition.check_shape(values)
+            check_shape_condition(self.definition, values, f"shape rev {msg.rev}")
         return schedule
 
     def apply(self, msg: Shape) -> bool:

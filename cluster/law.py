@@ -25,6 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cluster.angles import wrap
 from cluster.base import ClusterDefinition
+from cluster.conditioning import follower_condition, speed_scale
 from cluster.control import (
     ClusterController,
     Gains,
@@ -89,12 +90,21 @@ class CentralizedLaw(FormationLaw):
         self.controller = ClusterController(definition.angular, gains)
         self.limits = limits
         self.controls_heading = controls_heading
+        #: cond(J) at the last command and the share of the command kept
+        #: (:mod:`cluster.conditioning`).
+        self.condition = 1.0
+        self.scale = 1.0
 
     def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
                 ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
+        """Commands (n, 3), scaled to the limits, then by
+        :func:`~cluster.conditioning.speed_scale` of ``cond(J)``."""
         c_des, cd_des = self.definition.desired(ref, ref_rate, shape, shape_rate)
-        return centralized_command(self.definition, poses.reshape(-1), c_des, cd_des,
-                                   self.controller, dt, self.limits, turn=self.controls_heading)
+        u = centralized_command(self.definition, poses.reshape(-1), c_des, cd_des,
+                                self.controller, dt, self.limits, turn=self.controls_heading)
+        self.condition = self.definition.condition(poses.reshape(-1))
+        self.scale = speed_scale(self.condition)
+        return u * self.scale if self.scale < 1.0 else u
 
 
 class LeaderBlock:
@@ -138,6 +148,9 @@ class FollowerBlocks:
         self.labels = [definition.labels[int(i)] for i in self.indices]
         self.controller = ClusterController(np.tile([False, True, True], k), gains)
         self.limits = limits
+        #: Each follower's block condition number at the last command, and the share kept.
+        self.condition = np.ones(k)
+        self.scale = np.ones(k)
 
     def targets(self, shape: Shape, shape_rate: Shape, ref: ArrayLike,
                 ref_rate: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -162,7 +175,9 @@ class FollowerBlocks:
         if self.limits is not None:
             u = np.vstack([scale_to_limits(row, self.limits, turn=self.controls_heading)[0]
                            for row in u])
-        return u
+        self.condition = np.array([follower_condition(float(d), body) for d in cb[:, 0]])
+        self.scale = np.array([speed_scale(float(c)) for c in self.condition])
+        return np.asarray(u * self.scale[:, None], dtype=np.float64)
 
 
 class DistributedLeadFollowerLaw(FormationLaw):

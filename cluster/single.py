@@ -25,6 +25,7 @@ import math
 from typing import Literal
 
 from cluster.angles import wrap1
+from cluster.conditioning import follower_condition, speed_scale
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import SpecificationError
 
@@ -304,6 +305,10 @@ class FollowerLaw:
         self.limits = limits
         self.body = body
         self.turn = controls_heading
+        #: Condition number of the block at the last command, and the share of it kept
+        #: (:mod:`cluster.conditioning`).
+        self.condition = 1.0
+        self.scale = 1.0
 
     @staticmethod
     def targets(d: float, psi: float, phi: float, rates: Vec3, ref_th: float,
@@ -322,7 +327,8 @@ class FollowerLaw:
 
     def command(self, own: Vec3, leader: Vec3, leader_vel: Vec3, c_des: Vec3, cd_des: Vec3,
                 dt: float) -> Vec3:
-        """World-frame command: ``rdot_i = M rdot_l + C cdot_cmd``, scaled to the limits."""
+        """World-frame command: ``rdot_i = M rdot_l + C cdot_cmd``, scaled to the limits and
+        then by :func:`~cluster.conditioning.speed_scale` of the block's condition number."""
         cb = self.block(own, leader)
         cd = self._pi.rate(cb, c_des, cd_des, dt)
         ang = cb[1] + leader[2] if self.body else cb[1]
@@ -332,4 +338,10 @@ class FollowerLaw:
             turn = turn + cb[0] * leader_vel[2]
         u = (leader_vel[0] + ca * cd[0] - sa * turn, leader_vel[1] + sa * cd[0] + ca * turn,
              cd[2])
-        return scale3(u, self.limits, self.turn) if self.limits is not None else u
+        if self.limits is not None:
+            u = scale3(u, self.limits, self.turn)
+        self.condition = follower_condition(cb[0], self.body)
+        self.scale = speed_scale(self.condition)
+        if self.scale < 1.0:
+            u = (u[0] * self.scale, u[1] * self.scale, u[2] * self.scale)
+        return u
