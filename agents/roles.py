@@ -203,18 +203,29 @@ class PotentialMember(Role):
         values, rates, _ = a.shape.current(now)
         ed, _ = pf.split_shape(values)
         poses = np.tile(np.asarray(pose, dtype=np.float64), (pf.n, 1))
+        ref, rate = a.track.sample(now)
+        unplaced = []
         for j in a.dependencies:
             s = a.fresh(j, now)
             if s is not None:
                 poses[j] = s.pose
                 continue
             # a silent neighbour exerts no force: place it where its edge is satisfied
+            placed = False
             for e, (p, q) in enumerate(pf.edges):
                 if pf.metric == "vector" and p == a.index and q == j:
-                    poses[j, :2] = poses[a.index, :2] + ed[e]
+                    poses[j, :2], placed = poses[a.index, :2] + ed[e], True
                 elif pf.metric == "vector" and q == a.index and p == j:
-                    poses[j, :2] = poses[a.index, :2] - ed[e]
-        ref, rate = a.track.sample(now)
+                    poses[j, :2], placed = poses[a.index, :2] - ed[e], True
+            if not placed:
+                unplaced.append(j)
+        if unplaced and pf.metric == "vector":
+            # (cluster-space law) a silent robot further along J^-1's row: where the shape
+            # puts it relative to this robot
+            want = pf.invkin(pf.desired(ref, rate, values)[0], pf.leader_points(ref))
+            want = want.reshape(pf.n, 3)
+            for j in unplaced:
+                poses[j, :2] = poses[a.index, :2] + want[j, :2] - want[a.index, :2]
         u = self.block.command(poses, np.zeros_like(poses), np.asarray(ref), np.asarray(rate),
                                values, rates, dt)[a.index]
         return (float(u[0]), float(u[1]), float(u[2]))

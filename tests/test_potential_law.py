@@ -6,6 +6,8 @@ All in the reference simulator or on the pure maths; no processes, no wall clock
 
 from __future__ import annotations
 
+import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +19,7 @@ from agents.scenario import ScenarioError, load_scenario
 from cluster.potential import PotentialField
 from cluster.simulator import simulate
 from cluster.trajectory import CircleTrajectory, ShapeSchedule, StillTrajectory
-from tests.fleet import REPO
+from tests.fleet import REPO, FleetHarness
 
 LEADERS = [(0.0, 0.0), (-1.0, -1.5), (1.0, -1.5)]
 FIG11 = {"x1_2": -1.0, "y1_2": -1.5, "x1_3": 1.0, "y1_3": -1.5, "gx1_0": 0.0, "gy1_0": 0.0}
@@ -134,3 +136,60 @@ def test_scenario_option_gradient_is_validated(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError, match=r"bad\.toml: definition\.gradient must be one of "
                        r"robot, cluster, got 'paper'"):
         load_scenario(bad)
+
+
+CHAIN_CLUSTER = """
+name = "potential_chain_cluster"
+duration = 60.0
+
+[definition]
+type = "potential_field"
+edges = [[1, 2], [2, 3]]
+goals = [[1, 0]]
+gradient = "cluster"
+
+[robots]
+ids = [1, 2, 3]
+
+[shape]
+x1_2 = 0.0
+y1_2 = -1.5
+x2_3 = 0.0
+y2_3 = -1.5
+gx1_0 = 0.0
+gy1_0 = 0.0
+"""
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(120)
+async def test_agents_run_the_cluster_gradient_with_the_dependencies_of_its_inverse(
+    tmp_path: Path,
+) -> None:
+    """Robot 3 of a 1 - 2 - 3 chain needs robots 1 and 2 under the paper's law (its position
+    is goal + d12 + d23): it subscribes to both, and the fleet holds its shape on the sine."""
+    path = tmp_path / "chain.toml"
+    path.write_text(CHAIN_CLUSTER)
+    h = FleetHarness(str(path), tmp_path)
+    try:
+        await h.start()
+        await h.wait_for(h.running, 45, "the trajectory to reach all three agents")
+        await h.wait_for(lambda: h.events_of("stats", 3), 10, "stats of robot 3")
+        assert h.events_of("stats", 3)[-1].detail["depends_on"] == [1, 2]
+        assert h.events_of("stats", 1)[-1].detail["depends_on"] == []
+        t_run = time.time()
+
+        def travelled() -> float:
+            rows = [s for s in h.states.get(1, []) if s.t >= t_run]
+            return 0.0 if len(rows) < 2 else math.hypot(rows[-1].pose[0] - rows[0].pose[0],
+                                                        rows[-1].pose[1] - rows[0].pose[1])
+
+        await h.wait_for(lambda: travelled() >= 2.0, 30, "robot 1 to travel 2 m")
+        worst = 0.0
+        for s in h.states.get(3, [])[-20:]:
+            lead = min(h.states[2], key=lambda x: abs(x.t - s.t))
+            worst = max(worst, math.hypot(s.pose[0] - lead.pose[0], s.pose[1] - lead.pose[1] + 1.5))
+        assert worst < 0.05, worst
+    finally:
+        codes = await h.close()
+    assert all(c == 0 for c in codes.values()), codes
