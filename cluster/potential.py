@@ -496,7 +496,10 @@ class PotentialField(ClusterDefinition):
         shape: Mapping[str, float],
         robots: Sequence[int] | None = None,
     ) -> FloatArray:
-        """Gradient control law: ``rdot_i = v_goal_ff - dU/dp_i`` and a heading loop.
+        """Gradient control law and a heading loop: ``rdot_i = v_i - dU/dp_i`` with ``v_i``
+        robot i's own virtual leaders' velocity (``gradient="robot"``, :meth:`feed_forward`),
+        or the paper's :meth:`cluster_gradient_velocity` (``gradient="cluster"``); repulsion,
+        if any, is added in robot space under both.
 
         Parameters
         ----------
