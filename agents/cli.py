@@ -307,7 +307,7 @@ def _cmd_simulate(ns: argparse.Namespace, sc: Scenario) -> int:
     res = simulate(sc.definition, sc.trajectory, sc.shape, sc.initial, duration=duration,
                    model=model, gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead,
                    mode="centralized" if sc.centralized else "auto",
-                   control_period=1.0 / sc.rate)
+                   control_period=1.0 / sc.rate, knowledge=sc.knowledge)
     ns.out.mkdir(parents=True, exist_ok=True)
     png = plot_reference(res, sc, ns.out / f"{sc.name}-{model}.png")
     after = min(20.0, 0.3 * duration)

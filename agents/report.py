@@ -310,7 +310,7 @@ def _reference(sc: Scenario, run_final: float | None, recorded: float) -> dict[s
     res = simulate(sc.definition, sc.trajectory, sc.shape, sc.initial, duration=duration,
                    model=sc.model, gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead,
                    mode="centralized" if sc.centralized else "auto",
-                   control_period=1.0 / sc.rate)
+                   control_period=1.0 / sc.rate, knowledge=sc.knowledge)
     transient = settled_start(duration)
     sim_final = final_error(res.error, res.t, max(transient, 0.8 * duration))
     diff = None if run_final is None or sim_final is None else abs(run_final - sim_final)

@@ -5,7 +5,9 @@ A robot agent (:mod:`agents.robot`) runs exactly one role at a time:
 - :class:`Leader`: the root of a lead-follower tree tracks the trajectory (at its own slot
   when it was promoted after the root was lost);
 - :class:`Follower`: regulates its ``(d, psi, phi)`` block relative to its effective leader,
-  feeding the leader's published velocity forward (the local inverse block), on floats;
+  feeding the leader's published velocity forward (the local inverse block), on floats; with
+  the scenario's ``[follower]``/``[sensing]`` it senses its leader through a
+  :class:`~cluster.sensing.LeaderSensor` instead (rate, delay, noise, feed-forward);
 - :class:`PotentialMember`: a potential-field robot descends the potential of its graph
   neighbours' positions;
 - :class:`Member`: a robot of a centralized cluster applies the controller's latest command,
@@ -30,6 +32,7 @@ from cluster.formation import formation_poses
 from cluster.law import PotentialBlock
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
+from cluster.sensing import LeaderSensor, feedforward_velocity
 from cluster.single import FollowerLaw, LeaderLaw, Vec3
 from transport.codec import Command, Provenance, State
 
@@ -131,13 +134,37 @@ class Follower(Role):
         sc = agent.sc
         d = sc.definition
         body = isinstance(d, LeadFollower) and d.body
-        self.law = FollowerLaw(sc.gains, sc.limits, body=body, controls_heading=agent.turns)
+        psi0 = d.psi0 if isinstance(d, LeadFollower) else 0.0
+        self.knowledge = sc.knowledge
+        self.law = FollowerLaw(sc.gains, sc.limits, body=body, controls_heading=agent.turns,
+                               psi0=psi0, feedforward=sc.knowledge.feedforward)
         lab = sc.definition.labels[agent.index]
         self.keys = (f"d{lab}", f"psi{lab}", f"phi{lab}")
+        self.sensor: LeaderSensor[State] | None = (
+            None if sc.knowledge.exact else LeaderSensor(sc.knowledge, agent.index))
+        self._sensing: int | None = None  # the leader index the sensor has been fed
+
+    def sensed(self, now: float) -> tuple[Vec3, Vec3, State] | None:
+        """The leader's pose, the velocity fed forward and the state they come from, as this
+        follower knows them at ``now`` (None: nothing heard or sensed yet)."""
+        a = self.agent
+        heard = a.leader_state(now)
+        if self.sensor is None:
+            return None if heard is None else (heard.pose, heard.vel, heard)
+        if a.current_leader != self._sensing:
+            self.sensor.reset()  # another leader: start sensing afresh
+            self._sensing = a.current_leader
+        if heard is None:
+            return None
+        self.sensor.observe(heard.t, heard.pose, heard.vel, heard)
+        got = self.sensor.sensed(now)
+        if got is None:
+            return None
+        return got.pose, feedforward_velocity(self.knowledge.feedforward, got), got.tag
 
     def source(self, now: float) -> Provenance | None:
-        heard = self.agent.leader_state(now)
-        return None if heard is None else provenance(heard)
+        got = self.sensed(now)
+        return None if got is None else provenance(got[2])
 
     def slot(self, now: float) -> tuple[float, float] | None:
         a = self.agent
@@ -150,9 +177,10 @@ class Follower(Role):
 
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         a = self.agent
-        heard = a.leader_state(now)
-        if heard is None:
+        got = self.sensed(now)
+        if got is None:
             return _ZERO
+        lead_pose, lead_vel, _ = got
         values, rates, version = a.shape.current(now)
         tree = a.membership.tree(values, version) if a.membership else None
         shape = tree.shape if tree is not None else values
@@ -161,7 +189,7 @@ class Follower(Role):
         c_des, cd_des = self.law.targets(
             shape[kd], shape[kp], shape[kf],
             (rates.get(kd, 0.0), rates.get(kp, 0.0), rates.get(kf, 0.0)), ref_th, ref_w)
-        return self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
+        return self.law.command(pose, lead_pose, lead_vel, c_des, cd_des, dt)
 
 
 class PotentialMember(Role):

@@ -26,8 +26,18 @@ from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
 from cluster.formation import formation_poses
 from cluster.leadfollower import LeadFollower
-from cluster.options import LAW_MODES, ROBOT_MODELS, LawMode, RobotModel, check_option
+from cluster.options import (
+    BEARINGS,
+    FEEDFORWARDS,
+    LAW_MODES,
+    PSI_DIRECTIONS,
+    ROBOT_MODELS,
+    LawMode,
+    RobotModel,
+    check_option,
+)
 from cluster.potential import PotentialField
+from cluster.sensing import Knowledge
 from cluster.structure import VirtualStructure
 from cluster.trajectory import ShapeRamp, ShapeSchedule, Trajectory, trajectory_from_spec
 from cluster.triangle import TriangleCentroid
@@ -68,10 +78,11 @@ CONTROL_MODES: Final[tuple[ControlMode, ...]] = get_args(ControlMode)
 GENERATED_KINDS: Final[tuple[GeneratedKind, ...]] = get_args(GeneratedKind)
 
 _TOP = {"name", "description", "duration", "fleet", "definition", "robots", "gains", "limits",
-        "control", "trajectory", "shape", "shape_ramps", "transport", "security"}
+        "control", "trajectory", "shape", "shape_ramps", "transport", "security", "follower",
+        "sensing"}
 _DEF_KEYS = {
     "triangle": {"type", "heading_offset"},
-    "lead_follower": {"type", "parents", "bearing"},
+    "lead_follower": {"type", "parents", "bearing", "psi_direction"},
     "potential_field": {"type", "edges", "goals", "leaders", "metric", "xi", "xi_goal",
                         "heading_gain", "repulsion_radius", "repulsion_gain"},
     "virtual_structure": {"type", "points", "heading_offset"},
@@ -80,6 +91,8 @@ _ROBOT_KEYS = {"ids", "initial", "model", "lookahead", "perturbation", "seed"}
 _CONTROL_KEYS = {"rate", "mode", "law", "command_timeout"}
 _TRANSPORT_KEYS = {"lease_ms"}
 _SECURITY_KEYS = {"dir"}
+_FOLLOWER_KEYS = {"feedforward"}
+_SENSING_KEYS = {"rate", "delay", "noise", "seed"}
 
 
 class ScenarioError(SpecificationError):
@@ -128,6 +141,9 @@ class Scenario:
         ``[security] dir``: the fleet's keys folder (``clusterspace keys``), relative to the
         scenario file's folder; every process of the fleet then runs secure, as with
         ``--secure DIR`` (which takes precedence). None: not secure unless asked.
+    knowledge : Knowledge
+        ``[follower]`` and ``[sensing]``: what lead-follower followers know of their leader
+        and feed forward (:mod:`cluster.sensing`); the default is everything, exactly.
     """
 
     name: str
@@ -151,6 +167,7 @@ class Scenario:
     duration: float
     lease_ms: int = 500
     security_dir: Path | None = None
+    knowledge: Knowledge = Knowledge()
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -275,8 +292,11 @@ def _build_definition(spec: dict[str, Any], ids: list[int], source: str) -> Clus
                                f"expected a leader id (integer), got {lid!r}")
                 parents[idx(fi, f"definition.parents.{fid}")] = idx(
                     lid, f"definition.parents.{fid}")
-            bearing = spec.get("bearing", "global")
-            return LeadFollower(parents, bearing=bearing, labels=ids)
+            bearing = _option(source, "definition.bearing", spec.get("bearing", "global"),
+                              BEARINGS)
+            direction = _option(source, "definition.psi_direction",
+                                spec.get("psi_direction", "leader_to_follower"), PSI_DIRECTIONS)
+            return LeadFollower(parents, bearing=bearing, psi_direction=direction, labels=ids)
         if kind == "potential_field":
             edges = [[idx(a, "definition.edges"), idx(b, "definition.edges")]
                      for a, b in _pairs(spec.get("edges", []), source, "definition.edges")]
@@ -409,13 +429,42 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
         base_dir = src.parent if src.suffix == ".toml" else Path.cwd()
         security_dir = (base_dir / sdir).resolve()
 
+    knowledge = _knowledge(doc, definition, law, source)
+
     return Scenario(
         name=name, description=desc, source=source, fleet=fleet, definition=definition,
         definition_spec=dspec, ids=tuple(ids), initial=initial, model=model,
         lookahead=lookahead, gains=gains, limits=limits, rate=rate, control_mode=cmode,
         law=law, command_timeout=cmd_timeout, trajectory=trajectory, shape=schedule,
-        duration=duration, lease_ms=lease, security_dir=security_dir, raw=doc,
+        duration=duration, lease_ms=lease, security_dir=security_dir, knowledge=knowledge,
+        raw=doc,
     )
+
+
+def _knowledge(doc: dict[str, Any], definition: ClusterDefinition, law: LawMode,
+               source: str) -> Knowledge:
+    """The ``[follower]`` and ``[sensing]`` tables, checked key by key."""
+    fol = _table(doc, "follower", source, _FOLLOWER_KEYS)
+    sen = _table(doc, "sensing", source, _SENSING_KEYS)
+    ff = _option(source, "follower.feedforward", fol.get("feedforward", "leader_velocity"),
+                 FEEDFORWARDS)
+    rate = (None if "rate" not in sen
+            else _number(sen["rate"], source, "sensing.rate", positive=True))
+    delay = _number(sen.get("delay", 0.0), source, "sensing.delay")
+    noise = _number(sen.get("noise", 0.0), source, "sensing.noise")
+    for key, v in (("delay", delay), ("noise", noise)):
+        if v < 0:
+            raise _err(source, f"sensing.{key}", f"expected a number >= 0, got {v!r}")
+    seed = sen.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise _err(source, "sensing.seed", f"expected an integer >= 0, got {seed!r}")
+    knowledge = Knowledge(feedforward=ff, rate=rate, delay=delay, noise=noise, seed=seed)
+    if not knowledge.exact and (not isinstance(definition, LeadFollower)
+                                or law == "centralized"):
+        table = "[follower]" if fol else "[sensing]"
+        raise _err(source, table, "follower knowledge applies to distributed lead-follower "
+                   "clusters only (a lead_follower definition, control.law not centralized)")
+    return knowledge
 
 
 def _initial(robots: dict[str, Any], definition: ClusterDefinition, trajectory: Trajectory,

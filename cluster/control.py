@@ -217,6 +217,7 @@ def follower_command(
     leader_vel: ArrayLike,
     cdot_cmd: ArrayLike,
     body: bool = False,
+    psi0: float = 0.0,
 ) -> FloatArray:
     """Map followers' commanded block rates to world velocities through their local blocks.
 
@@ -231,6 +232,9 @@ def follower_command(
         Commanded ``(d, psi, phi)`` rates of each follower.
     body : bool
         Body-frame bearings.
+    psi0 : float
+        The bearings' offset (rad): pi for bearings from follower to leader
+        (:class:`~cluster.leadfollower.LeadFollower`'s ``psi0``).
 
     Returns
     -------
@@ -238,17 +242,18 @@ def follower_command(
     """
     own_a = np.atleast_2d(np.asarray(own, dtype=np.float64))
     lead_a = np.atleast_2d(np.asarray(leader, dtype=np.float64))
-    cb = follower_blocks(own_a, lead_a, body)
+    cb = follower_blocks(own_a, lead_a, body, psi0)
     lv = np.atleast_2d(np.asarray(leader_vel, dtype=np.float64))
     cd = np.atleast_2d(np.asarray(cdot_cmd, dtype=np.float64))
-    return lf_local_inverse_apply(cb, lead_a[:, 2], lv, cd, body)
+    return lf_local_inverse_apply(cb, lead_a[:, 2], lv, cd, body, psi0)
 
 
-def follower_blocks(own: FloatArray, leader: FloatArray, body: bool = False) -> FloatArray:
+def follower_blocks(own: FloatArray, leader: FloatArray, body: bool = False,
+                    psi0: float = 0.0) -> FloatArray:
     """Cluster blocks ``(d, psi, phi)`` of followers, shape (k, 3), from their poses and their
-    leaders' poses (both (k, 3))."""
+    leaders' poses (both (k, 3)); ``psi0`` (rad) is added to every bearing."""
     dx = own[:, 0] - leader[:, 0]
     dy = own[:, 1] - leader[:, 1]
     d = np.sqrt(dx * dx + dy * dy)
-    psi = np.arctan2(dy, dx) - (leader[:, 2] if body else 0.0)
+    psi = np.arctan2(dy, dx) + psi0 - (leader[:, 2] if body else 0.0)
     return np.column_stack([d, wrap(psi), wrap(own[:, 2])])

@@ -76,7 +76,8 @@ class RepairedTree:
         """Where follower index i belongs (x, y) given its effective leader's pose."""
         L = np.asarray(leader_pose, dtype=np.float64)
         lab = self.definition.labels[i]
-        ang = self.shape[f"psi{lab}"] + (float(L[2]) if self.definition.body else 0.0)
+        d = self.definition
+        ang = self.shape[f"psi{lab}"] - d.psi0 + (float(L[2]) if d.body else 0.0)
         return np.asarray(L[:2] + self.shape[f"d{lab}"] * np.array([np.cos(ang), np.sin(ang)]),
                           dtype=np.float64)
 
@@ -150,6 +151,6 @@ def effective_tree(
         if definition.body:
             delta = rot2(-float(heading[lead])) @ delta
         out[f"d{lab}"] = float(np.hypot(*delta))
-        out[f"psi{lab}"] = float(wrap(np.arctan2(delta[1], delta[0])))
+        out[f"psi{lab}"] = float(wrap(np.arctan2(delta[1], delta[0]) + definition.psi0))
         out[f"phi{lab}"] = s[f"phi{lab}"]
     return RepairedTree(definition, parents, out, root)

@@ -36,8 +36,9 @@ from cluster.control import (
 )
 from cluster.exceptions import SpecificationError
 from cluster.leadfollower import LeadFollower
-from cluster.options import LAW_MODES, LawMode, check_option
+from cluster.options import FEEDFORWARDS, LAW_MODES, Feedforward, LawMode, check_option
 from cluster.potential import PotentialField
+from cluster.sensing import Knowledge, feedforward_velocity
 
 __all__ = [
     "MODES",
@@ -125,11 +126,17 @@ class FollowerBlocks:
         Robot indices of the followers handled here (one for a robot agent).
     gains, limits
         Each follower scales its own command to the limits (it cannot see the others').
+    feedforward : {"leader_velocity", "none", "estimated"}
+        "none" drops the leader-velocity term ``M rdot_l`` (the paper's position-only
+        follower); the other two use the ``leader_vel`` given (published or estimated, see
+        :mod:`cluster.sensing`).
     """
 
     def __init__(self, definition: LeadFollower, indices: Sequence[int], gains: Gains,
-                 limits: VelocityLimits | None, *, controls_heading: bool = True) -> None:
+                 limits: VelocityLimits | None, *, controls_heading: bool = True,
+                 feedforward: Feedforward = "leader_velocity") -> None:
         self.definition = definition
+        self.feedforward = check_option("feedforward", feedforward, FEEDFORWARDS)
         self.controls_heading = controls_heading
         self.indices = np.asarray(indices, dtype=np.int64)
         if np.any(definition.parents[self.indices] < 0):
@@ -155,10 +162,12 @@ class FollowerBlocks:
     def command(self, own: FloatArray, leader: FloatArray, leader_vel: FloatArray,
                 c_des: FloatArray, cd_des: FloatArray, dt: float) -> FloatArray:
         """Commands (k, 3) of the followers from their and their leaders' states (k, 3)."""
-        body = self.definition.body
-        cb = follower_blocks(own, leader, body)
+        body, psi0 = self.definition.body, self.definition.psi0
+        cb = follower_blocks(own, leader, body, psi0)
         cdot = self.controller.rate(cb.reshape(-1), c_des.reshape(-1), cd_des.reshape(-1), dt)
-        u = follower_command(own, leader, leader_vel, cdot.reshape(-1, 3), body)
+        if self.feedforward == "none":
+            leader_vel = np.zeros_like(np.asarray(leader_vel, dtype=np.float64))
+        u = follower_command(own, leader, leader_vel, cdot.reshape(-1, 3), body, psi0)
         if self.limits is not None:
             u = np.vstack([scale_to_limits(row, self.limits, turn=self.controls_heading)[0]
                            for row in u])
@@ -166,17 +175,50 @@ class FollowerBlocks:
 
 
 class DistributedLeadFollowerLaw(FormationLaw):
-    """Every lead-follower block run side by side with zero communication delay."""
+    """Every lead-follower block run side by side with zero communication delay.
+
+    With a ``knowledge`` other than the exact one, every follower senses its leader through
+    its own :class:`~cluster.sensing.LeaderSensor`: call :meth:`observe` with the time before
+    each :meth:`command`.
+    """
 
     definition: LeadFollower
 
     def __init__(self, definition: LeadFollower, gains: Gains,
-                 limits: VelocityLimits | None, *, controls_heading: bool = True) -> None:
+                 limits: VelocityLimits | None, *, controls_heading: bool = True,
+                 knowledge: Knowledge | None = None) -> None:
         self.definition = definition
+        self.knowledge = knowledge or Knowledge()
         self.leader = LeaderBlock(gains, limits, controls_heading=controls_heading)
         fol = [i for i in range(definition.n) if i != definition.root]
         self.followers = (FollowerBlocks(definition, fol, gains, limits,
-                                         controls_heading=controls_heading) if fol else None)
+                                         controls_heading=controls_heading,
+                                         feedforward=self.knowledge.feedforward)
+                          if fol else None)
+        self.sensors = ({i: self.knowledge.sensor(i) for i in fol}
+                        if not self.knowledge.exact else {})
+        self._sensed: tuple[FloatArray, FloatArray] | None = None
+
+    def observe(self, t: float, poses: FloatArray, vels: FloatArray) -> None:
+        """Every follower's sensor receives its leader's state at time ``t`` (s), poses and
+        velocities (n, 3); the next :meth:`command` uses what each senses at ``t``."""
+        if not self.sensors or self.followers is None:
+            return
+        idx = self.followers.indices
+        par = self.definition.parents[idx]
+        lp, lv = poses[par].copy(), vels[par].copy()
+        for row, (i, p) in enumerate(zip(idx.tolist(), par.tolist(), strict=True)):
+            sensor = self.sensors[i]
+            pp, vv = poses[p], vels[p]
+            sensor.observe(t, (float(pp[0]), float(pp[1]), float(pp[2])),
+                           (float(vv[0]), float(vv[1]), float(vv[2])), None)
+            got = sensor.sensed(t)
+            if got is None:  # nothing sensed yet: the follower waits where it is
+                lp[row], lv[row] = np.nan, 0.0
+                continue
+            lp[row] = got.pose
+            lv[row] = feedforward_velocity(self.knowledge.feedforward, got)
+        self._sensed = (lp, lv)
 
     def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
                 ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
@@ -187,8 +229,20 @@ class DistributedLeadFollowerLaw(FormationLaw):
             idx = self.followers.indices
             par = lf.parents[idx]
             c_des, cd_des = self.followers.targets(shape, shape_rate, ref, ref_rate)
-            out[idx] = self.followers.command(poses[idx], poses[par], vels[par], c_des,
-                                              cd_des, dt)
+            if self.sensors:
+                if self._sensed is None:
+                    raise SpecificationError("DistributedLeadFollowerLaw: with a sensing model, "
+                                             "call observe(t, poses, vels) before command")
+                lp, lv = self._sensed
+                self._sensed = None
+                blind = np.isnan(lp[:, 0])
+                lp = np.where(blind[:, None], poses[idx], lp)
+                cmd = self.followers.command(poses[idx], lp, lv, c_des, cd_des, dt)
+                cmd[blind] = 0.0
+                out[idx] = cmd
+            else:
+                out[idx] = self.followers.command(poses[idx], poses[par], vels[par], c_des,
+                                                  cd_des, dt)
         return out
 
 
@@ -217,7 +271,7 @@ class PotentialBlock(FormationLaw):
 
 def make_law(definition: ClusterDefinition, gains: Gains | None = None,
              limits: VelocityLimits | None = None, mode: LawMode = "auto", *,
-             controls_heading: bool = True) -> FormationLaw:
+             controls_heading: bool = True, knowledge: Knowledge | None = None) -> FormationLaw:
     """The fleet law for a definition.
 
     Parameters
@@ -227,6 +281,9 @@ def make_law(definition: ClusterDefinition, gains: Gains | None = None,
     controls_heading : bool
         Whether the robots track heading commands (False for differential drive: the
         turn-rate limit then does not scale the commands).
+    knowledge : Knowledge, optional
+        What distributed lead-follower followers know of their leader (default: everything,
+        exactly); refused for the other laws unless exact.
     """
     h = controls_heading
     mode = check_option("mode", mode, MODES)
@@ -236,7 +293,11 @@ def make_law(definition: ClusterDefinition, gains: Gains | None = None,
             raise SpecificationError("potential fields run with the gradient law only")
         return PotentialBlock(definition, None, limits, controls_heading=h)
     if isinstance(definition, LeadFollower) and mode != "centralized":
-        return DistributedLeadFollowerLaw(definition, g, limits, controls_heading=h)
+        return DistributedLeadFollowerLaw(definition, g, limits, controls_heading=h,
+                                          knowledge=knowledge)
+    if knowledge is not None and not knowledge.exact:
+        raise SpecificationError("follower knowledge (feed-forward, sensing) applies to "
+                                 "distributed lead-follower clusters only")
     if mode == "distributed":
         raise SpecificationError(
             f"{type(definition).__name__} is a centralized definition (every cluster variable "

@@ -5,6 +5,9 @@ The cluster frame sits on the root (lead) robot: its block of ``c`` is its pose
 ``(d, psi, phi)`` with ``d = |r_i - r_l|``, ``psi = atan2(y_i - y_l, x_i - x_l)`` (global
 bearing, the default) or that minus ``th_l`` (bearing in the leader's body frame), and
 ``phi = th_i``. The inverse is ``x_i = x_l + d cos(psi [+ th_l])``, ``y_i = y_l + d sin(...)``.
+With ``psi_direction="follower_to_leader"`` (the paper's eq. 11) ``psi`` is the bearing of the
+leader seen from the follower instead, ``atan2(y_l - y_i, x_l - x_i)``: ours plus pi, which
+every function takes as ``psi0`` (0 or pi, rad).
 
 The module has two layers: pure functions on arrays (``lf_kin``, ``lf_invkin``,
 ``lf_blocks``, ``lf_local_inverse``), vectorized over thousands of robots, and the thin
@@ -17,6 +20,7 @@ one.)
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -25,7 +29,7 @@ from numpy.typing import ArrayLike, NDArray
 from cluster.angles import wrap
 from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
 from cluster.exceptions import SingularityError, SpecificationError
-from cluster.options import BEARINGS, Bearing, check_option
+from cluster.options import BEARINGS, PSI_DIRECTIONS, Bearing, PsiDirection, check_option
 
 __all__ = [
     "LeadFollower",
@@ -94,7 +98,8 @@ def lf_order(parents: IntArray) -> IntArray:
     return np.argsort(lf_depths(parents), kind="stable").astype(np.int64)
 
 
-def lf_kin(poses: FloatArray, parents: IntArray, body: bool = False) -> FloatArray:
+def lf_kin(poses: FloatArray, parents: IntArray, body: bool = False,
+           psi0: float = 0.0) -> FloatArray:
     """Forward kinematics on a pose array.
 
     Parameters
@@ -105,6 +110,8 @@ def lf_kin(poses: FloatArray, parents: IntArray, body: bool = False) -> FloatArr
         Local leader of each robot, -1 for the root.
     body : bool
         Bearing in the leader's body frame instead of the global frame.
+    psi0 : float
+        Added to every bearing (rad): 0, or pi for bearings from follower to leader.
 
     Returns
     -------
@@ -116,7 +123,7 @@ def lf_kin(poses: FloatArray, parents: IntArray, body: bool = False) -> FloatArr
     dx = poses[:, 0] - poses[:, 0].take(lead)
     dy = poses[:, 1] - poses[:, 1].take(lead)
     d = np.sqrt(dx * dx + dy * dy)
-    psi = np.arctan2(dy, dx)
+    psi = np.arctan2(dy, dx) + psi0
     if body:
         psi = psi - poses[:, 2].take(lead)
     out = np.column_stack([d, wrap(psi), wrap(poses[:, 2])])
@@ -126,15 +133,16 @@ def lf_kin(poses: FloatArray, parents: IntArray, body: bool = False) -> FloatArr
     return out
 
 
-def _offsets(cb: FloatArray, parents: IntArray, body: bool) -> FloatArray:
+def _offsets(cb: FloatArray, parents: IntArray, body: bool, psi0: float) -> FloatArray:
     lead = np.where(parents < 0, np.arange(parents.size), parents)
-    ang = cb[:, 1] + (cb[lead, 2] if body else 0.0)
+    ang = cb[:, 1] - psi0 + (cb[lead, 2] if body else 0.0)
     off = cb[:, 0:1] * np.column_stack([np.cos(ang), np.sin(ang)])
     off[parents < 0] = 0.0
     return np.asarray(off, dtype=np.float64)
 
 
-def lf_invkin(cb: FloatArray, parents: IntArray, body: bool = False) -> FloatArray:
+def lf_invkin(cb: FloatArray, parents: IntArray, body: bool = False,
+              psi0: float = 0.0) -> FloatArray:
     """Inverse kinematics on cluster blocks (n, 3) -> poses (n, 3), vectorized.
 
     Positions are summed along each robot's ancestor path by pointer jumping, so a chain of
@@ -142,7 +150,7 @@ def lf_invkin(cb: FloatArray, parents: IntArray, body: bool = False) -> FloatArr
     """
     n = parents.size
     root = int(np.flatnonzero(parents < 0)[0])
-    acc = _offsets(cb, parents, body)
+    acc = _offsets(cb, parents, body, psi0)
     anc = np.where(parents < 0, root, parents)
     while not np.all(anc == root):
         acc = acc + np.where((anc == root)[:, None], 0.0, acc[anc])
@@ -240,7 +248,8 @@ def lf_jacobian_apply(poses: FloatArray, parents: IntArray, vels: FloatArray,
 
 
 def lf_local_inverse_apply(cb: FloatArray, leader_heading: FloatArray, leader_vel: FloatArray,
-                           cdot: FloatArray, body: bool = False) -> FloatArray:
+                           cdot: FloatArray, body: bool = False,
+                           psi0: float = 0.0) -> FloatArray:
     """``M_i rdot_l + C_i cdot_i`` of :func:`lf_local_inverse` in closed form, vectorized.
 
     Parameters
@@ -252,13 +261,17 @@ def lf_local_inverse_apply(cb: FloatArray, leader_heading: FloatArray, leader_ve
         Leaders' world-frame velocities.
     cdot : ndarray, shape (k, 3)
         Commanded (or measured) follower block rates.
+    body : bool
+        Body-frame bearings.
+    psi0 : float
+        The bearings' offset (rad), as in :func:`lf_kin`.
 
     Returns
     -------
     ndarray, shape (k, 3)
         Followers' world-frame velocities.
     """
-    ang = cb[:, 1] + leader_heading if body else cb[:, 1]
+    ang = cb[:, 1] - psi0 + (leader_heading if body else 0.0)
     ca, sa = np.cos(ang), np.sin(ang)
     d = cb[:, 0]
     turn = d * cdot[:, 1]
@@ -272,7 +285,7 @@ def lf_local_inverse_apply(cb: FloatArray, leader_heading: FloatArray, leader_ve
 
 
 def lf_local_inverse(
-    cb: FloatArray, leader_heading: FloatArray, body: bool = False
+    cb: FloatArray, leader_heading: FloatArray, body: bool = False, psi0: float = 0.0
 ) -> tuple[FloatArray, FloatArray]:
     """Local inverse-Jacobian blocks of followers: ``dr_i = M_i dr_l + C_i dc_i``.
 
@@ -282,6 +295,10 @@ def lf_local_inverse(
         Follower blocks ``(d, psi, phi)``.
     leader_heading : ndarray, shape (k,)
         Heading of each follower's leader (used only for body-frame bearings).
+    body : bool
+        Body-frame bearings.
+    psi0 : float
+        The bearings' offset (rad), as in :func:`lf_kin`.
 
     Returns
     -------
@@ -290,7 +307,7 @@ def lf_local_inverse(
         eq. 16's ``[A B]`` with the local leader in the place of the cluster frame).
     """
     k = cb.shape[0]
-    ang = cb[:, 1] + (leader_heading if body else 0.0)
+    ang = cb[:, 1] - psi0 + (leader_heading if body else 0.0)
     ca, sa = np.cos(ang), np.sin(ang)
     d = cb[:, 0]
     C = np.zeros((k, 3, 3))
@@ -313,6 +330,10 @@ class LeadFollower(ClusterDefinition):
         ``parents[i]`` is the index of robot i's local leader; exactly one entry is -1 (root).
     bearing : {"global", "body"}
         Frame of the bearing ``psi``.
+    psi_direction : {"leader_to_follower", "follower_to_leader"}
+        Which way ``psi`` points: from the leader to the follower (the default), or from the
+        follower to its leader (the paper's eq. 11, ``atan2(y_l - y_i, x_l - x_i)``; at
+        ``psi = pi/2`` a follower is then *south* of its leader).
     min_distance : float
         A follower closer than this to its leader (m) is a singular configuration.
     labels : sequence of int, optional
@@ -324,6 +345,7 @@ class LeadFollower(ClusterDefinition):
         parents: Sequence[int],
         *,
         bearing: Bearing = "global",
+        psi_direction: PsiDirection = "leader_to_follower",
         min_distance: float = 1e-6,
         labels: Sequence[int] | None = None,
     ) -> None:
@@ -335,6 +357,10 @@ class LeadFollower(ClusterDefinition):
         self.parents = par
         self.body = bearing == "body"
         self.bearing: Bearing = bearing
+        self.psi_direction: PsiDirection = check_option("psi_direction", psi_direction,
+                                                        PSI_DIRECTIONS)
+        #: Offset of every bearing (rad): pi when it points from the follower to its leader.
+        self.psi0 = math.pi if self.psi_direction == "follower_to_leader" else 0.0
         self.min_distance = float(min_distance)
         self.root = int(np.flatnonzero(par < 0)[0])
         self.depths = lf_depths(par)
@@ -398,12 +424,12 @@ class LeadFollower(ClusterDefinition):
     def kin(self, r: ArrayLike) -> FloatArray:
         poses = as_robot_vector(r, self.n).reshape(self.n, 3)
         lf_blocks(poses, self.parents, self.body, self.min_distance)  # singularity check
-        return lf_kin(poses, self.parents, self.body).reshape(-1)
+        return lf_kin(poses, self.parents, self.body, self.psi0).reshape(-1)
 
     def invkin(self, c: ArrayLike) -> FloatArray:
         cb = self._cb(c)
         self._check_distances(cb)
-        return lf_invkin(cb, self.parents, self.body).reshape(-1)
+        return lf_invkin(cb, self.parents, self.body, self.psi0).reshape(-1)
 
     def _check_distances(self, cb: FloatArray) -> None:
         fol = self.parents >= 0
@@ -430,7 +456,7 @@ class LeadFollower(ClusterDefinition):
         cb = self._cb(c)
         self._check_distances(cb)
         lead = np.where(self.parents < 0, np.arange(self.n), self.parents)
-        M, C = lf_local_inverse(cb, cb[lead, 2], self.body)
+        M, C = lf_local_inverse(cb, cb[lead, 2], self.body, self.psi0)
         Ji = np.zeros((3 * self.n, 3 * self.n))
         for i in lf_order(self.parents):
             rows = slice(3 * i, 3 * i + 3)
@@ -498,7 +524,7 @@ class LeadFollower(ClusterDefinition):
             p = int(self.parents[i])
             if p < 0:
                 continue
-            ang = s[f"psi{lab}"] + (poses[p, 2] if self.body else 0.0)
+            ang = s[f"psi{lab}"] - self.psi0 + (poses[p, 2] if self.body else 0.0)
             target = poses[p, :2] + s[f"d{lab}"] * np.array([np.cos(ang), np.sin(ang)])
             err[i] = float(np.hypot(*(poses[i, :2] - target)))
         return err
@@ -508,4 +534,4 @@ class LeadFollower(ClusterDefinition):
             [rng.uniform(0.5, 5.0, self.n), rng.uniform(-np.pi, np.pi, (self.n, 2))]
         )
         cb[self.root] = (*rng.uniform(-10, 10, 2), rng.uniform(-np.pi, np.pi))
-        return lf_invkin(cb, self.parents, self.body).reshape(-1)
+        return lf_invkin(cb, self.parents, self.body, self.psi0).reshape(-1)

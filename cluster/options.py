@@ -26,12 +26,16 @@ from cluster.exceptions import SpecificationError
 
 __all__ = [
     "BEARINGS",
+    "FEEDFORWARDS",
     "LAW_MODES",
     "METRICS",
     "ROBOT_MODELS",
     "TRAJECTORY_TYPES",
     "Bearing",
+    "Feedforward",
     "LawMode",
+    "PSI_DIRECTIONS",
+    "PsiDirection",
     "Metric",
     "RobotModel",
     "TrajectoryType",
@@ -40,6 +44,12 @@ __all__ = [
 
 #: Frame of a lead-follower bearing ``psi``: the world frame, or the local leader's body frame.
 Bearing = Literal["global", "body"]
+#: Which way a lead-follower bearing ``psi`` points: from the leader to the follower (ours, the
+#: default), or from the follower to its leader (the paper's eq. 11).
+PsiDirection = Literal["leader_to_follower", "follower_to_leader"]
+#: What a follower feeds forward of its leader's motion: the velocity its leader publishes,
+#: nothing (the paper's position-only follower), or finite differences of sensed positions.
+Feedforward = Literal["leader_velocity", "none", "estimated"]
 #: Potential-field variables: relative vectors, or distances (rotation left free).
 Metric = Literal["vector", "distance"]
 #: Simulated robot models (:func:`cluster.robots.make_robots`).
@@ -51,6 +61,10 @@ TrajectoryType = Literal["sine", "line", "circle", "waypoints", "still"]
 
 #: Allowed values of :data:`Bearing`.
 BEARINGS: Final[tuple[Bearing, ...]] = get_args(Bearing)
+#: Allowed values of :data:`PsiDirection`.
+PSI_DIRECTIONS: Final[tuple[PsiDirection, ...]] = get_args(PsiDirection)
+#: Allowed values of :data:`Feedforward`.
+FEEDFORWARDS: Final[tuple[Feedforward, ...]] = get_args(Feedforward)
 #: Allowed values of :data:`Metric`.
 METRICS: Final[tuple[Metric, ...]] = get_args(Metric)
 #: Allowed values of :data:`RobotModel`.

@@ -13,9 +13,10 @@ from numpy.typing import ArrayLike, NDArray
 from cluster.base import ClusterDefinition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import SpecificationError
-from cluster.law import make_law
+from cluster.law import DistributedLeadFollowerLaw, make_law
 from cluster.options import LawMode, RobotModel
 from cluster.robots import make_robots
+from cluster.sensing import Knowledge
 from cluster.trajectory import ShapeSchedule, Trajectory
 
 __all__ = ["SimResult", "simulate"]
@@ -68,6 +69,7 @@ def simulate(
     control_period: float = 0.05,
     substeps: int = 5,
     record_every: int = 1,
+    knowledge: Knowledge | None = None,
 ) -> SimResult:
     """Run a formation with zero communication delay.
 
@@ -93,6 +95,10 @@ def simulate(
         Plant integration steps per control period.
     record_every : int
         Record every k-th control step.
+    knowledge : Knowledge, optional
+        What followers of a distributed lead-follower cluster know of their leader
+        (feed-forward and sensing, :mod:`cluster.sensing`); default everything, exactly.
+        Sensors sample at the control steps' times.
     """
     if not (duration > 0 and control_period > 0 and substeps >= 1 and record_every >= 1):
         raise SpecificationError("simulate: duration, control_period, substeps must be positive")
@@ -103,7 +109,9 @@ def simulate(
         raise SpecificationError(
             f"simulate: {robots.pose.shape[0]} initial poses for a {definition.n}-robot cluster"
         )
-    law = make_law(definition, gains, lim, mode, controls_heading=robots.controls_heading)
+    law = make_law(definition, gains, lim, mode, controls_heading=robots.controls_heading,
+                   knowledge=knowledge)
+    sensed = law if isinstance(law, DistributedLeadFollowerLaw) and law.sensors else None
     steps = round(duration / control_period)
     h = control_period / substeps
     ts, P, V, R, E = [], [], [], [], []
@@ -120,6 +128,8 @@ def simulate(
             E.append(definition.formation_error(pose.reshape(-1), values))
         if k == steps:
             break
+        if sensed is not None:
+            sensed.observe(t, pose, vel)
         cmd = law.command(pose, vel, ref, rate, values, rates, control_period)
         for _ in range(substeps):
             robots.step(cmd, h)

@@ -27,6 +27,7 @@ from typing import Literal
 from cluster.angles import wrap1
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import SpecificationError
+from cluster.options import FEEDFORWARDS, Feedforward, check_option
 
 __all__ = [
     "DiffDrivePlant",
@@ -296,13 +297,21 @@ class FollowerLaw:
         Bearings in the leader's body frame (``psi`` minus the leader's heading).
     controls_heading : bool
         As for :class:`LeaderLaw`.
+    psi0 : float
+        Offset of the bearings (rad): pi when they point from the follower to its leader.
+    feedforward : {"leader_velocity", "none", "estimated"}
+        "none" drops the leader-velocity term (the paper's position-only follower); the
+        other two feed forward the ``leader_vel`` given.
     """
 
     def __init__(self, gains: Gains, limits: VelocityLimits | None, *, body: bool = False,
-                 controls_heading: bool = True) -> None:
+                 controls_heading: bool = True, psi0: float = 0.0,
+                 feedforward: Feedforward = "leader_velocity") -> None:
         self._pi = _PI(gains, (False, True, True))
         self.limits = limits
         self.body = body
+        self.psi0 = psi0
+        self.feedforward = check_option("feedforward", feedforward, FEEDFORWARDS)
         self.turn = controls_heading
 
     @staticmethod
@@ -317,7 +326,7 @@ class FollowerLaw:
     def block(self, own: Vec3, leader: Vec3) -> Vec3:
         """The follower's measured block ``(d, psi, phi)``."""
         dx, dy = own[0] - leader[0], own[1] - leader[1]
-        psi = math.atan2(dy, dx) - (leader[2] if self.body else 0.0)
+        psi = math.atan2(dy, dx) + self.psi0 - (leader[2] if self.body else 0.0)
         return (math.sqrt(dx * dx + dy * dy), wrap1(psi), wrap1(own[2]))
 
     def command(self, own: Vec3, leader: Vec3, leader_vel: Vec3, c_des: Vec3, cd_des: Vec3,
@@ -325,7 +334,9 @@ class FollowerLaw:
         """World-frame command: ``rdot_i = M rdot_l + C cdot_cmd``, scaled to the limits."""
         cb = self.block(own, leader)
         cd = self._pi.rate(cb, c_des, cd_des, dt)
-        ang = cb[1] + leader[2] if self.body else cb[1]
+        if self.feedforward == "none":
+            leader_vel = (0.0, 0.0, 0.0)
+        ang = cb[1] - self.psi0 + (leader[2] if self.body else 0.0)
         ca, sa = math.cos(ang), math.sin(ang)
         turn = cb[0] * cd[1]
         if self.body:
