@@ -84,6 +84,11 @@ CASES = [
     Case("tree9-root4-body", lambda: LeadFollower(random_tree(9, 1, root=4), bearing="body")),
     Case("tree12-root7-global", lambda: LeadFollower(random_tree(12, 2, root=7))),
     Case("tree12-root0-body", lambda: LeadFollower(random_tree(12, 3, root=0), bearing="body")),
+    # the paper's bearing direction (eq. 11: from the follower to its leader)
+    Case("star3-global-paper", lambda: LeadFollower.star(3, psi_direction="follower_to_leader")),
+    Case("chain8-body-paper", lambda: LeadFollower.chain(8, bearing="body", psi_direction="follower_to_leader")),
+    Case("tree12-root7-global-paper", lambda: LeadFollower(random_tree(12, 2, root=7),
+                                                          psi_direction="follower_to_leader")),
     # --- potential fields (section V)
     Case("pf-vector-minimal", lambda: PotentialField(3, [(0, 1), (0, 2)], [(0, 0)])),
     Case(
@@ -186,6 +191,8 @@ def test_definition_table_covers_every_class_and_option() -> None:
     }
     lfs = [d for d in defs if isinstance(d, LeadFollower)]
     assert {d.bearing for d in lfs} == {"global", "body"}
+    assert {(d.bearing, d.psi_direction) for d in lfs} >= {
+        ("global", "follower_to_leader"), ("body", "follower_to_leader")}
     assert {d.n for d in lfs} >= {2, 3, 12}
     assert any(d.root != 0 for d in lfs)
     assert any(int(d.depths.max()) > 1 and np.bincount(d.parents[d.parents >= 0]).max() > 1
@@ -452,3 +459,30 @@ def test_heading_just_past_pi_comes_out_wrapped() -> None:
     r = np.array([0.0, 0.0, np.nextafter(PI, 4.0), 1.0, 0.0, np.nextafter(PI, 4.0)])
     c = D.kin(r)
     assert_in_half_open(c[D.angular])
+
+
+def test_paper_bearing_direction_is_the_papers_eq_11_and_agrees_with_eqs_12_13() -> None:
+    """``psi_direction="follower_to_leader"``: psi = atan2(y_l - y_i, x_l - x_i) (eq. 11) on
+    random configurations; where the paper's printed inverse (eqs. 12-13, ``x_i = x_l + d cos
+    psi``, ``y_i = y_l - d sin psi``) is consistent with it, at psi = +-pi/2, invkin is that
+    inverse: a follower at psi = pi/2 sits south of its leader (ours: north)."""
+    rng = np.random.default_rng(11)
+    paper = LeadFollower.chain(4, psi_direction="follower_to_leader")
+    ours = LeadFollower.chain(4)
+    for _ in range(500):
+        r = paper.random_configuration(rng).reshape(4, 3)
+        c = paper.kin(r.reshape(-1)).reshape(4, 3)
+        for i in range(1, 4):
+            want = np.arctan2(r[i - 1, 1] - r[i, 1], r[i - 1, 0] - r[i, 0])
+            assert abs(wrap(c[i, 1] - want)) < 1e-12
+            assert abs(wrap(c[i, 1] - ours.kin(r.reshape(-1))[3 * i + 1] - np.pi)) < 1e-12
+    for psi in (np.pi / 2, -np.pi / 2):
+        d = float(rng.uniform(0.5, 4.0))
+        c = np.array([1.0, 2.0, 0.3, d, psi, 0.0, d, psi, 0.0, d, psi, 0.0])
+        r = paper.invkin(c).reshape(4, 3)
+        for i in range(1, 4):
+            x_l, y_l = r[i - 1, :2]
+            np.testing.assert_allclose(r[i, :2], [x_l + d * np.cos(psi), y_l - d * np.sin(psi)],
+                                       atol=1e-12)
+    south = paper.invkin(np.array([0.0, 0.0, 0.0] + [2.0, np.pi / 2, 0.0] * 3)).reshape(4, 3)
+    assert south[1, 1] == pytest.approx(-2.0) and south[2, 1] == pytest.approx(-4.0)

@@ -123,16 +123,20 @@ def test_leader_law_equals_leader_block(ki, limited):
 @pytest.mark.parametrize("bearing", ["global", "body"])
 @pytest.mark.parametrize("ki", [0.0, 0.5])
 @pytest.mark.parametrize("limited", [False, True])
-def test_follower_law_equals_follower_blocks(bearing, ki, limited):
+@pytest.mark.parametrize("feedforward,direction", [
+    ("leader_velocity", "leader_to_follower"), ("none", "leader_to_follower"),
+    ("estimated", "follower_to_leader"), ("none", "follower_to_leader")])
+def test_follower_law_equals_follower_blocks(bearing, ki, limited, feedforward, direction):
     rng = np.random.default_rng(31)
-    lf = LeadFollower.chain(2, bearing=bearing)
+    lf = LeadFollower.chain(2, bearing=bearing, psi_direction=direction)
     body = bearing == "body"
     for case in range(CASES // 4):
         g = Gains(kp=float(rng.uniform(0.1, 3)), ki=ki, i_limit=float(rng.uniform(0.1, 2)))
         lim = random_limits(rng) if limited else None
         turn = bool(rng.integers(0, 2))
-        blocks = FollowerBlocks(lf, [1], g, lim, controls_heading=turn)
-        fast = FollowerLaw(g, lim, body=body, controls_heading=turn)
+        blocks = FollowerBlocks(lf, [1], g, lim, controls_heading=turn, feedforward=feedforward)
+        fast = FollowerLaw(g, lim, body=body, controls_heading=turn, psi0=lf.psi0,
+                           feedforward=feedforward)
         lab = lf.labels[1]
         for _ in range(4):
             d = float(rng.uniform(0.3, 6))
@@ -153,6 +157,10 @@ def test_follower_law_equals_follower_blocks(bearing, ki, limited):
                                   cd_des, dt)[0]
             got = fast.command(own, lead, lvel, fc, fcd, dt)  # type: ignore[arg-type]
             assert close(got, want), (case, got, want)
+            if feedforward == "none" and ki == 0:  # the leader's velocity plays no part
+                zero = blocks.command(np.array([own]), np.array([lead]), np.zeros((1, 3)),
+                                      c_des, cd_des, dt)[0]
+                assert close(zero, want), (case, zero, want)
 
 
 def test_plants_refuse_bad_input():
