@@ -49,7 +49,10 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
              f"- injected link impairment: delay {rep['link']['delay_s'] or 0:g} s, "
              f"loss {rep['link']['loss'] or 0:g}",
              f"- agents ran: control {', '.join(rep['agent_control']['mode']) or 'n/a'}; "
-             f"periodic followers {_timing(rep['agent_control']['timing'])}", ""]
+             f"periodic followers {_timing(rep['agent_control']['timing'])}"]
+    if rep["definition"] == "LeadFollower":
+        lines.append(f"- followers: {_knowledge(rep['follower_knowledge'])}")
+    lines.append("")
     rules = rep.get("access_rules")
     if rules is not None:
         lines += ["## Access rules in force (secure fleet: mutual TLS, default deny)", "",
@@ -111,6 +114,8 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
         lines += ["", "**Motion lag at the edge of its search range** (marked (edge)): the "
                   "best shift is the range's limit, so the true lag may lie beyond it, for "
                   + ", ".join(edge) + "."]
+    if rep["definition"] == "LeadFollower":
+        lines += _lag_section(rep)
     lines.append("")
     evs = list(rep["events"])
     lines += ["## Timeline of faults and recovery", ""]
@@ -134,6 +139,49 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
         lines += ["", f"Messages the supervisor could not decode: {rep['rejected_at_supervisor']}"]
     lines += ["", "Plots: `paths.png` (run solid, reference dashed), `error.png`, `lag.png`.", ""]
     return "\n".join(lines)
+
+
+def _knowledge(k: Mapping[str, Any]) -> str:
+    """What the followers knew of their leader, in words."""
+    ff = {"leader_velocity": "its published velocity fed forward",
+          "none": "no velocity fed forward (position only, as in the paper)",
+          "estimated": "a finite-difference velocity fed forward"}[k["feedforward"]]
+    rate = (f"sampled at {k['sensing_rate_hz']:g} Hz" if k["sensing_rate_hz"] is not None
+            else "every state received")
+    noise = f", {k['sensing_noise_m'] * 100:g} cm noise (seed {k['sensing_seed']})" if (
+        k["sensing_noise_m"]) else ""
+    where = {"leader_to_follower": "psi from leader to follower",
+             "follower_to_leader": "psi from follower to leader (the paper's eq. 11)"}.get(
+        k["psi_direction"] or "", "")
+    return (f"leader's state {rate}, {k['sensing_delay_s']:g} s old{noise}; {ff}; {where}")
+
+
+def _lag_section(rep: Mapping[str, Any]) -> list[str]:
+    """The motion lag along the tree: measured, in the reference simulator, first-order."""
+    k = rep["follower_knowledge"]
+    lines = ["", "## Motion lag along the tree", "",
+             "| id | depth | behind leader: run / first-order (s) "
+             "| behind root: run / reference / first-order (s) |", "|---|---|---|---|"]
+    for r in sorted(rep["robots"], key=lambda r: (r["depth"], r["id"])):
+        lines.append(
+            f"| {r['id']} | {r['depth']} "
+            f"| {_lag_cell(r['motion_lag_s'], r['motion_lag_at_edge'])} / "
+            f"{_fmt(r['motion_lag_first_order_s'], 1, 3)} "
+            f"| {_lag_cell(r['motion_lag_behind_root_s'], r['motion_lag_behind_root_at_edge'])}"
+            f" / {_fmt(r['motion_lag_behind_root_reference_s'], 1, 3)} / "
+            f"{_fmt(r['motion_lag_behind_root_first_order_s'], 1, 3)} |")
+    hop = k["first_order_hop_lag_s"]
+    if hop is None:
+        lines += ["", "No first-order value: it needs a distributed lead-follower cluster on "
+                  "the sine trajectory with a proportional law (ki = 0)."]
+        return lines
+    form = ("atan(omega/kp)/omega + a" if k["feedforward"] == "none"
+            else "a (the feed-forward cancels the loop's own lag)")
+    lines += ["", f"First-order value per hop: {form} = {hop:.3f} s, with omega the sine's "
+              "angular frequency, kp the gain and a the sensing age (delay plus the mean hold "
+              "of the samples, (1/rate - control period)/2); behind the root: depth x that. "
+              "Reference: the zero-delay simulator with the same follower knowledge."]
+    return lines
 
 
 def _lag_cell(v: float | None, at_edge: bool) -> str:

@@ -17,6 +17,7 @@ import numpy as np
 
 from agents.metrics import GRID_HZ
 from agents.scenario import Scenario
+from cluster.formation import formation_poses
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
 from cluster.simulator import SimResult
@@ -36,6 +37,31 @@ def snapshot_links(sc: Scenario) -> list[tuple[int, int]]:
     if isinstance(d, PotentialField):
         return [(int(a), int(b)) for a, b in d.edges]
     return [(i, (i + 1) % d.n) for i in range(d.n)]
+
+
+def _lag_panel(ax: Any, d: LeadFollower, sc: Scenario, rep: Mapping[str, Any],
+               data: RunRecord, colors: list[str]) -> None:
+    """Every robot's y(t) less its place in the formation (relative to the root), so that
+    the curves would coincide without lag; the lag behind the root in the legend."""
+    place = formation_poses(d, np.zeros(3), sc.shape.base)
+    t0 = data.t0 or 0.0
+    for j, (rid, r) in enumerate(zip(sc.ids, rep["robots"], strict=True)):
+        rows = [row for row in data.states.get(rid, []) if row["t"] >= t0]
+        if not rows:
+            continue
+        t = np.array([row["t"] - t0 for row in rows])
+        y = np.array([row["pose"][1] for row in rows]) - (place[j, 1] - place[d.root, 1])
+        lag = r["motion_lag_behind_root_s"]
+        label = f"robot {rid} (depth {r['depth']})"
+        if j != d.root and lag is not None:
+            label += f": {lag:.2f} s behind the root"
+            if r["motion_lag_behind_root_first_order_s"] is not None:
+                label += f" (first-order {r['motion_lag_behind_root_first_order_s']:.2f} s)"
+        ax.plot(t, y, color=colors[j % len(colors)], lw=1.2, label=label)
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("y - place in formation (m)")
+    ax.set_title("lag along the tree: y(t) shifted onto the root's; a lag is a shift in time")
+    ax.legend(loc="upper right", fontsize=8)
 
 
 def plot_reference(res: SimResult, sc: Scenario, path: Path, snapshot_every: float = 10.0) -> Path:
@@ -82,7 +108,10 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
     """Write a run report's plots into ``run_dir``.
 
     ``paths.png``: the robots' paths (run solid, reference dashed) with formation snapshots
-    every 10 s; ``error.png``: the worst formation error (cm) over time, with the faults and
+    every 10 s, as in the paper's Figs. 9-10 (a trailing follower's link to its leader leans
+    back), and for lead-follower runs a second panel with every robot's y(t) less its place
+    in the formation, where a lag is the curves' shift in time (annotated with the measured
+    lag behind the root); ``error.png``: the worst formation error (cm) over time, with the faults and
     liveliness changes; ``lag.png``: information age p50 (ms) and motion lag (s) by depth.
 
     Parameters
@@ -109,7 +138,11 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
     sc = data.scenario
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     ref = rep.get("reference", {}).get("sim")
-    fig, ax = plt.subplots(figsize=(10, 4.5))
+    lf = sc.definition if isinstance(sc.definition, LeadFollower) else None
+    if lf is not None:
+        fig, (ax, ay) = plt.subplots(2, 1, figsize=(10, 8), height_ratios=[1.2, 1])
+    else:
+        fig, ax = plt.subplots(figsize=(10, 4.5))
     t0 = data.t0 or 0.0
     for j, rid in enumerate(sc.ids):
         rows = data.states.get(rid, [])
@@ -136,6 +169,8 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
     ax.set_ylabel("y (m)")
     ax.set_title(f"{sc.name}: paths (run solid, reference dashed), snapshots every 10 s")
     ax.legend(loc="upper left", fontsize=8)
+    if lf is not None:
+        _lag_panel(ay, lf, sc, rep, data, colors)
     fig.tight_layout()
     fig.savefig(run_dir / "paths.png", dpi=110)
     plt.close(fig)

@@ -39,7 +39,9 @@ from agents.plots import plot_run
 from agents.runrecord import RunRecord, StateRow, load_run
 from agents.scenario import Scenario
 from cluster.leadfollower import LeadFollower
-from cluster.simulator import simulate
+from cluster.sensing import hop_lag
+from cluster.simulator import SimResult, simulate
+from cluster.trajectory import SineTrajectory
 from transport.security import ACCESS_FILE
 
 __all__ = ["REFERENCE_TOLERANCE", "RunData", "build_report", "load_run", "write_report"]
@@ -75,6 +77,27 @@ def _lag_fields(est: LagEstimate | None, prefix: str) -> dict[str, Any]:
     return {f"{prefix}_s": None if est is None else est.lag_s,
             f"{prefix}_range_s": None if est is None else est.range_s,
             f"{prefix}_at_edge": False if est is None else est.at_edge}
+
+
+def first_order_hop(sc: Scenario) -> float | None:
+    """The motion lag (s) one hop adds by the first-order formula
+    (:func:`cluster.sensing.hop_lag`) for a distributed lead-follower scenario on a sine
+    trajectory with a proportional law (``ki = 0``); None when it does not apply."""
+    traj = sc.trajectory
+    if (not isinstance(sc.definition, LeadFollower) or sc.centralized or sc.gains.ki > 0
+            or not isinstance(traj, SineTrajectory)):
+        return None
+    return hop_lag(sc.knowledge, sc.gains.kp, 2.0 * np.pi / traj.period, 1.0 / sc.rate)
+
+
+def _knowledge(sc: Scenario) -> dict[str, Any]:
+    """The report's ``follower_knowledge``: the scenario's [follower] and [sensing]."""
+    k = sc.knowledge
+    direction = (sc.definition.psi_direction if isinstance(sc.definition, LeadFollower)
+                 else None)
+    return {"feedforward": k.feedforward, "sensing_rate_hz": k.rate,
+            "sensing_delay_s": k.delay, "sensing_noise_m": k.noise, "sensing_seed": k.seed,
+            "psi_direction": direction, "first_order_hop_lag_s": first_order_hop(sc)}
 
 
 def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, Any]:
@@ -131,6 +154,7 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     ran = float(rel[-1]) if rel.size else 0.0
     transient = settled_start(min(sc.duration, ran) if ran > 0 else sc.duration)
     min_samples = GRID_HZ * _LAG_MIN_S
+    hop = first_order_hop(sc)
     robots = []
     for j, rid in enumerate(sc.ids):
         rows = [r for r in data.states.get(rid, []) if data.t0 is None or r["t"] >= data.t0]
@@ -186,6 +210,10 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
             **_lag_fields(lag, "motion_lag"),
             **_lag_fields(root_lag, "motion_lag_behind_root"),
             "motion_lag_behind_root_s": root_lag_s,
+            "motion_lag_first_order_s": (None if hop is None or depths[j] == 0 else hop),
+            "motion_lag_behind_root_first_order_s": (None if hop is None
+                                                     else hop * int(depths[j])),
+            "motion_lag_behind_root_reference_s": None,
             "formation_error_m": {
                 "rms": float(np.sqrt(np.mean(settled**2))) if settled.size else None,
                 "max": float(settled.max()) if settled.size else None},
@@ -209,6 +237,7 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
         "link": _link(data),
         "agent_control": _agent_control(data),
         "access_rules": _access_rules(data.files[0].parent if data.files else None),
+        "follower_knowledge": _knowledge(sc),
     }
     run_final = (final_error(err, rel, max(transient, 0.8 * float(rel[-1]))) if rel.size
                  else None)
@@ -217,6 +246,9 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
         None if np.all(np.isnan(row)) else float(np.nanmax(row)) for row in err]}
     if with_reference:
         report["reference"] = _reference(sc, run_final, float(rel[-1]) if rel.size else 0.0)
+        root_lags = report["reference"].pop("root_lags")
+        for entry, lag_s in zip(robots, root_lags, strict=True):
+            entry["motion_lag_behind_root_reference_s"] = lag_s
     return report
 
 
@@ -313,12 +345,30 @@ def _reference(sc: Scenario, run_final: float | None, recorded: float) -> dict[s
                    control_period=1.0 / sc.rate, knowledge=sc.knowledge)
     transient = settled_start(duration)
     sim_final = final_error(res.error, res.t, max(transient, 0.8 * duration))
+    root_lags = _root_lags(sc, res, transient)
     diff = None if run_final is None or sim_final is None else abs(run_final - sim_final)
     return {"final_error_sim_m": sim_final, "final_error_run_m": run_final,
             "difference_m": diff, "tolerance_m": REFERENCE_TOLERANCE,
             "within_tolerance": diff is not None and diff <= REFERENCE_TOLERANCE,
             "sim": {"t": res.t.tolist(), "poses": res.poses.tolist(),
-                    "error_max": res.error.max(axis=1).tolist()}}
+                    "error_max": res.error.max(axis=1).tolist()},
+            "root_lags": root_lags}
+
+
+def _root_lags(sc: Scenario, res: SimResult, transient: float) -> list[float | None]:
+    """Each robot's motion lag (s) behind the root in the reference simulator, after the
+    transient (0 for the root; None for other definitions or when not estimated)."""
+    d = sc.definition
+    if not isinstance(d, LeadFollower) or res.t.size < 2:
+        return [None] * sc.n
+    late = res.t >= transient
+    y = res.poses[late][:, :, 1]
+    hz = 1.0 / float(res.t[1] - res.t[0])
+    out: list[float | None] = []
+    for j in range(sc.n):
+        est = None if j == d.root else motion_lag(y[:, d.root], y[:, j], hz)
+        out.append(0.0 if j == d.root else (None if est is None else est.lag_s))
+    return out
 
 
 def write_report(run_dir: Path, scenario: Scenario | None = None) -> dict[str, Any]:

@@ -214,12 +214,12 @@ def test_lag_needs_five_seconds_of_moving_signals() -> None:
 
 
 # ---------------------------------------------------------------------- formation errors
-CHAIN = resolve_scenario("paper_chain")  # 1 -> 2 -> 3, each 2 m north of its leader
+CHAIN = resolve_scenario("paper_chain")  # 1 -> 2 -> 3, each 2 m south of its leader (paper)
 VS = resolve_scenario("virtual_structure")
 
 
 def _chain_direct(P: np.ndarray, live: list[int]) -> np.ndarray:
-    """Chain errors computed by hand: distance from 2 m x depth gap north of the nearest live
+    """Chain errors computed by hand: distance from 2 m x depth gap south of the nearest live
     ancestor (or of the shallowest live robot, the new root, when none is)."""
     out = np.full(3, np.nan)
     if not live:
@@ -231,7 +231,7 @@ def _chain_direct(P: np.ndarray, live: list[int]) -> np.ndarray:
         if lead is None:
             out[j] = 0.0
             continue
-        slot = P[lead, :2] + np.array([0.0, 2.0 * (j - lead)])
+        slot = P[lead, :2] - np.array([0.0, 2.0 * (j - lead)])
         out[j] = float(np.hypot(*(P[j, :2] - slot)))
     return out
 
@@ -288,7 +288,7 @@ def test_supervisor_formation_error_is_the_reports(tmp_path: Path) -> None:
 
     sup = Supervisor(CHAIN, SessionSettings(), tmp_path, progress=None)
     assert sup.formation_error() is None  # nobody heard from
-    P = np.array([[0.0, 0.0, 0.0], [0.5, 2.0, 0.0], [0.0, 5.0, 0.0]])
+    P = np.array([[0.0, 0.0, 0.0], [0.5, -2.0, 0.0], [0.0, -5.0, 0.0]])
     for j in (0, 2):  # robot 2 (index 1) lost: 3 follows 1 at 4 m
         sup.states[j] = State(id=CHAIN.ids[j], seq=0, t=0.0, pose=tuple(P[j]),
                               vel=(0.0, 0.0, 0.0))

@@ -11,6 +11,7 @@ when they get the leader's current command instead.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from collections.abc import Callable
 
@@ -18,6 +19,8 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
+from agents.metrics import motion_lag
+from agents.scenario import Scenario, resolve_scenario
 from cluster.base import ClusterDefinition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import SpecificationError
@@ -25,6 +28,7 @@ from cluster.law import FollowerBlocks, LeaderBlock
 from cluster.leadfollower import LeadFollower, lf_order
 from cluster.potential import PotentialField
 from cluster.robots import HolonomicRobots
+from cluster.sensing import Knowledge, hop_lag
 from cluster.simulator import SimResult, simulate
 from cluster.structure import VirtualStructure
 from cluster.trajectory import ShapeSchedule, SineTrajectory
@@ -227,3 +231,93 @@ def test_simulator_refuses_bad_runs() -> None:
     res = simulate(D, SineTrajectory(), sched, start_poses(D, CHAIN_SHAPE, 0.1, 0), duration=1.0)
     with pytest.raises(SpecificationError, match="no samples after t=5"):
         res.settled_error(5.0)
+
+
+# ------------------------------------------------- follower knowledge: the paper's followers
+def run_scenario(name: str, **knowledge: object) -> tuple[SimResult, Scenario]:
+    """A shipped scenario in the reference simulator, its follower knowledge changed by
+    ``knowledge`` (fields of :class:`Knowledge`)."""
+    sc = resolve_scenario(name)
+    k = dataclasses.replace(sc.knowledge, **knowledge)  # type: ignore[arg-type]
+    sc = sc.with_overrides(knowledge=k)
+    return simulate(sc.definition, sc.trajectory, sc.shape, sc.initial, duration=sc.duration,
+                    model=sc.model, gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead,
+                    control_period=1.0 / sc.rate, knowledge=k), sc
+
+
+def lags(res: SimResult, pairs: list[tuple[int, int]]) -> list[float]:
+    """Delays (s) of robot j's y(t) behind robot i's after the transient, by least squares
+    over the shifted overlap (:func:`agents.metrics.motion_lag`, which the report uses: the
+    plain cross-correlation of :func:`path_lag` is biased towards 0 for lags of seconds)."""
+    late = res.t >= SETTLED_AFTER
+    y = res.poses[late][:, :, 1]
+    hz = 1.0 / float(res.t[1] - res.t[0])
+    out = []
+    for i, j in pairs:
+        est = motion_lag(y[:, i], y[:, j], hz)
+        assert est is not None and not est.at_edge
+        out.append(est.lag_s)
+    return out
+
+
+def per_hop(sc: Scenario) -> float:
+    traj = sc.trajectory
+    assert isinstance(traj, SineTrajectory)
+    lag = hop_lag(sc.knowledge, sc.gains.kp, 2 * PI / traj.period, 1.0 / sc.rate)
+    assert lag is not None
+    return lag
+
+
+def test_faithful_chain_lag_grows_with_depth_as_the_first_order_loop_predicts() -> None:
+    """Fig. 10 as the paper ran it: position-only followers, 10 Hz, 0.3 s old. Each hop trails
+    its leader by about atan(omega/kp)/omega + age, and robot 3 trails robot 1 by two hops."""
+    res, sc = run_scenario("paper_chain_faithful")
+    assert sc.knowledge == Knowledge("none", 10.0, 0.3)
+    l12, l23, l13 = lags(res, [(0, 1), (1, 2), (0, 2)])
+    assert l12 > 0.5
+    assert l13 > l12 + 0.5
+    hop = per_hop(sc)
+    assert hop == pytest.approx(1.294, abs=0.01)
+    assert l12 == pytest.approx(hop, rel=0.05) and l23 == pytest.approx(hop, rel=0.05)
+    assert l13 == pytest.approx(2 * hop, rel=0.05)
+    assert res.settled_error(SETTLED_AFTER) < 1.0  # it keeps the formation, trailing
+    # the paper's geometry: followers south of their leader at psi = pi/2
+    y = res.poses[res.t >= SETTLED_AFTER][:, :, 1].mean(axis=0)
+    assert y[1] == pytest.approx(y[0] - 2.0, abs=0.1) and y[2] == pytest.approx(y[1] - 2.0,
+                                                                                abs=0.1)
+
+
+def test_faithful_star_followers_lag_alike() -> None:
+    res, sc = run_scenario("paper_star_faithful")
+    l12, l13, l23 = lags(res, [(0, 1), (0, 2), (1, 2)])
+    assert l12 > 0.5
+    assert l13 == pytest.approx(l12, rel=0.05)
+    assert abs(l23) < 0.05 * l12
+    assert l12 == pytest.approx(per_hop(sc), rel=0.05)
+
+
+@pytest.mark.parametrize("feedforward", ["leader_velocity", "estimated"])
+def test_feedforward_leaves_only_the_sensing_age(feedforward: str) -> None:
+    """With the leader's velocity fed forward (published or estimated from the sensed
+    positions) the first-order lag cancels: each hop trails by the sensing age only."""
+    res, sc = run_scenario("paper_chain_faithful", feedforward=feedforward)
+    l12, l23 = lags(res, [(0, 1), (1, 2)])
+    age = per_hop(sc)
+    assert age == pytest.approx(0.325)
+    assert l12 == pytest.approx(age, abs=0.03) and l23 == pytest.approx(age, abs=0.03)
+
+
+def test_the_default_shipped_chain_still_lags_by_milliseconds() -> None:
+    res, sc = run_scenario("paper_chain")
+    assert sc.knowledge.exact
+    l12, l13 = lags(res, [(0, 1), (0, 2)])
+    assert 0 < l12 < l13 < 0.1
+
+
+def test_noisy_sensing_is_seeded() -> None:
+    a, _ = run_scenario("paper_chain_faithful", noise=0.02, seed=5)
+    b, _ = run_scenario("paper_chain_faithful", noise=0.02, seed=5)
+    c, _ = run_scenario("paper_chain_faithful", noise=0.02, seed=6)
+    np.testing.assert_array_equal(a.poses, b.poses)
+    assert not np.array_equal(a.poses, c.poses)
+    assert lags(a, [(0, 2)])[0] > 2.0  # the lag survives 2 cm of noise
