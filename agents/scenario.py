@@ -167,7 +167,7 @@ class Scenario:
     duration: float
     lease_ms: int = 500
     security_dir: Path | None = None
-    knowledge: Knowledge = Knowledge()
+    knowledge: Knowledge = field(default_factory=Knowledge)
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property

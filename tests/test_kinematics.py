@@ -43,6 +43,9 @@ FD_RTOL = 1e-6
 FD_STEP = 1e-6
 
 
+PAPER = "follower_to_leader"
+
+
 def random_tree(n: int, seed: int, root: int) -> list[int]:
     """A random leader tree on n robots whose root is index ``root`` (labels shuffled)."""
     rng = np.random.default_rng(seed)
@@ -85,10 +88,10 @@ CASES = [
     Case("tree12-root7-global", lambda: LeadFollower(random_tree(12, 2, root=7))),
     Case("tree12-root0-body", lambda: LeadFollower(random_tree(12, 3, root=0), bearing="body")),
     # the paper's bearing direction (eq. 11: from the follower to its leader)
-    Case("star3-global-paper", lambda: LeadFollower.star(3, psi_direction="follower_to_leader")),
-    Case("chain8-body-paper", lambda: LeadFollower.chain(8, bearing="body", psi_direction="follower_to_leader")),
-    Case("tree12-root7-global-paper", lambda: LeadFollower(random_tree(12, 2, root=7),
-                                                          psi_direction="follower_to_leader")),
+    Case("star3-global-paper", lambda: LeadFollower.star(3, psi_direction=PAPER)),
+    Case("chain8-body-paper", lambda: LeadFollower.chain(8, bearing="body", psi_direction=PAPER)),
+    Case("tree12-root7-global-paper",
+         lambda: LeadFollower(random_tree(12, 2, root=7), psi_direction=PAPER)),
     # --- potential fields (section V)
     Case("pf-vector-minimal", lambda: PotentialField(3, [(0, 1), (0, 2)], [(0, 0)])),
     Case(

@@ -23,19 +23,31 @@ integration = pytest.mark.integration
 
 #: Seconds each shipped scenario runs in the test (the shipped duration is 60 s).
 DURATION = 20
+#: Seconds the lag run of paper_chain_faithful lasts: after the transient (0.3 of it) the
+#: 21 s left hold more than one period of the sine and robot 3's ~2.6 s lag fits well
+#: inside the search range (a third of them).
+LAG_DURATION = 30
+#: The distributed lags behind the root may differ from the simulator's by this fraction.
+LAG_TOLERANCE = 0.2
 
 
-@integration
-@pytest.mark.parametrize("name", scenario_names())
-def test_run_matches_the_reference_simulator(tmp_path, name):
+def _run(tmp_path, name, duration):
+    """``clusterspace run NAME --duration S``; its run folder and checked report.json."""
     res = subprocess.run(
-        [sys.executable, "-m", "agents.cli", "run", name, "--duration", str(DURATION),
+        [sys.executable, "-m", "agents.cli", "run", name, "--duration", str(duration),
          "--runs-dir", str(tmp_path), "--quiet"],
         cwd=REPO, capture_output=True, text=True, timeout=200)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir() and not p.is_symlink()]
+    return run_dir, check_report_file(run_dir)
+
+
+@integration
+@pytest.mark.parametrize("name", [n for n in scenario_names() if n != "paper_chain_faithful"])
+def test_run_matches_the_reference_simulator(tmp_path, name):
+    """(paper_chain_faithful runs, longer, in the lag test below.)"""
+    run_dir, rep = _run(tmp_path, name, DURATION)
     assert (tmp_path / "current").resolve() == run_dir.resolve()  # runs/current points at it
-    rep = check_report_file(run_dir)
     ref = rep["reference"]
     assert ref["final_error_run_m"] is not None and ref["final_error_sim_m"] is not None
     assert ref["difference_m"] <= 0.05, ref
@@ -58,6 +70,39 @@ def test_run_matches_the_reference_simulator(tmp_path, name):
     again = check_report_file(run_dir)
     assert again["robots"] == rep["robots"]
     assert again["reference"]["difference_m"] == ref["difference_m"]
+
+
+@integration
+def test_faithful_chain_run_shows_the_simulators_lag_growth(tmp_path):
+    """Fig. 10 as the paper ran it, as real agents: position-only followers sensing their
+    leader at 10 Hz, 0.3 s old. Robot 2 trails robot 1 by over half a second, robot 3 trails
+    it by more than that, and both lags behind the root are the reference simulator's within
+    20% (and near the first-order value)."""
+    run_dir, rep = _run(tmp_path, "paper_chain_faithful", LAG_DURATION)
+    k = rep["follower_knowledge"]
+    assert (k["feedforward"], k["sensing_rate_hz"], k["sensing_delay_s"]) == ("none", 10.0, 0.3)
+    assert k["psi_direction"] == "follower_to_leader"
+    r1, r2, r3 = sorted(rep["robots"], key=lambda r: r["depth"])
+    assert (r1["id"], r2["id"], r3["id"]) == (1, 2, 3)
+    for r in (r2, r3):
+        assert r["motion_lag_behind_root_s"] is not None, r
+        assert not r["motion_lag_behind_root_at_edge"] and not r["motion_lag_at_edge"], r
+    run2, run3 = r2["motion_lag_behind_root_s"], r3["motion_lag_behind_root_s"]
+    assert run2 > 0.5
+    assert run3 > run2 + 0.5  # the lag grows with depth
+    for r in (r2, r3):
+        sim = r["motion_lag_behind_root_reference_s"]
+        assert sim is not None
+        assert abs(r["motion_lag_behind_root_s"] - sim) <= LAG_TOLERANCE * sim, (r, sim)
+        first = r["motion_lag_behind_root_first_order_s"]
+        assert abs(r["motion_lag_behind_root_s"] - first) <= LAG_TOLERANCE * first, (r, first)
+    assert r3["motion_lag_behind_root_reference_s"] > r2["motion_lag_behind_root_reference_s"]
+    ref = rep["reference"]
+    assert ref["within_tolerance"] is True, ref
+    md = (run_dir / "report.md").read_text()
+    assert "## Motion lag along the tree" in md and "atan(omega/kp)/omega + a" in md
+    assert "no velocity fed forward" in md
+    assert (run_dir / "paths.png").stat().st_size > 1000
 
 
 # --------------------------------------------------------------------- topology and flags
