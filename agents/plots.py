@@ -112,7 +112,8 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
     back), and for lead-follower runs a second panel with every robot's y(t) less its place
     in the formation, where a lag is the curves' shift in time (annotated with the measured
     lag behind the root); ``error.png``: the worst formation error (cm) over time, with the
-    faults and liveliness changes; ``lag.png``: information age p50 (ms) and motion lag (s) by depth.
+    faults and liveliness changes; ``lag.png``: information age p50 (ms) and motion lag (s)
+    by depth.
 
     Parameters
     ----------
