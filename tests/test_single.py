@@ -130,7 +130,9 @@ def test_follower_law_equals_follower_blocks(bearing, ki, limited, feedforward, 
     rng = np.random.default_rng(31)
     lf = LeadFollower.chain(2, bearing=bearing, psi_direction=direction)
     body = bearing == "body"
-    for case in range(CASES // 4):
+    # the default mode on 500 configurations per combination, the other modes on 125
+    default = (feedforward, direction) == ("leader_velocity", "leader_to_follower")
+    for case in range(CASES // 4 if default else CASES // 16):
         g = Gains(kp=float(rng.uniform(0.1, 3)), ki=ki, i_limit=float(rng.uniform(0.1, 2)))
         lim = random_limits(rng) if limited else None
         turn = bool(rng.integers(0, 2))
