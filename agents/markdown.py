@@ -96,6 +96,13 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
         else:
             expect = ("event-driven control: a follower steps as soon as its leader's state "
                       "arrives, so a hop adds transport and compute time only")
+        k = rep["follower_knowledge"]
+        if k["sensing_rate_hz"] is not None or k["sensing_delay_s"]:
+            expect += (f"; these followers also sense their leader's state "
+                       f"{k['sensing_delay_s']:g} s old"
+                       + (f" at {k['sensing_rate_hz']:g} Hz (held between samples)"
+                          if k["sensing_rate_hz"] is not None else "")
+                       + ", which each hop adds")
         lines += ["", f"Expected per hop with {expect}. Measured per-hop p50: "
                   f"{min(hops):.1f} to {max(hops):.1f} ms across followers."]
     lines += ["", "Information age: a state's send time minus the root's origin time carried by "
