@@ -1,7 +1,8 @@
 """The repair rule and the rejoin state machine, as pure logic.
 
 - :func:`cluster.formation.effective_tree`, over random trees, random sets of lost robots and
-  both bearing frames, keeps every survivor's target position unchanged, and gives a tree;
+  both bearing frames, keeps every survivor's target position unchanged, and gives a tree
+  (both bearing directions too);
 - :class:`agents.repair.Membership` tracks lost, returning and rejoined robots and caches the
   tree until the members or the shape change;
 - :class:`agents.repair.Rejoin` goes placing -> holding -> joined, and only after holding its
@@ -29,7 +30,8 @@ def fleets(draw: st.DrawFn) -> tuple[LeadFollower, dict[str, float], set[int]]:
     for k in range(1, n):
         parents[order[k]] = order[draw(st.integers(0, k - 1))]
     bearing = draw(st.sampled_from(["global", "body"]))
-    lf = LeadFollower(parents, bearing=bearing)
+    direction = draw(st.sampled_from(["leader_to_follower", "follower_to_leader"]))
+    lf = LeadFollower(parents, bearing=bearing, psi_direction=direction)
     shape: dict[str, float] = {}
     for i, lab in enumerate(lf.labels):
         if i == lf.root:
