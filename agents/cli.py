@@ -140,6 +140,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(timing="locked")
     add_session_args(p)
 
+    p = sub.add_parser("ros2-sim-robot", help="a stand-in ROS 2 robot (rmw_zenoh wire format: "
+                       "cmd_vel in, odom out at 50 Hz)")
+    from agents.ros2sim import add_standin_args
+
+    add_standin_args(p)
+    add_session_args(p)
+
     p = sub.add_parser("controller", help="run the centralized cluster controller")
     _scenario_arg(p)
     p.add_argument("--rate", type=float, help="control rate (Hz)")
@@ -429,6 +436,10 @@ def _dispatch(ns: argparse.Namespace) -> int:
         return _cmd_router(_own_settings(ns, "router"))
     if cmd == "fleet":
         return _cmd_fleet(ns)
+    if cmd == "ros2-sim-robot":
+        from agents.ros2sim import run_standin
+
+        return run_standin(ns, settings_from_args(ns))
     sc = resolve_scenario(ns.scenario)
     if cmd == "keys":
         return _cmd_keys(ns, sc)

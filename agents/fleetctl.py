@@ -295,7 +295,9 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
                 duration: float | None = None, control_mode: str | None = None,
                 agent_args: list[str] | None = None) -> Fleet:
     """Start the router (if the plan has one), the supervisor, the controller (if the
-    definition needs one) and one agent per robot; write ``pids.json``; return at once.
+    definition needs one), a stand-in ROS 2 robot (``ros2sim<ID>``) for every robot whose
+    base says ``standin = true``, and one agent per robot; write ``pids.json``; return at
+    once.
 
     Parameters
     ----------
@@ -357,6 +359,12 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
         spawn("supervisor", cmd)
         if sc.centralized:
             spawn("controller", [*_cli(), "controller", "--scenario", ref, *plan.member.to_argv()])
+        for i, rid in enumerate(sc.ids):  # stand-in ROS 2 robots first: their agents wait
+            if sc.base_of(i).standin:
+                from agents.ros2sim import standin_command
+
+                spawn(f"ros2sim{rid}", [*_cli(), *standin_command(ref, rid),
+                                        *plan.member.to_argv()])
         for rid in sc.ids:
             cmd = [*_cli(), "agent", "--scenario", ref, "--id", str(rid), *plan.member.to_argv()]
             if control_mode:

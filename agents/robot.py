@@ -10,7 +10,8 @@ command), and publishes its state with the provenance of the leader state it use
 Timing: the root and centralized members run a fixed-rate loop; a periodic follower is
 phase-locked to its leader by default (:mod:`agents.timing`). In ``event`` mode a follower
 steps on every new leader state, on the Zenoh thread that received it (holding the node's
-lock), as a bare relay would. The simulated base and its hang watchdog: :mod:`agents.base`.
+lock), as a bare relay would. The robot base it drives (simulated, or a ROS 2 robot):
+:mod:`agents.base`.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import time
 from collections.abc import Coroutine
 from typing import Any
 
-from agents.base import SimulatedBase
+from agents.base import make_base
 from agents.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.link import Link, LinkImpairment
 from agents.ordering import newer
@@ -31,7 +32,7 @@ from agents.timing import TIMINGS, Ticker, Timing
 from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
 from cluster.potential import PotentialField
-from cluster.single import make_plant
+from cluster.single import Vec3
 from transport.bridge import Node
 from transport.codec import State, encode_state
 from transport.config import SessionSettings
@@ -85,10 +86,8 @@ class RobotAgent(FleetService):
         d = scenario.definition
         #: robot indices whose state this block needs (derived from the Jacobian's sparsity)
         self.dependencies = frozenset(d.dependencies()[self.index] - {self.index})
-        self.plant = make_plant(scenario.model, tuple(scenario.initial[self.index]),
-                                scenario.limits, scenario.lookahead)
-        self.base = SimulatedBase(self.plant)
-        self.turns = self.plant.controls_heading
+        self.base = make_base(scenario, self.index)
+        self.turns = self.base.controls_heading
         self.heard: dict[int, tuple[State, float]] = {}  # index -> (state, usable since)
         self.membership: Membership | None = None
         self.member: Member | None = None
@@ -120,6 +119,7 @@ class RobotAgent(FleetService):
         return self.keys.alive(self.id)
 
     def setup(self, node: Node) -> None:
+        self.base.attach(node, self.event)
         node.declare_publisher(self.keys.state(self.id))
         self.follow_plan(node)
         self.answer_clock(node)
@@ -138,7 +138,10 @@ class RobotAgent(FleetService):
         self.last_step = time.time()
 
     def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
-        return [("control", self._control_loop())]
+        return [("control", self._control_loop()), *self.base.tasks(self.sleep)]
+
+    def finish(self) -> None:
+        self.base.stop()  # a real robot is left at rest
 
     def _listen(self, index: int) -> None:
         """Subscribe to robot ``index``'s state (once); an event-mode follower handles it on
@@ -230,13 +233,17 @@ class RobotAgent(FleetService):
         now = time.time()
         dt = min(max(now - self.last_step, 0.0), 30.0)
         self.last_step = now
-        if self.base.run_for(dt):
+        if self.base.advance(dt):
             self.event("resumed", {"gap_s": dt})
             if self.membership is not None:
                 self.rejoin.resumed()
-        if self.rejoin.rejoining:
-            self._rejoin_step(now)
-        pose, vel = self.plant.pose, self.plant.velocity
+        reading = self.base.read(now)
+        if not reading.fresh and self.membership is not None and not self.rejoin.rejoining:
+            self.rejoin.resumed()  # robot lost: out of the tree until it holds its place again
+        if self.rejoin.rejoining and reading.fresh:
+            self._rejoin_step(now, reading.pose)
+            reading = self.base.read(now)
+        pose, vel = reading.pose, reading.vel
         # the state is published before the next command is computed: its pose and velocity
         # do not depend on that command, only its provenance (the leader state the command
         # is computed from) does, so the law's work stays off a chain's critical path.
@@ -253,13 +260,12 @@ class RobotAgent(FleetService):
         finally:  # a state that cannot be sent must not leave the base on an old command
             self.base.command(self.role.command(now, pose, max(dt, 1e-3)))
 
-    def _rejoin_step(self, now: float) -> None:
-        pose = self.plant.pose
+    def _rejoin_step(self, now: float, pose: Vec3) -> None:
         slot = self.role.slot(now)
         action = self.rejoin.update(now, (pose[0], pose[1]), slot)
         if action == "place" and slot is not None:
-            self.plant.reset((slot[0], slot[1], pose[2]))
-            self.event("placed", {"x": slot[0], "y": slot[1]})
+            if self.base.place((slot[0], slot[1], pose[2])):
+                self.event("placed", {"x": slot[0], "y": slot[1]})
         elif action == "joined":
             self.event("rejoined", {"error_m": self.rejoin.error})
 
@@ -296,4 +302,5 @@ class RobotAgent(FleetService):
             "traj_spec": self.track.spec if self.track.rev else None, "timing": self.timing,
             "mode": self.mode, "rate": self.rate,
             "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
-            "subscriptions": list(self.node.subscriptions) if self.node else []}
+            "subscriptions": list(self.node.subscriptions) if self.node else [],
+            **self.base.stats()}

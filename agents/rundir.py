@@ -164,9 +164,10 @@ def recordings(run_dir: Path) -> list[Path]:
 # ------------------------------------------------------------------------------- process names
 def process_name(who: str) -> str:
     """The process name for a user's ``who``: ``"2"`` -> ``"agent2"``; ``supervisor``,
-    ``controller``, ``router`` and ``agent<ID>`` are kept."""
+    ``controller``, ``router``, ``agent<ID>`` and ``ros2sim<ID>`` (a stand-in ROS 2 robot)
+    are kept."""
     who = str(who).strip()
-    if who in ("supervisor", "controller", "router") or who.startswith("agent"):
+    if who in ("supervisor", "controller", "router") or who.startswith(("agent", "ros2sim")):
         return who
     return f"agent{who}"
 

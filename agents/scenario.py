@@ -21,6 +21,7 @@ from typing import Any, Final, Literal, TypeVar, get_args
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.basespec import BaseSpec, parse_bases, sim_base
 from cluster.base import ClusterDefinition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
@@ -68,7 +69,7 @@ CONTROL_MODES: Final[tuple[ControlMode, ...]] = get_args(ControlMode)
 GENERATED_KINDS: Final[tuple[GeneratedKind, ...]] = get_args(GeneratedKind)
 
 _TOP = {"name", "description", "duration", "fleet", "definition", "robots", "gains", "limits",
-        "control", "trajectory", "shape", "shape_ramps", "transport", "security"}
+        "control", "trajectory", "shape", "shape_ramps", "transport", "security", "bases"}
 _DEF_KEYS = {
     "triangle": {"type", "heading_offset"},
     "lead_follower": {"type", "parents", "bearing"},
@@ -128,6 +129,9 @@ class Scenario:
         ``[security] dir``: the fleet's keys folder (``clusterspace keys``), relative to the
         scenario file's folder; every process of the fleet then runs secure, as with
         ``--secure DIR`` (which takes precedence). None: not secure unless asked.
+    bases : tuple of BaseSpec
+        ``[bases]``: each robot's base, in ``ids`` order (:mod:`agents.basespec`); empty:
+        every robot simulated as ``model``.
     """
 
     name: str
@@ -151,6 +155,7 @@ class Scenario:
     duration: float
     lease_ms: int = 500
     security_dir: Path | None = None
+    bases: tuple[BaseSpec, ...] = ()
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -166,6 +171,12 @@ class Scenario:
             raise ScenarioError(
                 f"{self.source}: robot id {robot_id} is not in robots.ids {list(self.ids)}"
             ) from None
+
+    def base_of(self, index: int) -> BaseSpec:
+        """The base of the robot at definition index ``index``."""
+        if self.bases:
+            return self.bases[index]
+        return sim_base(self.model, self.limits)
 
     @property
     def centralized(self) -> bool:
@@ -409,12 +420,14 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
         base_dir = src.parent if src.suffix == ".toml" else Path.cwd()
         security_dir = (base_dir / sdir).resolve()
 
+    bases = parse_bases(doc.get("bases"), ids, model, limits, source)
+
     return Scenario(
         name=name, description=desc, source=source, fleet=fleet, definition=definition,
         definition_spec=dspec, ids=tuple(ids), initial=initial, model=model,
         lookahead=lookahead, gains=gains, limits=limits, rate=rate, control_mode=cmode,
         law=law, command_timeout=cmd_timeout, trajectory=trajectory, shape=schedule,
-        duration=duration, lease_ms=lease, security_dir=security_dir, raw=doc,
+        duration=duration, lease_ms=lease, security_dir=security_dir, bases=bases, raw=doc,
     )
 
 

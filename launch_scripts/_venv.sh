@@ -11,7 +11,7 @@ fi
 STAMP="$VENV/.clusterspace-installed"
 if [ ! -f "$STAMP" ] || [ "$ROOT/pyproject.toml" -nt "$STAMP" ]; then
     echo "clusterspace: installing the project into $VENV" >&2
-    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e "$ROOT[test,plot]"
+    "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e "$ROOT[test,plot,ros2]"
     touch "$STAMP"
 fi
 # shellcheck disable=SC1091

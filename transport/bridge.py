@@ -43,7 +43,9 @@ from cluster.options import check_option
 from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError, TransportError
 
-__all__ = ["Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats"]
+__all__ = [
+    "AttachedHandler", "Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats",
+]
 
 _log = logging.getLogger(__name__)
 
@@ -54,6 +56,10 @@ Congestion = Literal["drop", "block"]
 
 #: A data handler: ``handler(key, payload, receive_time)``, called on the event-loop thread.
 DataHandler = Callable[[str, bytes, float], None]
+
+#: A data handler that also gets the sample's attachment (None: it had none):
+#: ``handler(key, payload, attachment, receive_time)``, on the event-loop thread.
+AttachedHandler = Callable[[str, bytes, bytes | None, float], None]
 
 #: A liveliness handler: ``on_change(key, alive, detect_time)``, on the event-loop thread.
 LivelinessHandler = Callable[[str, bool, float], None]
@@ -393,7 +399,7 @@ class Node:
         with contextlib.suppress(RuntimeError):  # loop closed: the node is going away
             loop.call_soon_threadsafe(run)
 
-    def publish(self, key: str, payload: bytes) -> None:
+    def publish(self, key: str, payload: bytes, attachment: bytes | None = None) -> None:
         """Publish ``payload`` on ``key`` (a publisher per key is declared on first use).
 
         After :meth:`close` the payload is dropped silently (and counted in
@@ -405,6 +411,8 @@ class Node:
             A concrete key (no wildcards).
         payload : bytes
             The bytes to send.
+        attachment : bytes, optional
+            Zenoh attachment of the sample (rmw_zenoh's sequence number, time and GID).
 
         Raises
         ------
@@ -428,7 +436,10 @@ class Node:
                 ) from exc
             self._publishers[key] = publisher
         try:
-            publisher.put(payload)
+            if attachment is None:
+                publisher.put(payload)
+            else:
+                publisher.put(payload, attachment=attachment)
         except Exception as exc:
             self.stats.dropped += 1
             self._log_error("put on %r failed: %s", key, exc)
@@ -476,6 +487,49 @@ class Node:
             callback = self._fifo_callback(loop, handler)
         try:
             subscriber = session.declare_subscriber(key_expr, callback)
+        except Exception as exc:
+            raise TransportError(
+                f"node {self.name!r}: cannot subscribe to {key_expr!r}: {exc}"
+            ) from exc
+        self._subscribers.append(subscriber)
+        self.subscriptions.append(key_expr)
+
+    def subscribe_attached(self, key_expr: str, handler: AttachedHandler) -> None:
+        """Subscribe ``handler`` to ``key_expr``, with each sample's attachment.
+
+        Like :meth:`subscribe` (every sample, in order, on the event loop), for streams whose
+        samples carry metadata in their attachment (ROS 2 over rmw_zenoh).
+
+        Raises
+        ------
+        TransportError
+            If the node is not open or Zenoh refuses the key expression.
+        """
+        session = self._require_open("subscribe_attached")
+        loop = self._loop
+        if loop is None:
+            raise TransportError(f"node {self.name!r}: subscribe_attached: no event loop")
+        stats = self.stats
+
+        def deliver(key: str, payload: bytes, attachment: bytes | None, now: float) -> None:
+            self._deliver(lambda k, p, t: handler(k, p, attachment, t), key, payload, now)
+
+        def on_sample(sample: Any) -> None:  # on a zenoh thread: copy out, hand over, return
+            try:
+                got = _copy_out(sample)
+                if got is None:
+                    return
+                att = sample.attachment
+                stats.received += 1
+                loop.call_soon_threadsafe(deliver, got[0], got[1],
+                                          None if att is None else att.to_bytes(), got[2])
+            except RuntimeError:  # event loop closed: the node is going away
+                pass
+            except Exception as exc:
+                _log.debug("zenoh callback failed: %s", exc)
+
+        try:
+            subscriber = session.declare_subscriber(key_expr, on_sample)
         except Exception as exc:
             raise TransportError(
                 f"node {self.name!r}: cannot subscribe to {key_expr!r}: {exc}"
