@@ -112,6 +112,15 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
                   "best shift is the range's limit, so the true lag may lie beyond it, for "
                   + ", ".join(edge) + "."]
     lines.append("")
+    odom = [r for r in rep["robots"] if r.get("odometry")]
+    if odom:  # ROS 2 robots (agents/ros2base.py)
+        lines += ["## Odometry of the ROS 2 robots", "",
+                  "| id | received | late (> 0.1 s gap) | rejected | stale (braked) | "
+                  "longest gap (ms) |", "|---|---|---|---|---|---|"]
+        lines += [f"| {r['id']} | {o['received']} | {o['late']} | {o['rejected']} | "
+                  f"{o['stale']} | {_fmt(o['max_gap_s'], 1000.0)} |"
+                  for r in odom for o in [r["odometry"]]]
+        lines.append("")
     evs = list(rep["events"])
     lines += ["## Timeline of faults and recovery", ""]
     if not evs:

@@ -196,6 +196,7 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
                          "rejected": st.get("rejected", 0),
                          "rejected_by_reason": st.get("rejected_by_reason", {}),
                          "dropped_by_link": st.get("dropped_link", 0)},
+            **_odometry(st),
         })
     report: dict[str, Any] = {
         "scenario": sc.name, "source": sc.source, "fleet": sc.fleet,
@@ -256,6 +257,15 @@ def _access_rules(run_dir: Path | None) -> list[dict[str, Any]] | None:
                         "messages": list(r.get("messages", [])),
                         "key_exprs": list(r.get("key_exprs", []))})
     return out
+
+
+def _odometry(st: dict[str, Any]) -> dict[str, Any]:
+    """A ROS 2 robot's odometry counters from its last stats event (agents/ros2base.py)."""
+    if st.get("base") != "ros2":
+        return {}
+    keys = ("odom_received", "odom_late", "odom_rejected", "odom_stale", "odom_max_gap_s",
+            "brakes_sent")
+    return {"odometry": {k.removeprefix("odom_"): st.get(k) for k in keys}}
 
 
 def _link(data: RunRecord) -> dict[str, Any]:

@@ -38,7 +38,7 @@ import time
 from collections.abc import Coroutine
 from typing import TYPE_CHECKING, Any
 
-from agents.base import EventSink, Reading, Sleeper
+from agents.base import HANG_GAP, EventSink, Reading, Sleeper
 from agents.basespec import BaseSpec
 from cluster.angles import wrap1
 from cluster.options import RobotModel
@@ -224,7 +224,9 @@ class Ros2Base:
 
     # --------------------------------------------------------------------- RobotBase
     def advance(self, dt: float) -> bool:
-        return False  # the robot moves by itself; a hang is its cmd_vel watchdog's business
+        # the robot moves by itself; while the agent hung, the robot's cmd_vel watchdog
+        # stopped it, so it has fallen out of its place
+        return dt > HANG_GAP
 
     def read(self, now: float) -> Reading:
         self._check(now)

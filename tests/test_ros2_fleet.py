@@ -25,6 +25,7 @@ import pytest
 
 from agents.ros2sim import WATCHDOG
 from tests.fleet import ScriptFleet
+from tests.report_schema import check_report_file
 from transport.ros2 import (
     ODOM,
     TWIST,
@@ -174,3 +175,9 @@ async def test_stand_in_ros2_robots_watchdog_stale_odometry_and_repair(tmp_path:
         assert s3 is not None and s3.role == "follower" and math.isfinite(s3.pose[0])
     finally:
         await h.close()
+    # the report, written at stop, has every robot's odometry counters: robot 2's stale episode
+    rep = check_report_file(h.run_dir)
+    odom = {r["id"]: r["odometry"] for r in rep["robots"]}
+    assert odom[2]["stale"] == 1 and odom[2]["received"] > 100
+    assert all(o["rejected"] == 0 for o in odom.values()), odom
+    assert "## Odometry of the ROS 2 robots" in (h.run_dir / "report.md").read_text()

@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING, Any, Final, Literal, get_args
 from transport.exceptions import ConfigError, MessageError
 
 if TYPE_CHECKING:
-    from transport.bridge import Node
+    from transport.bridge import AttachedHandler, Node
 
 __all__ = [
     "DEFAULT_QOS",
@@ -69,6 +69,7 @@ __all__ = [
     "encode_attachment",
     "encode_odometry",
     "encode_twist",
+    "gid_of",
     "liveliness_key",
     "mangle",
     "node_liveliness_key",
@@ -425,8 +426,7 @@ class RosLink:
         att = encode_attachment(self._seq[key], time.time_ns(), self._gid[key])
         self.node.publish(key, payload, attachment=att)
 
-    def subscribe(self, topic: str, msgtype: str,
-                  handler: Any) -> str:
+    def subscribe(self, topic: str, msgtype: str, handler: AttachedHandler) -> str:
         """Subscribe ``handler(key, payload, attachment, t_recv)`` to ``topic``; returns its
         data key."""
         key = self.key(topic, msgtype)
