@@ -209,5 +209,7 @@ def parse_bases(raw: Any, ids: list[int], model: RobotModel, limits: VelocityLim
                 raise _err(source, f"bases.{rid}.odom_timeout",
                            f"{spec.odom_timeout:g} s is shorter than one command period "
                            f"(command_rate {spec.command_rate:g} Hz)")
+        else:  # a simulated robot has no stand-in, whatever bases.default says
+            spec = replace(spec, standin=False)
         out.append(spec)
     return tuple(out)

@@ -333,3 +333,38 @@ def test_the_base_drops_odometry_without_a_valid_attachment():
     b._on_odom("odom", good, None, 1.0)
     b._on_odom("odom", good[:20], encode_attachment(1, 1, bytes(16)), 1.0)
     assert b.odom_rejected == 2 and b.odom_received == 0
+
+
+# ------------------------------------------------------------- the stand-in's logic, in memory
+def _standin(model):
+    from agents.ros2sim import StandIn, StandInRobot
+    from cluster.control import VelocityLimits
+    from transport.config import SessionSettings
+
+    lim = VelocityLimits(v_max=1.0, w_max=2.0, a_max=100.0, alpha_max=100.0, tau=0.0)
+    return StandInRobot(StandIn(namespace="robot1", model=model, limits=lim), SessionSettings())
+
+
+@pytest.mark.parametrize("model", ["diffdrive", "holonomic"])
+def test_the_stand_in_integrates_its_twist_in_the_body_frame(model):
+    r = _standin(model)
+    tw = encode_twist(Twist(0.5, 0.25, 0.0))
+    r._on_twist("k", tw, encode_attachment(1, 0, bytes(16)), 0.0)
+    r.plant.reset(r.plant.pose)  # (at rest, heading 0)
+    t0 = r.last_twist
+    assert t0 is not None
+    r.integrate(0.4, t0 + 0.4)
+    o = r.odometry(0.0)
+    side = 0.25 if model == "holonomic" else 0.0  # a diff-drive robot has no linear.y
+    assert o.x == pytest.approx(0.2, abs=1e-3) and o.y == pytest.approx(side * 0.4, abs=1e-3)
+    assert o.vx == pytest.approx(0.5) and o.vy == pytest.approx(side)
+    # no Twist for longer than the watchdog: it brakes to rest
+    r.integrate(0.2, t0 + 0.6)
+    assert r.trips == 1 and r.tripped and abs(r.odometry(0.0).vx) < 1e-9
+
+
+def test_the_stand_in_drops_twists_without_a_valid_attachment():
+    r = _standin("diffdrive")
+    r._on_twist("k", encode_twist(Twist(0.5, 0.0, 0.0)), None, 0.0)
+    r._on_twist("k", b"\x00\x01\x00\x00", encode_attachment(1, 0, bytes(16)), 0.0)
+    assert r.rejected == 2 and r.received == 0 and r.twist == (0.0, 0.0, 0.0)

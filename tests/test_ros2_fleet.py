@@ -11,20 +11,23 @@ kill_agent.sh:
 - SIGKILL of stand-in robot 2: agent 2 reports stale odometry and brakes, and robot 3 is
   repaired onto robot 1.
 
-(``paper_chain_ros2`` holding its formation within 5 cm of the reference runs in
-tests/test_runs.py with every shipped scenario.)
+And ``clusterspace run`` drives holonomic stand-ins in zenoh-bridge-ros2dds's key format next
+to a simulated robot. (``paper_chain_ros2`` holding its formation within 5 cm of the
+reference runs in tests/test_runs.py with every shipped scenario.)
 """
 
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from agents.ros2sim import WATCHDOG
-from tests.fleet import ScriptFleet
+from tests.fleet import REPO, ScriptFleet
 from tests.report_schema import check_report_file
 from transport.ros2 import (
     ODOM,
@@ -181,3 +184,48 @@ async def test_stand_in_ros2_robots_watchdog_stale_odometry_and_repair(tmp_path:
     assert odom[2]["stale"] == 1 and odom[2]["received"] > 100
     assert all(o["rejected"] == 0 for o in odom.values()), odom
     assert "## Odometry of the ROS 2 robots" in (h.run_dir / "report.md").read_text()
+
+
+BRIDGE = """
+name = "star3_bridge"
+duration = 60.0
+[definition]
+type = "lead_follower"
+parents = { "2" = 1, "3" = 1 }
+[robots]
+ids = [1, 2, 3]
+model = "holonomic"
+[bases.default]
+base = "ros2"
+namespace = "bot{id}"
+key_format = "bridge"
+bridge_prefix = "site_a"
+standin = true
+standin_noise = 0.002
+[bases.3]
+base = "sim-holonomic"
+[shape]
+d2 = 1.5
+psi2 = 1.5707963267948966
+d3 = 1.5
+psi3 = -1.5707963267948966
+"""
+
+
+def test_clusterspace_run_drives_holonomic_robots_behind_a_bridge_next_to_a_simulated_one(
+        tmp_path: Path):
+    path = tmp_path / "star3_bridge.toml"
+    path.write_text(BRIDGE)
+    res = subprocess.run([sys.executable, "-m", "agents.cli", "run", str(path), "--duration",
+                          "10", "--runs-dir", str(tmp_path / "runs"), "--quiet"],
+                         cwd=REPO, capture_output=True, text=True, timeout=150)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    run_dir = (tmp_path / "runs" / "current").resolve()
+    assert sorted(p.name for p in (run_dir / "logs").glob("ros2sim*.log")) == [
+        "ros2sim1.log", "ros2sim2.log"]  # none for the simulated robot 3
+    assert "cmd_vel on site_a/bot2/cmd_vel" in (run_dir / "logs" / "ros2sim2.log").read_text()
+    rep = check_report_file(run_dir)
+    odom = {r["id"]: r.get("odometry") for r in rep["robots"]}
+    assert odom[3] is None and odom[1]["received"] > 300 and odom[2]["received"] > 300
+    assert all(r["messages"]["rejected"] == 0 for r in rep["robots"])
+    assert rep["final_formation_error_m"] < 0.05, rep["final_formation_error_m"]
