@@ -49,8 +49,8 @@ from transport.ros2 import (
     TWIST,
     RosLink,
     Twist,
-    decode_attachment,
     decode_odometry,
+    decode_sample,
     encode_twist,
 )
 
@@ -177,9 +177,7 @@ class Ros2Base:
     def _on_odom(self, key: str, payload: bytes, attachment: bytes | None,
                  t_recv: float) -> None:
         try:
-            if self.spec.key_format == "rmw_zenoh":
-                decode_attachment(attachment)
-            o = decode_odometry(payload)
+            o = decode_sample(self.spec.key_format, payload, attachment, decode_odometry)
         except MessageError as exc:
             self.odom_rejected += 1
             if self.odom_rejected in (1, 10, 100, 1000):

@@ -36,7 +36,7 @@ from transport.ros2 import (
     KeyFormat,
     Odometry,
     RosLink,
-    decode_attachment,
+    decode_sample,
     decode_twist,
     encode_odometry,
 )
@@ -135,9 +135,7 @@ class StandInRobot(Service):
     def _on_twist(self, key: str, payload: bytes, attachment: bytes | None,
                   t_recv: float) -> None:
         try:
-            if self.spec.key_format == "rmw_zenoh":
-                decode_attachment(attachment)
-            t = decode_twist(payload)
+            t = decode_sample(self.spec.key_format, payload, attachment, decode_twist)
         except MessageError as exc:
             self.rejected += 1
             if self.rejected in (1, 10, 100, 1000):

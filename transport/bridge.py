@@ -485,6 +485,10 @@ class Node:
             callback = self._latest_callback(loop, handler)
         else:
             callback = self._fifo_callback(loop, handler)
+        self._declare_subscriber(session, key_expr, callback)
+
+    def _declare_subscriber(self, session: Any, key_expr: str,
+                            callback: Callable[[Any], None]) -> None:
         try:
             subscriber = session.declare_subscriber(key_expr, callback)
         except Exception as exc:
@@ -528,14 +532,7 @@ class Node:
             except Exception as exc:
                 _log.debug("zenoh callback failed: %s", exc)
 
-        try:
-            subscriber = session.declare_subscriber(key_expr, on_sample)
-        except Exception as exc:
-            raise TransportError(
-                f"node {self.name!r}: cannot subscribe to {key_expr!r}: {exc}"
-            ) from exc
-        self._subscribers.append(subscriber)
-        self.subscriptions.append(key_expr)
+        self._declare_subscriber(session, key_expr, on_sample)
 
     def _fifo_callback(
         self, loop: asyncio.AbstractEventLoop, handler: DataHandler

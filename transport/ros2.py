@@ -41,8 +41,9 @@ import hashlib
 import math
 import struct
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Final, Literal, get_args
+from typing import TYPE_CHECKING, Any, Final, Literal, TypeVar, get_args
 
 from transport.exceptions import ConfigError, MessageError
 
@@ -65,6 +66,7 @@ __all__ = [
     "dds_type_name",
     "decode_attachment",
     "decode_odometry",
+    "decode_sample",
     "decode_twist",
     "encode_attachment",
     "encode_odometry",
@@ -354,6 +356,18 @@ def decode_odometry(data: bytes) -> Odometry:
     if not _finite(o.x, o.y, o.yaw, o.vx, o.vy, o.wz, o.stamp):
         raise MessageError(f"{ODOM}: non-finite pose or twist")
     return o
+
+
+_Msg = TypeVar("_Msg", Twist, Odometry)
+
+
+def decode_sample(key_format: KeyFormat, payload: bytes, attachment: bytes | None,
+                  decoder: Callable[[bytes], _Msg]) -> _Msg:
+    """One received sample: its attachment checked (rmw_zenoh format only: the bridge sends
+    none), its payload decoded with ``decoder``; :class:`MessageError` if either is bad."""
+    if key_format == "rmw_zenoh":
+        decode_attachment(attachment)
+    return decoder(payload)
 
 
 # ------------------------------------------------------------------------------ the link
