@@ -295,8 +295,9 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
                 duration: float | None = None, control_mode: str | None = None,
                 agent_args: list[str] | None = None, view_port: int | None = None) -> Fleet:
     """Start the router (if the plan has one), the supervisor, the controller (if the
-    definition needs one), one agent per robot and, with ``view_port``, the Foxglove viewer
-    (``clusterspace view``, process ``viewer``); write ``pids.json``; return at once.
+    definition needs one), a stand-in ROS 2 robot (``ros2sim<ID>``) for every robot whose
+    base says ``standin = true``, one agent per robot and, with ``view_port``, the Foxglove
+    viewer (``clusterspace view``, process ``viewer``); write ``pids.json``; return at once.
 
     Parameters
     ----------
@@ -330,6 +331,9 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
         If the router does not come up (it is stopped again).
     """
     run_dir = Path(run_dir).resolve()  # command lines that work from any folder (restarts)
+    if plan.member.secure is not None and any(b.standin for b in sc.bases):
+        raise FleetError("stand-in ROS 2 robots (standin = true in [bases]) do not run in a "
+                         "secure fleet: they have no certificate")
     _secure_plan(sc, run_dir, plan)
     if ref.endswith(".toml") and Path(ref).is_file():
         ref = str(Path(ref).resolve())
@@ -360,6 +364,12 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
         spawn("supervisor", cmd)
         if sc.centralized:
             spawn("controller", [*_cli(), "controller", "--scenario", ref, *plan.member.to_argv()])
+        for i, rid in enumerate(sc.ids):  # stand-in ROS 2 robots first: their agents wait
+            if sc.base_of(i).standin:
+                from agents.ros2sim import standin_command
+
+                spawn(f"ros2sim{rid}", [*_cli(), *standin_command(ref, rid),
+                                        *plan.member.to_argv()])
         for rid in sc.ids:
             cmd = [*_cli(), "agent", "--scenario", ref, "--id", str(rid), *plan.member.to_argv()]
             if control_mode:

@@ -21,6 +21,7 @@ from typing import Any, Final, Literal, TypeVar, get_args
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.basespec import BaseSpec, parse_bases, sim_base
 from cluster.base import ClusterDefinition
 from cluster.conditioning import check_shape_condition
 from cluster.control import Gains, VelocityLimits
@@ -81,7 +82,7 @@ GENERATED_KINDS: Final[tuple[GeneratedKind, ...]] = get_args(GeneratedKind)
 
 _TOP = {"name", "description", "duration", "fleet", "definition", "robots", "gains", "limits",
         "control", "trajectory", "shape", "shape_ramps", "transport", "security", "follower",
-        "sensing"}
+        "sensing", "bases"}
 _DEF_KEYS = {
     "triangle": {"type", "heading_offset"},
     "lead_follower": {"type", "parents", "bearing", "psi_direction"},
@@ -146,6 +147,9 @@ class Scenario:
     knowledge : Knowledge
         ``[follower]`` and ``[sensing]``: what lead-follower followers know of their leader
         and feed forward (:mod:`cluster.sensing`); the default is everything, exactly.
+    bases : tuple of BaseSpec
+        ``[bases]``: each robot's base, in ``ids`` order (:mod:`agents.basespec`); empty:
+        every robot simulated as ``model``.
     """
 
     name: str
@@ -170,6 +174,7 @@ class Scenario:
     lease_ms: int = 500
     security_dir: Path | None = None
     knowledge: Knowledge = field(default_factory=Knowledge)
+    bases: tuple[BaseSpec, ...] = ()
     raw: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -185,6 +190,12 @@ class Scenario:
             raise ScenarioError(
                 f"{self.source}: robot id {robot_id} is not in robots.ids {list(self.ids)}"
             ) from None
+
+    def base_of(self, index: int) -> BaseSpec:
+        """The base of the robot at definition index ``index``."""
+        if self.bases:
+            return self.bases[index]
+        return sim_base(self.model, self.limits)
 
     @property
     def centralized(self) -> bool:
@@ -440,6 +451,7 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
         security_dir = (base_dir / sdir).resolve()
 
     knowledge = _knowledge(doc, definition, law, source)
+    bases = parse_bases(doc.get("bases"), ids, model, limits, source)
 
     return Scenario(
         name=name, description=desc, source=source, fleet=fleet, definition=definition,
@@ -447,7 +459,7 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
         lookahead=lookahead, gains=gains, limits=limits, rate=rate, control_mode=cmode,
         law=law, command_timeout=cmd_timeout, trajectory=trajectory, shape=schedule,
         duration=duration, lease_ms=lease, security_dir=security_dir, knowledge=knowledge,
-        raw=doc,
+        bases=bases, raw=doc,
     )
 
 
