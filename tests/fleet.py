@@ -26,6 +26,7 @@ from typing import Literal
 from agents import procs
 from agents.rundir import FleetKeys, read_faults, read_pids
 from agents.scenario import Scenario, resolve_scenario
+from tests.waiting import until_async
 from transport.bridge import Node
 from transport.codec import Event, State, Trajectory, decode
 from transport.config import SessionSettings, free_port
@@ -302,16 +303,18 @@ class RunFleet(ScriptFleet):
         self.run = procs.start([sys.executable, "-m", "agents.cli", "run", self.scenario_ref,
                                 "--runs-dir", str(self.tmp / "runs"), *self.start_args],
                                self.run_log, env={"PYTHONPATH": str(REPO)}, cwd=REPO)
-        deadline = time.monotonic() + 60
-        while True:  # pids.json is written once every process is started
+        run = self.run
+
+        def started() -> bool:  # pids.json is written once every process is started
             with contextlib.suppress(FileNotFoundError, ValueError):
-                rec = read_pids(self.run_dir)
-                if "supervisor" in rec.procs:
-                    break
-            if self.run.poll() is not None or time.monotonic() > deadline:
-                raise AssertionError(f"clusterspace run did not start its fleet:\n"
-                                     f"{self.run_log.read_text()}")
-            await asyncio.sleep(0.05)
+                return "supervisor" in read_pids(self.run_dir).procs
+            return False
+
+        try:
+            await until_async(started, 60, "pids.json", give_up=lambda: run.poll() is not None)
+        except TimeoutError as exc:
+            raise AssertionError(f"clusterspace run did not start its fleet ({exc}):\n"
+                                 f"{self.run_log.read_text()}") from None
         self.read_pids()
         await self.observe()
 

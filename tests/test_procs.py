@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from agents import procs
+from tests.waiting import until
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -33,11 +34,7 @@ while True:
 
 
 def wait_until(cond: Callable[[], bool], timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not cond():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
+    until(cond, timeout, what)
 
 
 def child(tmp_path: Path, mode: str) -> subprocess.Popen[bytes]:

@@ -29,6 +29,7 @@ from agents.keys import issue_fleet, scenario_access
 from agents.scenario import resolve_scenario, scenario_names
 from tests.fleet import REPO, RunFleet
 from tests.test_faults import NORTH, detect, pair_error, repair_time, settle, steady
+from tests.waiting import until
 from transport.bridge import Node
 from transport.config import SessionSettings, build_config, free_port
 from transport.exceptions import TransportError
@@ -69,16 +70,17 @@ def _start_router(keys_dir: Path, log: Path, rules: bool) -> tuple[subprocess.Po
     if rules:
         cmd += ["--config", str(keys_dir / ACCESS_FILE)]
     proc = procs.start(cmd, log, cwd=REPO)
-    deadline = time.monotonic() + 30
-    while True:  # wait for the listening socket
+    def listening() -> bool:
         with socket.socket() as s:
             s.settimeout(0.2)
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                break
-        if proc.poll() is not None or time.monotonic() > deadline:
-            procs.stop({"router": proc}, grace=1.0)
-            raise AssertionError(f"router did not come up:\n{log.read_text()}")
-        time.sleep(0.05)
+            return s.connect_ex(("127.0.0.1", port)) == 0
+
+    try:
+        until(listening, 30, f"the router to listen on {endpoint}",
+              give_up=lambda: proc.poll() is not None)
+    except TimeoutError as exc:
+        procs.stop({"router": proc}, grace=1.0)
+        raise AssertionError(f"router did not come up ({exc}):\n{log.read_text()}") from None
     return proc, endpoint
 
 

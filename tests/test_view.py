@@ -17,6 +17,7 @@ import os
 import pty
 import re
 import signal
+import socket
 import struct
 import subprocess
 import sys
@@ -31,6 +32,7 @@ from agents import procs, scene
 from agents.recording import read_recording
 from agents.rundir import read_pids
 from tests.fleet import REPO, RunFleet, ScriptFleet
+from tests.waiting import until_async
 from transport.config import free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
@@ -51,16 +53,13 @@ class FoxgloveClient:
 
     @classmethod
     async def connect(cls, port: int, timeout: float) -> FoxgloveClient:
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                ws = await websockets.connect(f"ws://127.0.0.1:{port}",
-                                              subprotocols=[SUBPROTOCOL])
-                break
-            except OSError:
-                if time.monotonic() > deadline:
-                    raise
-                await asyncio.sleep(0.1)
+        def listening() -> bool:
+            with socket.socket() as s:
+                s.settimeout(0.2)
+                return s.connect_ex(("127.0.0.1", port)) == 0
+
+        await until_async(listening, timeout, f"the viewer to listen on port {port}")
+        ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL])
         assert ws.subprotocol == SUBPROTOCOL
         return cls(ws)
 
@@ -217,16 +216,17 @@ class Terminal:
         return _ANSI.sub("", last)
 
     async def wait(self, cond: Callable[[str], bool], timeout: float, what: str) -> str:
-        deadline = time.monotonic() + timeout
-        while True:
+        def shown() -> bool:
             self.read()
-            if cond(self.screen()):
-                return self.screen()
-            if time.monotonic() > deadline or self.proc.poll() is not None:
-                self.read()
-                raise AssertionError(f"timed out waiting for {what}; the terminal shows:\n"
-                                     f"{self.data.decode(errors='replace')[-3000:]}")
-            await asyncio.sleep(0.05)
+            return cond(self.screen())
+
+        try:
+            await until_async(shown, timeout, what, give_up=lambda: self.proc.poll() is not None)
+        except TimeoutError as exc:
+            self.read()
+            raise AssertionError(f"{exc}; the terminal shows:\n"
+                                 f"{self.data.decode(errors='replace')[-3000:]}") from None
+        return self.screen()
 
     async def exit_code(self, timeout: float) -> int:
         try:
