@@ -196,6 +196,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list and check the shipped scenarios")
 
+    from agents.drill import add_parser as add_hosts_parser
+
+    add_hosts_parser(sub)
+
     p = sub.add_parser("fleet", help="drive a background fleet (used by launch_scripts/)")
     fsub = p.add_subparsers(dest="action", required=True)
     f = fsub.add_parser("start", help="start supervisor, controller and agents in the background")
@@ -429,6 +433,10 @@ def _dispatch(ns: argparse.Namespace) -> int:
         return _cmd_router(_own_settings(ns, "router"))
     if cmd == "fleet":
         return _cmd_fleet(ns)
+    if cmd == "hosts":
+        from agents.drill import main as hosts_main
+
+        return hosts_main(ns)
     sc = resolve_scenario(ns.scenario)
     if cmd == "keys":
         return _cmd_keys(ns, sc)

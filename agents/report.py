@@ -285,7 +285,8 @@ def _events(data: RunRecord) -> list[dict[str, Any]]:
         det = None
         if kind == "lost":
             prior = [f for f in kills if f.get("robot") == rid and f.get("t", 0) <= lv["t"]]
-            if prior and prior[-1].get("signal") in ("KILL", "STOP", "TERM", "INT"):
+            if prior and prior[-1].get("signal") in ("KILL", "STOP", "TERM", "INT",
+                                                         "PARTITION"):
                 det = (lv["t"] - prior[-1]["t"]) * 1000.0
         if data.t0 is not None and lv["t"] < data.t0 and kind == "alive":
             continue  # start-up

@@ -87,8 +87,11 @@ SUPERVISOR_TOPIC = "supervisor"
 #: ``"router"`` (every process a client of one Zenoh router).
 Topology = Literal["peer", "router"]
 
-#: Signals (and RESTART) a fault line may name.
-FaultKind = Literal["KILL", "STOP", "TERM", "CONT", "INT", "RESTART"]
+#: Signals (and RESTART) a fault line may name, and the network faults of a multi-host drill
+#: (:mod:`agents.drill`): a host partitioned and healed, packet loss on its link (``LOSS``,
+#: healed by ``HEAL``), its clock shifted.
+FaultKind = Literal["KILL", "STOP", "TERM", "CONT", "INT", "RESTART", "PARTITION", "HEAL",
+                    "LOSS", "CLOCK"]
 
 
 class RunDirError(ValueError):
@@ -359,7 +362,11 @@ class Fault:
     robot : int or None
         The robot id, for agents.
     pid : int
-        The pid signalled (for RESTART: the new process's pid).
+        The pid signalled (for RESTART: the new process's pid; 0 for a network fault).
+    host : str or None
+        The host of a multi-host drill the fault hit (None for a single-host fleet).
+    detail : str
+        What a network fault was (``"loss 20%"``, ``"clock +0.250 s"``), else empty.
     """
 
     t: float
@@ -367,6 +374,8 @@ class Fault:
     process: str
     robot: int | None
     pid: int
+    host: str | None = None
+    detail: str = ""
 
     def __getitem__(self, key: str) -> object:
         """``fault["t"]``: the field ``key``, for callers written for the old dict faults
@@ -386,6 +395,13 @@ def append_fault(run_dir: Path, fault: Fault) -> None:
     """Append one line to ``faults.jsonl`` (the report reads it to time detections)."""
     with open(Path(run_dir) / FAULTS, "a", encoding="utf-8") as fh:
         fh.write(json.dumps(asdict(fault)) + "\n")
+
+
+def _opt_str(doc: dict[str, Any], key: str, where: str) -> str | None:
+    value = doc.get(key)
+    if value is not None and not isinstance(value, str):
+        raise RunDirError(f"{where}: key {key!r}: expected a string or null, got {value!r}")
+    return value
 
 
 def read_faults(run_dir: Path) -> list[Fault]:
@@ -419,5 +435,6 @@ def read_faults(run_dir: Path) -> list[Fault]:
             raise RunDirError(f"{where}: key 'robot': expected an integer or null, got {robot!r}")
         out.append(Fault(t=float(_need(doc, "t", (int, float), where)), signal=sig,
                          process=_need(doc, "process", str, where), robot=robot,
-                         pid=_need(doc, "pid", int, where)))
+                         pid=_need(doc, "pid", int, where), host=_opt_str(doc, "host", where),
+                         detail=_opt_str(doc, "detail", where) or ""))
     return out
