@@ -37,7 +37,6 @@ from typing import Any, Literal, get_args
 import numpy as np
 
 from agents import procs
-from agents.metrics import formation_errors
 from agents.netns import HOSTS, Hosts, NetnsError, check_tools, host_address
 from agents.rundir import (
     Fault,
@@ -50,9 +49,8 @@ from agents.rundir import (
     write_pids,
 )
 from agents.scenario import Scenario, ScenarioError, resolve_scenario
-from agents.shaping import ShapeState
 from transport.bridge import Node
-from transport.codec import Event, State, decode
+from transport.codec import Event, decode
 from transport.config import SessionSettings
 from transport.keys import FleetKeys
 
@@ -157,33 +155,10 @@ def host_of(index: int) -> str:
 # ------------------------------------------------------------------------------ observer
 @dataclass
 class _Watch:
-    """What the observer in the hub sees."""
+    """What the observer in the hub needs: which robots run the trajectory."""
 
     sc: Scenario
-    keys: FleetKeys
-    states: dict[int, tuple[State, float]] = field(default_factory=dict)
     running: set[int] = field(default_factory=set)
-    alive: dict[int, bool] = field(default_factory=dict)
-    rejoining: set[int] = field(default_factory=set)
-    events: list[dict[str, Any]] = field(default_factory=list)
-    lost: list[tuple[int, float]] = field(default_factory=list)
-    back: list[tuple[int, float]] = field(default_factory=list)
-    stats: dict[int, dict[str, Any]] = field(default_factory=dict)
-    errors: list[tuple[float, float]] = field(default_factory=list)  # (t, worst error m)
-
-    def on_state(self, key: str, payload: bytes, t: float) -> None:
-        try:
-            s = decode(payload, State)
-        except ValueError:
-            return
-        j = self.sc.ids.index(s.id) if s.id in self.sc.ids else None
-        if j is None:
-            return
-        self.states[j] = (s, t)
-        if s.role == "rejoining":
-            self.rejoining.add(j)
-        else:
-            self.rejoining.discard(j)
 
     def on_event(self, key: str, payload: bytes, t: float) -> None:
         try:
@@ -193,36 +168,6 @@ class _Watch:
         if ev.robot is not None and (ev.what == "trajectory" or (
                 ev.what == "stats" and ev.detail.get("traj_rev"))):
             self.running.add(ev.robot)
-        if ev.what == "stats" and ev.robot is not None:
-            self.stats[ev.robot] = dict(ev.detail)
-        elif ev.what not in ("pong", "started"):
-            self.events.append({"t": t, "what": ev.what, "robot": ev.robot,
-                                "detail": dict(ev.detail)})
-
-    def on_alive(self, key: str, alive: bool, t: float) -> None:
-        rid = self.keys.robot_id_from_key(key)
-        if rid is None or rid not in self.sc.ids:
-            return
-        j = self.sc.ids.index(rid)
-        self.alive[j] = alive
-        (self.back if alive else self.lost).append((rid, t))
-
-    def sample(self, shape: ShapeState) -> None:
-        """The worst formation error of the live robots now (their latest poses moved on by
-        their velocity to now, on the observer's clock)."""
-        now = time.time()
-        live = {j for j, (s, t) in self.states.items()
-                if self.alive.get(j, True) and j not in self.rejoining and now - t < 0.5}
-        if not live:
-            return
-        poses = np.zeros((self.sc.n, 3))
-        for j in live:
-            s, t = self.states[j]
-            poses[j] = (s.pose[0] + s.vel[0] * (now - t), s.pose[1] + s.vel[1] * (now - t),
-                        s.pose[2])
-        err = formation_errors(self.sc.definition, poses, shape.values(now), live)
-        if not bool(np.all(np.isnan(err))):
-            self.errors.append((now, float(np.nanmax(err))))
 
 
 # --------------------------------------------------------------------------------- drill
@@ -263,10 +208,8 @@ class _Fleet:
 
 def _router_args(host: str, one_router: bool, lease_ms: int) -> list[str]:
     args = ["router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--lease-ms", str(lease_ms)]
-    if not one_router:
-        for other in HOSTS:
-            if other != host:
-                args += ["--connect", f"tcp/{host_address(other)}:{ROUTER_PORT}"]
+    if not one_router and host != HOSTS[0]:  # a star of routers around host A's
+        args += ["--connect", f"tcp/{host_address(HOSTS[0])}:{ROUTER_PORT}"]
     return args
 
 
@@ -314,14 +257,14 @@ def _apply(f: _Fleet, fault: NetFault, sc: Scenario, start: bool) -> float:
         if start:
             f.hosts.partition(h)
             return _log_fault(f, "PARTITION", h, f"partition {fault.length:g} s", robots)
-        f.hosts.heal(h)
-        return _log_fault(f, "HEAL", h, "partition healed", robots)
+        n = f.hosts.heal(h)
+        return _log_fault(f, "HEAL", h, f"partition healed ({n} packets dropped)", robots)
     if fault.kind == "loss":
         if start:
             f.hosts.loss(h, fault.value)
             return _log_fault(f, "LOSS", h, f"loss {fault.value:g}%", robots)
-        f.hosts.heal(h)
-        return _log_fault(f, "HEAL", h, "loss ended", robots)
+        n = f.hosts.heal(h)
+        return _log_fault(f, "HEAL", h, f"loss ended ({n} packets dropped)", robots)
     name = f"router{h}"
     child = f.children.get(name)
     if start:
@@ -344,18 +287,19 @@ async def _drill(f: _Fleet, sc: Scenario, faults: list[NetFault], duration: floa
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     keys = FleetKeys(sc.fleet)
-    watch = _Watch(sc, keys)
-    shape = ShapeState(sc.definition, sc.shape)
-    say = (lambda s: None) if quiet else (lambda s: print(f"[drill] {s}", flush=True))
+    watch = _Watch(sc)
+
+    def say(line: str) -> None:
+        if not quiet:
+            print(f"[drill] {line}", flush=True)
+
     for h in (["A"] if one_router else list(HOSTS)):
         await _wait_port(host_address(h), ROUTER_PORT, f.children[f"router{h}"], 20.0)
     node = Node(SessionSettings(mode="client", connect=(
         f"tcp/{host_address('A')}:{ROUTER_PORT}",), lease_ms=lease_ms), name="drill")
     await node.open()
     try:
-        node.subscribe(keys.all_states, watch.on_state)
         node.subscribe(keys.events, watch.on_event)
-        node.watch_liveliness(keys.all_alive, watch.on_alive)
         f.spawn("supervisor", "A", ["supervisor", "--scenario", f.record.scenario,
                                     "--run-dir", str(f.run_dir), "--duration", "0",
                                     *_client_args("A", one_router, lease_ms)])
@@ -374,17 +318,14 @@ async def _drill(f: _Fleet, sc: Scenario, faults: list[NetFault], duration: floa
                                  f"{f.run_dir / 'logs'}")
             await asyncio.sleep(0.05)
         t_run = time.time()
-        shape.anchor(t_run)
         say("fleet running; faults from now on")
         actions = sorted([(x.at, True, x) for x in faults] + [
             (x.at + x.length, False, x) for x in faults], key=lambda a: (a[0], a[1]))
         done: list[dict[str, Any]] = []
         end = t_run + max([duration, *(a[0] + 2.0 for a in actions)])
         for at, start, fault in actions:
-            while time.time() < t_run + at and not stop.is_set():
-                watch.sample(shape)
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(stop.wait(), SAMPLE)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), max(0.0, t_run + at - time.time()))
             if stop.is_set():
                 break
             t = _apply(f, fault, sc, start)
@@ -394,47 +335,68 @@ async def _drill(f: _Fleet, sc: Scenario, faults: list[NetFault], duration: floa
             else:
                 next(d for d in done if d["kind"] == fault.kind and d["host"] == fault.host
                      and "t_end" not in d)["t_end"] = t
-        while time.time() < end and not stop.is_set():
-            watch.sample(shape)
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), SAMPLE)
-        return _measure(watch, sc, done, t_run, time.time(), interrupted=stop.is_set())
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), max(0.0, end - time.time()))
+        return {"t_run": t_run, "t_end": time.time(), "interrupted": stop.is_set(),
+                "applied": done}
     finally:
         await node.close()
 
 
-def _measure(w: _Watch, sc: Scenario, done: list[dict[str, Any]], t_run: float,
-             t_end: float, *, interrupted: bool) -> dict[str, Any]:
-    """Per fault: detection (first loss of an affected robot's token seen), repair (first
-    ``repair`` event of another robot), rejoin (last ``rejoined`` of an affected robot after
-    the fault ended, or the last token back), peak and final formation error."""
+def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[dict[str, Any]]:
+    """What each fault did, from the run's recording (the supervisor's clock).
+
+    Per fault: ``detect_s`` (first loss of an affected robot's token after the fault began),
+    ``repair_s`` (first ``repair`` or ``rewired`` event of another robot), ``resume_s``
+    (after the fault ended, first state of every affected robot received again), ``rejoin_s``
+    (the last ``rejoined`` event of an affected robot), ``peak_error_m`` (worst formation error
+    of the robots heard from, until the next fault) and ``final_error_m`` (its median over the
+    last second before the next fault or the end), ``lost_states`` (states missing from the
+    recording between the fault's start and its end + 1 s: sequence gaps, all robots).
+    """
+    from agents.report import build_report
+    from agents.runrecord import load_run
+
+    data = load_run(run_dir)
+    rep = build_report(data, with_reference=False)
+    ser = rep["series"]
+    ts = np.asarray(ser["t"], dtype=np.float64) + float(ser["t0"])
+    err = np.array([np.nan if e is None else e for e in ser["error_max"]], dtype=np.float64)
+    recv = {rid: [(float(r["t"]), int(r["seq"])) for r in rows]
+            for rid, rows in data.states.items()}
     out = []
-    for k, d in enumerate(done):
-        t0, t1 = d["t_start"], d.get("t_end", t_end)
-        nxt = done[k + 1]["t_start"] if k + 1 < len(done) else t_end
-        cut = set(_robots_on(sc, d["host"]))
-        lost = [t for rid, t in w.lost if rid in cut and t0 <= t <= t1 + 1.0]
-        repairs = [e["t"] for e in w.events if e["what"] == "repair" and e["t"] >= t0
-                   and e["robot"] not in cut and e["t"] <= t1 + 1.0]
-        rejoins = [e["t"] for e in w.events if e["what"] == "rejoined" and e["t"] >= t1
-                   and e["robot"] in cut and e["t"] < nxt]
-        window = [e for t, e in w.errors if t0 <= t < nxt]
-        final = [e for t, e in w.errors if nxt - 1.0 <= t < nxt]
-        out.append({**d, "robots": sorted(cut),
+    for k, d in enumerate(applied):
+        t0, t1 = float(d["t_start"]), float(d.get("t_end", t_end))
+        nxt = float(applied[k + 1]["t_start"]) if k + 1 < len(applied) else t_end
+        cut = set(d["robots"])
+        lost = [float(lv["t"]) for lv in data.liveliness if lv.get("robot") in cut
+                and not lv["alive"] and t0 <= float(lv["t"]) <= t1 + 1.0]
+        repairs = [float(e["recv"]) for e in data.events if e["what"] in ("repair", "rewired")
+                   and e.get("robot") not in cut and t0 <= float(e["recv"]) <= t1 + 1.0]
+        rejoins = [float(e["recv"]) for e in data.events if e["what"] == "rejoined"
+                   and e.get("robot") in cut and t1 <= float(e["recv"]) < nxt]
+        back = []
+        for rid in cut:
+            after = [t for t, _ in recv.get(rid, []) if t > t1 + 1e-3]
+            back.append(after[0] - t1 if after else math.inf)
+        win = (ts >= t0) & (ts < nxt)
+        fin = (ts >= nxt - 1.0) & (ts < nxt)
+        gaps = 0
+        for got in recv.values():
+            seqs = sorted(q for t, q in got if t0 <= t <= t1 + 1.0)
+            if len(seqs) > 1:
+                gaps += (seqs[-1] - seqs[0] + 1) - len(set(seqs))
+        out.append({**d,
                     "detect_s": min(lost) - t0 if lost else None,
                     "repair_s": min(repairs) - t0 if repairs else None,
+                    "resume_s": max(back) if back and math.isfinite(max(back)) else None,
                     "rejoin_s": max(rejoins) - t1 if rejoins else None,
-                    "peak_error_m": max(window) if window else None,
-                    "final_error_m": float(np.median(final)) if final else None})
-    sent = sum(int(s.get("sent", 0)) for s in w.stats.values())
-    before = [e for t, e in w.errors if t < (done[0]["t_start"] if done else t_end)]
-    return {"t_run": t_run, "t_end": t_end, "interrupted": interrupted,
-            "hosts": {h: _robots_on(sc, h) for h in HOSTS},
-            "faults": out, "events": w.events,
-            "lost": [list(x) for x in w.lost], "back": [list(x) for x in w.back],
-            "stats": {str(k): v for k, v in w.stats.items()}, "sent": sent,
-            "error_before_faults_m": max(before) if before else None,
-            "final_error_m": w.errors[-1][1] if w.errors else None}
+                    "peak_error_m": float(np.nanmax(err[win])) if np.any(np.isfinite(err[win]))
+                    else None,
+                    "final_error_m": float(np.nanmedian(err[fin]))
+                    if np.any(np.isfinite(err[fin])) else None,
+                    "lost_states": int(gaps)})
+    return out
 
 
 def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
@@ -504,6 +466,8 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
             fleet.spawn(f"router{h}", h, _router_args(h, one_router, lease_ms))
         hosts.enter("hub")  # the observer's session lives in the hub
         result = asyncio.run(_drill(fleet, sc, faults, duration, lease_ms, one_router, quiet))
+        for d in result["applied"]:
+            d["robots"] = _robots_on(sc, d["host"])
         if result.get("interrupted"):
             code = 130
     except KeyboardInterrupt:
@@ -519,6 +483,10 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
     if bad and code == 0:
         code = 1
     result["exits"] = {n: {"outcome": e.outcome, "code": e.code} for n, e in exits.items()}
+    result["hosts"] = {h: _robots_on(sc, h) for h in HOSTS}
+    result["clock"] = clock
+    if "applied" in result and (run_dir / "recording.mcap").exists():
+        result["faults"] = measure(run_dir, result["applied"], result["t_end"])
     (run_dir / DRILL_FILE).write_text(json.dumps(result, indent=1, default=str) + "\n")
     return code, run_dir
 

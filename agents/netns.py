@@ -34,8 +34,8 @@ __all__ = [
     "FAKETIME_LIB",
     "HOSTS",
     "HUB_ADDRESS",
-    "NetnsError",
     "Hosts",
+    "NetnsError",
     "check_tools",
     "clean_stale",
     "clock_env",
@@ -50,6 +50,8 @@ SUBNET = "10.77.0"
 HUB_ADDRESS = f"{SUBNET}.254"
 #: libfaketime (Debian package ``faketime``), preloaded to shift a host's clock.
 FAKETIME_LIB = Path("/usr/lib/x86_64-linux-gnu/faketime/libfaketimeMT.so.1")
+#: Minimum TCP retransmission timeout on the hosts' links (iproute2 syntax).
+RTO_MIN = "10ms"
 #: The nftables table a fault lives in.
 FAULT_TABLE = "clusterspace_fault"
 
@@ -203,6 +205,12 @@ class Hosts:
                 _run(["ip", "-n", self.hub, "link", "set", port, "master", "br0", "up"])
                 _run(["ip", "-n", ns, "addr", "add", f"{host_address(h)}/24", "dev", "eth0"])
                 _run(["ip", "-n", ns, "link", "set", "eth0", "up"])
+                # a LAN's round trip is far below a millisecond: Linux's default minimum
+                # retransmission timeout (200 ms, doubling) would let one segment lost twice
+                # outlast a 500 ms lease
+                _run(["ip", "-n", ns, "route", "replace", f"{SUBNET}.0/24", "dev", "eth0",
+                      "proto", "kernel", "scope", "link", "src", host_address(h),
+                      "rto_min", RTO_MIN])
         except BaseException:
             self.down()
             raise
@@ -260,8 +268,9 @@ class Hosts:
         """Drop every packet to and from ``host`` but its loopback."""
         self.heal(host)
         self._nft(host, f"""table inet {FAULT_TABLE} {{
-  chain input {{ type filter hook input priority 0; policy accept; iifname != "lo" drop; }}
-  chain output {{ type filter hook output priority 0; policy accept; oifname != "lo" drop; }}
+  chain input {{ type filter hook input priority 0; policy accept; iifname != "lo" counter drop; }}
+  chain output {{ type filter hook output priority 0; policy accept;
+    oifname != "lo" counter drop; }}
 }}
 """)
         self.faults[host] = "partition"
@@ -273,17 +282,27 @@ class Hosts:
         self.heal(host)
         self._nft(host, f"""table inet {FAULT_TABLE} {{
   chain input {{ type filter hook input priority 0; policy accept;
-    iifname != "lo" numgen random mod 100 < {int(round(percent))} drop; }}
+    iifname != "lo" numgen random mod 100 < {round(percent)} counter drop; }}
 }}
 """)
         self.faults[host] = f"loss {percent:g}%"
 
-    def heal(self, host: str) -> None:
-        """Remove whatever fault ``host`` has."""
+    def dropped(self, host: str) -> int:
+        """Packets the fault on ``host`` dropped so far (0 without a fault)."""
+        if host not in self.faults:
+            return 0
+        out = _run([*self.exec_prefix(host), "nft", "list", "table", "inet", FAULT_TABLE],
+                   check=False).stdout
+        return sum(int(m) for m in re.findall(r"counter packets (\d+)", out))
+
+    def heal(self, host: str) -> int:
+        """Remove whatever fault ``host`` has; return the packets it dropped."""
+        n = self.dropped(host)
         if host in self.faults:
             _run([*self.exec_prefix(host), "nft", "delete", "table", "inet", FAULT_TABLE],
                  check=False)
             del self.faults[host]
+        return n
 
     def ruleset(self, host: str) -> str:
         """``nft list ruleset`` of ``host`` (what is injected there)."""

@@ -213,7 +213,7 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     run_final = (final_error(err, rel, max(transient, 0.8 * float(rel[-1]))) if rel.size
                  else None)
     report["final_formation_error_m"] = run_final
-    report["series"] = {"t": rel.tolist(), "error_max": [
+    report["series"] = {"t0": t0, "t": rel.tolist(), "error_max": [
         None if np.all(np.isnan(row)) else float(np.nanmax(row)) for row in err]}
     if with_reference:
         report["reference"] = _reference(sc, run_final, float(rel[-1]) if rel.size else 0.0)

@@ -15,6 +15,7 @@ lock), as a bare relay would. The simulated base and its hang watchdog: :mod:`ag
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from collections.abc import Coroutine
@@ -37,6 +38,8 @@ from transport.codec import State, encode_state
 from transport.config import SessionSettings
 
 __all__ = ["RobotAgent"]
+
+_log = logging.getLogger(__name__)
 
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
@@ -109,6 +112,13 @@ class RobotAgent(FleetService):
         #: an event-mode follower handles its leader's states on the Zenoh thread
         self.direct = self.mode == "event" and not self.link.delays and self.membership is not None
         self.current_leader: int | None = None
+        #: the supervisor's token is seen (with a majority of robots, a quorum: see quorum)
+        self.supervisor_seen = False
+        #: cut off from the fleet (no quorum): halted, and rejoining once it is back
+        self.cut_off = False
+        self.halted: str | None = None  # why the robot is braked to rest, if it is
+        #: robots lost (their token went): a potential-field member re-wires around them
+        self.lost: set[int] = set()
         self._subscribed: set[int] = set()
         self._tree_known = False
         self._arrival: float | None = None  # monotonic time the current leader's state came
@@ -128,7 +138,10 @@ class RobotAgent(FleetService):
         elif self.membership is None:
             for j in sorted(self.dependencies):
                 self._listen(j)
+            node.watch_liveliness(self.keys.supervisor_alive, self._on_supervisor)
+            node.watch_liveliness(self.keys.all_alive, self._on_alive)
         else:
+            node.watch_liveliness(self.keys.supervisor_alive, self._on_supervisor)
             node.watch_liveliness(self.keys.all_alive, self._on_alive)
             self._refresh_tree(time.time())
         self.event("started", {
@@ -183,15 +196,64 @@ class RobotAgent(FleetService):
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         rid = self.robot_of(key)
-        if rid is None or rid not in self.sc.ids or rid == self.id or self.membership is None:
+        if rid is None or rid not in self.sc.ids or rid == self.id:
             return
         j = self.sc.ids.index(rid)
+        if self.membership is None:  # potential field: re-wire around the lost robots
+            (self.lost.discard if alive else self.lost.add)(j)
+            if not alive:
+                self.heard.pop(j, None)
+            if isinstance(self.role, PotentialMember):
+                for k in self.role.rewired(frozenset(self.lost), t):
+                    self._listen(k)
+            return
         if alive:
             self.membership.appeared(j)
+            if j in self.membership.pending and j in self.ancestors:
+                self._listen(j)  # hear it say it is back in its place
         else:
             self.membership.lost(j)
             self.heard.pop(j, None)
         self._refresh_tree(t)
+
+    def _on_supervisor(self, key: str, alive: bool, t: float) -> None:
+        self.supervisor_seen = alive
+        if self.membership is not None:
+            self._refresh_tree(t)
+
+    @property
+    def ancestors(self) -> frozenset[int]:
+        """This robot's ancestors in the designed tree (the robots it may come to follow)."""
+        d = self.membership.definition if self.membership is not None else None
+        out: set[int] = set()
+        if d is not None:
+            p = int(d.parents[self.index])
+            while p >= 0:
+                out.add(p)
+                p = int(d.parents[p])
+        return frozenset(out)
+
+    def quorum(self) -> bool:
+        """Whether this robot may lead: it sees the supervisor or a strict majority of the
+        fleet's robots (itself included). A robot cut off from both (a partitioned host) must
+        not take over the trajectory on its own: it halts and rejoins when it is back."""
+        if self.membership is None:
+            seen = self.sc.n - len(self.lost - {self.index})
+        else:
+            seen = len(self.membership.alive | {self.index})
+        return self.supervisor_seen or 2 * seen > self.sc.n
+
+    def halt(self, reason: str, detail: dict[str, object]) -> None:
+        """The robot brakes to rest (its command is zero) because of ``reason``: say so once."""
+        if self.halted != reason and self.track.started:
+            # the event may not get out (a partitioned host): the log says it too
+            _log.warning("%s: halt (%s): braking to rest; %s", self.name, reason, detail)
+            self.event("halt", {"reason": reason, "brake_after_s": self.stale_after, **detail})
+        self.halted = reason
+
+    def unhalt(self) -> None:
+        """The robot has fresh information again."""
+        self.halted = None
 
     # ----------------------------------------------------------------------------- repair
     def _refresh_tree(self, t_detect: float) -> None:
@@ -200,12 +262,24 @@ class RobotAgent(FleetService):
             return
         values, _, version = self.shape.current(time.time())
         lead = self.membership.tree(values, version).leader_of(self.index)
-        if lead == self.current_leader and (lead is None or lead in self._subscribed):
+        quorum = self.quorum()
+        if not quorum and not self.cut_off:
+            self.cut_off = True
+            self.rejoin.resumed()  # back in the fleet, it must first earn its place again
+            self.halt("no_quorum", {
+                "sees": sorted(self.sc.ids[j] for j in self.membership.alive | {self.index}),
+                "of": self.sc.n, "supervisor": self.supervisor_seen})
+        elif quorum and self.cut_off:
+            self.cut_off = False
+        halted = lead is None and not quorum  # no leader and no right to lead: stand still
+        role = self.follower_role if lead is not None or halted else self.leader_role
+        if lead == self.current_leader and role is self.role and (
+                lead is None or lead in self._subscribed):
             return
         old, self.current_leader = self.current_leader, lead
         if lead is not None:
             self._listen(lead)
-        self.role = self.leader_role if lead is None else self.follower_role
+        self.role = role
         first, self._tree_known = not self._tree_known, True
         if first and lead == self.membership.definition.leader_of(self.index):
             return  # the tree as designed: nothing was repaired

@@ -21,15 +21,20 @@ from __future__ import annotations
 
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from agents.ordering import newer
+from cluster.control import VelocityLimits
+from cluster.exceptions import NotInvertibleError
 from cluster.formation import formation_poses
 from cluster.law import PotentialBlock
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
+from cluster.rewire import rewire
 from cluster.single import FollowerLaw, LeaderLaw, Vec3
 from transport.codec import Command, Provenance, State
 
@@ -151,8 +156,16 @@ class Follower(Role):
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         a = self.agent
         heard = a.leader_state(now)
-        if heard is None:
+        if heard is None:  # brake to rest (under the base's limits): never drive on stale data
+            lead = a.current_leader
+            if lead is not None:
+                h = a.heard.get(lead)
+                a.halt("stale_leader", {"leader": a.sc.ids[lead],
+                                        "age_s": None if h is None else now - h[1]})
+            elif a.halted is None:
+                a.halt("no_leader", {})
             return _ZERO
+        a.unhalt()
         values, rates, version = a.shape.current(now)
         tree = a.membership.tree(values, version) if a.membership else None
         shape = tree.shape if tree is not None else values
@@ -164,8 +177,60 @@ class Follower(Role):
         return self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
 
 
+class _Wiring:
+    """A potential field re-wired around lost robots (:func:`cluster.rewire.rewire`), over
+    the survivors only (``live[k]`` is the original index of its robot ``k``)."""
+
+    def __init__(self, pf: PotentialField, lost: frozenset[int], values: Mapping[str, float],
+                 me: int, limits: VelocityLimits, turns: bool) -> None:
+        ed, gd = pf.split_shape(values)
+        P: NDArray[np.float64] | None = None
+        V: NDArray[np.float64] | None = None
+        try:  # a realization of the designed formation (vector potentials have one)
+            P = formation_poses(pf, np.zeros(3), values)[:, :2]
+            V = pf.leader_points(np.zeros(3))
+        except NotInvertibleError:
+            pass
+        r = rewire(pf.n, [(int(a), int(b)) for a, b in pf.edges], ed,
+                   [(int(a), int(b)) for a, b in pf.goals], gd, lost, metric=pf.metric,
+                   positions=P, leaders=V)
+        self.rewired = r
+        self.live = [i for i in range(pf.n) if i not in lost]
+        at = {i: k for k, i in enumerate(self.live)}
+        labels = [pf.labels[i] for i in self.live]
+        self.field = PotentialField(
+            len(self.live), [(at[a], at[b]) for a, b in r.edges],
+            [(at[i], v) for i, v in r.goals],
+            leaders=[(float(x), float(y)) for x, y in pf.leaders], metric=pf.metric, xi=pf.xi,
+            xi_goal=pf.xi_goal, heading_gain=pf.heading_gain,
+            repulsion_radius=pf.repulsion_radius, repulsion_gain=pf.repulsion_gain,
+            labels=labels)
+        shape: dict[str, float] = {}
+        for (a, b), des in zip(r.edges, r.edge_des, strict=True):
+            name = f"{pf.labels[a]}_{pf.labels[b]}"
+            shape.update({f"x{name}": des[0], f"y{name}": des[1]} if len(des) == 2
+                         else {f"d{name}": des[0]})
+        for (i, v), des in zip(r.goals, r.goal_des, strict=True):
+            name = f"{pf.labels[i]}_{v}"
+            shape.update({f"gx{name}": des[0], f"gy{name}": des[1]} if len(des) == 2
+                         else {f"g{name}": des[0]})
+        for lab in labels:
+            shape[f"phi{lab}"] = values[f"phi{lab}"]
+        self.shape = shape
+        self.me = at[me]
+        self.block = PotentialBlock(self.field, [self.me], limits, controls_heading=turns)
+        #: original indices of this robot's neighbours in the re-wired graph
+        self.neighbours = frozenset(self.live[k] for k in self.field.neighbours(self.me))
+
+
 class PotentialMember(Role):
-    """A potential-field robot: the gradient of its neighbours' potential (numpy law)."""
+    """A potential-field robot: the gradient of its neighbours' potential (numpy law).
+
+    A neighbour whose token went (lost) is re-wired around by the shared rule
+    (:func:`cluster.rewire.rewire`); a neighbour that is alive but silent (its state stale)
+    is never taken as satisfied: the robot brakes to rest until it hears it again or it is
+    declared lost.
+    """
 
     name: RoleName = "potential"
 
@@ -177,11 +242,50 @@ class PotentialMember(Role):
         self.pf = pf
         self.block = PotentialBlock(pf, [agent.index], agent.sc.limits,
                                     controls_heading=agent.turns)
+        self.lost: frozenset[int] = frozenset()
+        self._wiring: tuple[frozenset[int], int, _Wiring] | None = None
+
+    def wiring(self, now: float) -> _Wiring | None:
+        """The re-wired field for the robots lost and the shape now (None: none lost)."""
+        if not self.lost:
+            return None
+        values, _, version = self.agent.shape.current(now)
+        w = self._wiring
+        if w is None or w[0] != self.lost or w[1] != version:
+            w = (self.lost, version, _Wiring(self.pf, self.lost, values, self.agent.index,
+                                              self.agent.sc.limits, self.agent.turns))
+            self._wiring = w
+        return w[2]
+
+    def rewired(self, lost: frozenset[int], t_detect: float) -> frozenset[int]:
+        """Robots ``lost`` are gone (or back): re-wire; return the neighbours to hear now."""
+        a = self.agent
+        lost = frozenset(j for j in lost if j != a.index)
+        if lost == self.lost:
+            return self.neighbours(time.time())
+        self.lost = lost
+        w = self.wiring(time.time())
+        nbrs = self.neighbours(time.time())
+        a.event("rewired", {
+            "lost": sorted(a.sc.ids[j] for j in lost),
+            "neighbours": sorted(a.sc.ids[j] for j in nbrs),
+            "added": [] if w is None else [[a.sc.ids[i], a.sc.ids[j]]
+                                           for i, j in w.rewired.added],
+            "rigid": True if w is None else w.rewired.rigid,
+            "goal": [] if w is None else sorted({a.sc.ids[w.live[i]]
+                                                 for i, _ in w.field.goals}),
+            "detect_ms": max(0.0, (time.time() - t_detect) * 1000.0)})
+        return nbrs
+
+    def neighbours(self, now: float) -> frozenset[int]:
+        """Original indices of the robots whose states this robot's block needs now."""
+        w = self.wiring(now)
+        return self.agent.dependencies if w is None else w.neighbours
 
     def source(self, now: float) -> Provenance | None:
         """The oldest information among the fresh neighbours (the longest chain)."""
         best: Provenance | None = None
-        for j in self.agent.dependencies:
+        for j in self.neighbours(now):
             s = self.agent.fresh(j, now)
             if s is not None:
                 p = provenance(s)
@@ -190,24 +294,32 @@ class PotentialMember(Role):
         return best
 
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
-        a, pf = self.agent, self.pf
+        a = self.agent
+        w = self.wiring(now)
+        field, block = (self.pf, self.block) if w is None else (w.field, w.block)
+        live = list(range(self.pf.n)) if w is None else w.live
+        me = a.index if w is None else w.me
         values, rates, _ = a.shape.current(now)
-        ed, _ = pf.split_shape(values)
-        poses = np.tile(np.asarray(pose, dtype=np.float64), (pf.n, 1))
-        for j in a.dependencies:
+        shape = values if w is None else w.shape
+        poses = np.tile(np.asarray(pose, dtype=np.float64), (field.n, 1))
+        silent = []
+        for j in self.neighbours(now):
             s = a.fresh(j, now)
-            if s is not None:
-                poses[j] = s.pose
-                continue
-            # a silent neighbour exerts no force: place it where its edge is satisfied
-            for e, (p, q) in enumerate(pf.edges):
-                if pf.metric == "vector" and p == a.index and q == j:
-                    poses[j, :2] = poses[a.index, :2] + ed[e]
-                elif pf.metric == "vector" and q == a.index and p == j:
-                    poses[j, :2] = poses[a.index, :2] - ed[e]
+            if s is None:
+                silent.append(a.sc.ids[j])
+            else:
+                poses[live.index(j)] = s.pose
+        if silent:  # alive but not heard: never assume its edge is satisfied
+            a.halt("stale_neighbour", {"neighbours": sorted(silent)})
+            return _ZERO
+        if not a.quorum():  # cut off (a partitioned host): do not drive on alone
+            a.halt("no_quorum", {"lost": sorted(a.sc.ids[j] for j in self.lost),
+                                 "of": a.sc.n, "supervisor": a.supervisor_seen})
+            return _ZERO
+        a.unhalt()
         ref, rate = a.track.sample(now)
-        u = self.block.command(poses, np.zeros_like(poses), np.asarray(ref), np.asarray(rate),
-                               values, rates, dt)[a.index]
+        u = block.command(poses, np.zeros_like(poses), np.asarray(ref), np.asarray(rate),
+                          shape, rates, dt)[me]
         return (float(u[0]), float(u[1]), float(u[2]))
 
 
