@@ -63,8 +63,8 @@ ROUTER_PORT = 7447
 DRILL_FILE = "drill.json"
 #: How long the fleet may take to get going (s).
 START_WAIT = 60.0
-#: The observer samples the formation error this often (s).
-SAMPLE = 0.05
+#: Before the first fault, the formation is judged over this many seconds (s).
+HOLD_WINDOW = 2.0
 
 #: Kinds of network fault.
 FaultKind = Literal["partition", "loss", "router"]
@@ -346,25 +346,39 @@ async def _drill(f: _Fleet, sc: Scenario, faults: list[NetFault], duration: floa
 def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[dict[str, Any]]:
     """What each fault did, from the run's recording (the supervisor's clock).
 
-    Per fault: ``detect_s`` (first loss of an affected robot's token after the fault began),
-    ``repair_s`` (first ``repair`` or ``rewired`` event of another robot), ``resume_s``
-    (after the fault ended, first state of every affected robot received again), ``rejoin_s``
-    (the last ``rejoined`` event of an affected robot), ``peak_error_m`` (worst formation error
-    of the robots heard from, until the next fault) and ``final_error_m`` (its median over the
-    last second before the next fault or the end), ``lost_states`` (states missing from the
+    The first entry (``kind`` "none") is the fleet before any fault: its ``peak_error_m``
+    over the :data:`HOLD_WINDOW` s before the first fault. Then, per fault: ``detect_s``
+    (first loss of an affected robot's token after the fault began), ``repair_s`` (first
+    ``repair`` or ``rewired`` event of another robot), ``resume_s`` (after the fault ended,
+    until every affected robot's states are received again), ``rejoin_s`` (the last
+    ``rejoined`` event of an affected robot), ``peak_error_m`` (worst formation error of the
+    robots heard from, until the next fault), ``final_error_m`` (its median over the last
+    second before the next fault or the end) and ``lost_states`` (states missing from the
     recording between the fault's start and its end + 1 s: sequence gaps, all robots).
+    Robot times are moved onto the supervisor's clock with the estimated offsets first.
     """
+    from agents.metrics import clock_offsets
     from agents.report import build_report
     from agents.runrecord import load_run
 
     data = load_run(run_dir)
+    # formation errors on the supervisor's clock: a host whose clock is shifted must not
+    # look out of place by its shift times its speed
+    for rid, off in clock_offsets(data.events).items():
+        for row in data.states.get(rid, []):
+            row["t"] = float(row["t"]) - off["offset_ms"] / 1000.0
     rep = build_report(data, with_reference=False)
     ser = rep["series"]
     ts = np.asarray(ser["t"], dtype=np.float64) + float(ser["t0"])
     err = np.array([np.nan if e is None else e for e in ser["error_max"]], dtype=np.float64)
     recv = {rid: [(float(r["t"]), int(r["seq"])) for r in rows]
             for rid, rows in data.states.items()}
-    out = []
+    first = float(applied[0]["t_start"]) if applied else t_end
+    hold = (ts >= first - HOLD_WINDOW) & (ts < first)
+    out: list[dict[str, Any]] = [{
+        "kind": "none", "t_start": first - HOLD_WINDOW, "t_end": first, "robots": [],
+        "peak_error_m": float(np.nanmax(err[hold])) if np.any(np.isfinite(err[hold]))
+        else None}]
     for k, d in enumerate(applied):
         t0, t1 = float(d["t_start"]), float(d.get("t_end", t_end))
         nxt = float(applied[k + 1]["t_start"]) if k + 1 < len(applied) else t_end
@@ -377,7 +391,8 @@ def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[
                    and e.get("robot") in cut and t1 <= float(e["recv"]) < nxt]
         back = []
         for rid in cut:
-            after = [t for t, _ in recv.get(rid, []) if t > t1 + 1e-3]
+            after = [float(r["recv"]) for r in data.states.get(rid, [])
+                     if float(r["recv"]) > t1 + 1e-3]
             back.append(after[0] - t1 if after else math.inf)
         win = (ts >= t0) & (ts < nxt)
         fin = (ts >= nxt - 1.0) & (ts < nxt)

@@ -93,6 +93,11 @@ def check_tools(*, clock: bool = False) -> None:
     NetnsError
         Naming the missing tool, library or permission.
     """
+    deps = Path(__file__).resolve().parent.parent / "launch_scripts" / "_netdeps.sh"
+    need = shutil.which("ip") is None or shutil.which("nft") is None or (
+        clock and not FAKETIME_LIB.exists())
+    if need and deps.exists() and os.geteuid() == 0:
+        subprocess.run(["bash", str(deps)], check=False, timeout=600)  # install what is missing
     for tool in ("ip", "nft"):
         if shutil.which(tool) is None:
             raise NetnsError(f"{tool} is not installed (run launch_scripts/_netdeps.sh, or "
