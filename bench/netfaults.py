@@ -1,0 +1,124 @@
+"""Network faults across three hosts, measured: a chain across three network namespaces with
+one host partitioned, then 20% packet loss on another host's link, then that host's router
+killed and restarted, with a third host's clock 0.25 s ahead; and a potential-field star whose
+centre is cut off. Everything through ``clusterspace hosts`` (agents/drill.py).
+
+For each fault it prints the detection time (first lost token of an affected robot), the time
+to repair (first ``repair`` or ``rewired`` event of another robot), the time until the cut-off
+robots' states arrive again after the fault ended, the time to rejoin (last ``rejoined``),
+the peak and final formation error, the states missing from the recording, and the packets the
+nftables rule dropped; and the clock-offset estimates of the shifted host.
+
+    .venv/bin/python bench/netfaults.py [--runs-dir DIR]     # about 1.5 min; needs root
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agents.drill import parse_clock, parse_fault, run_drill
+from agents.rundir import read_faults
+from agents.scenario import resolve_scenario
+
+CHAIN = ("chain:6", ["partition:C@3+4", "loss:B:20@15+5", "router:B@22+1"], ["C=+0.25"], 31.0)
+STAR = """\
+name = "potential_star4"
+[definition]
+type = "potential_field"
+edges = [[2, 1], [2, 3], [2, 4]]
+goals = [[1, 0]]
+metric = "vector"
+xi = 2.0
+xi_goal = 2.0
+[robots]
+ids = [1, 2, 3, 4]
+model = "holonomic"
+perturbation = 0.05
+[shape]
+x2_1 = 1.0
+y2_1 = 1.0
+x2_3 = -1.0
+y2_3 = 1.0
+x2_4 = 0.0
+y2_4 = -1.2
+gx1_0 = 0.0
+gy1_0 = 0.0
+[trajectory]
+type = "line"
+speed = 0.2
+"""
+
+
+def _s(v: Any, unit: str = "s") -> str:
+    if v is None:
+        return "-"
+    return f"{v * 1000:.0f} ms" if unit == "ms" else f"{v:.2f} s" if unit == "s" else \
+        f"{v * 100:.1f} cm"
+
+
+def drill(ref: str, faults: list[str], clock: list[str], duration: float,
+          runs: Path) -> tuple[Path, dict[str, Any]]:
+    sc = resolve_scenario(ref)
+    code, run_dir = run_drill(ref, sc, runs, duration=duration,
+                              faults=[parse_fault(f) for f in faults],
+                              clock=dict(parse_clock(c) for c in clock), quiet=True)
+    if code != 0:
+        raise SystemExit(f"{ref}: the drill failed ({code}); see {run_dir}")
+    return run_dir, json.loads((run_dir / "drill.json").read_text())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs-dir", type=Path)
+    ns = ap.parse_args()
+    runs = ns.runs_dir or Path(tempfile.mkdtemp(prefix="netfaults-"))
+    star = runs / "star4.toml"
+    runs.mkdir(parents=True, exist_ok=True)
+    star.write_text(STAR)
+    rows = []
+    for name, (ref, faults, clock, duration) in (("chain:6", CHAIN),
+                                                 ("potential star", (str(star),
+                                                  ["partition:B@3+3"], [], 14.0))):
+        run_dir, d = drill(ref, faults, clock, duration, runs)
+        heals = {(f.host, round(f.t, 3)): f.detail for f in read_faults(run_dir)
+                 if f.signal == "HEAL"}
+        for f in d["faults"]:
+            if f["kind"] == "none":
+                rows.append((name, "none (2 s before the first fault)", "-", "-", "-", "-",
+                             _s(f["peak_error_m"], "cm"), "-", "-", "-"))
+                continue
+            what = {"partition": f"partition {f['host']} {f['length']:g} s",
+                    "loss": f"loss {f['value']:g}% on {f['host']}",
+                    "router": f"router {f['host']} killed, restarted after {f['length']:g} s"
+                    }[f["kind"]]
+            dropped = next((v.split("(")[1].split()[0] for (h, t), v in heals.items()
+                            if h == f["host"] and abs(t - f.get("t_end", 0)) < 0.01), "-")
+            rows.append((name, what, _s(f["detect_s"], "ms"), _s(f["repair_s"], "ms"),
+                         _s(f["resume_s"]), _s(f["rejoin_s"]), _s(f["peak_error_m"], "cm"),
+                         _s(f["final_error_m"], "cm"), str(f["lost_states"]), dropped))
+        rep = json.loads((run_dir / "report.json").read_text())
+        if d.get("clock"):
+            offs = {k: round(v["offset_ms"], 2) for k, v in rep["clock_offsets"].items()}
+            print(f"{name}: clock shift {d['clock']}, estimated offsets (ms) {offs}")
+            hop = {r["id"]: round(r["hop_latency_ms"]["p50"], 1) for r in rep["robots"]
+                   if r.get("hop_latency_ms")}
+            print(f"{name}: hop latency p50 (ms, offsets removed) {hop}")
+        print(f"{name}: run folder {run_dir}")
+    head = ("fleet", "fault", "detection", "repair", "states again", "rejoin",
+            "peak error", "final error", "states lost", "packets dropped")
+    print()
+    print("| " + " | ".join(head) + " |")
+    print("|" + "---|" * len(head))
+    for r in rows:
+        print("| " + " | ".join(r) + " |")
+
+
+if __name__ == "__main__":
+    main()
