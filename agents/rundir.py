@@ -394,7 +394,11 @@ class Fault:
 def append_fault(run_dir: Path, fault: Fault) -> None:
     """Append one line to ``faults.jsonl`` (the report reads it to time detections)."""
     with open(Path(run_dir) / FAULTS, "a", encoding="utf-8") as fh:
-        fh.write(json.dumps(asdict(fault)) + "\n")
+        doc = asdict(fault)
+        for key in ("host", "detail"):  # network faults only: kill lines stay as they were
+            if not doc[key]:
+                del doc[key]
+        fh.write(json.dumps(doc) + "\n")
 
 
 def _opt_str(doc: dict[str, Any], key: str, where: str) -> str | None:

@@ -262,3 +262,12 @@ def test_missing_tools_fail_with_the_reason(monkeypatch: pytest.MonkeyPatch):
     monkeypatch.setattr(netns.subprocess, "run", lambda *a, **k: None)  # no installing here
     with pytest.raises(NetnsError, match="ip is not installed"):
         check_tools()
+
+
+def test_network_fault_lines_round_trip(tmp_path: Path):
+    from agents.rundir import Fault, append_fault
+
+    f = Fault(t=1.0, signal="LOSS", process="agent2", robot=2, pid=7, host="B",
+              detail="loss 20%")
+    append_fault(tmp_path, f)
+    assert read_faults(tmp_path) == [f]
