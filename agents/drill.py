@@ -473,8 +473,10 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
     code = 0
     result: dict[str, Any] = {}
     exits: dict[str, procs.Exit] = {}
+    namespaces: list[str] = []
     try:
         hosts.up()
+        namespaces = list(hosts.namespaces())
         for h, off in clock.items():
             _log_fault(fleet, "CLOCK", h, f"clock {off:+.3f} s", _robots_on(sc, h))
         for h in (["A"] if one_router else list(HOSTS)):
@@ -499,6 +501,7 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
         code = 1
     result["exits"] = {n: {"outcome": e.outcome, "code": e.code} for n, e in exits.items()}
     result["hosts"] = {h: _robots_on(sc, h) for h in HOSTS}
+    result["namespaces"] = namespaces
     result["clock"] = clock
     if "applied" in result and (run_dir / "recording.mcap").exists():
         result["faults"] = measure(run_dir, result["applied"], result["t_end"])

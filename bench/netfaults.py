@@ -28,32 +28,7 @@ from agents.rundir import read_faults
 from agents.scenario import resolve_scenario
 
 CHAIN = ("chain:6", ["partition:C@3+4", "loss:B:20@15+5", "router:B@22+1"], ["C=+0.25"], 31.0)
-STAR = """\
-name = "potential_star4"
-[definition]
-type = "potential_field"
-edges = [[2, 1], [2, 3], [2, 4]]
-goals = [[1, 0]]
-metric = "vector"
-xi = 2.0
-xi_goal = 2.0
-[robots]
-ids = [1, 2, 3, 4]
-model = "holonomic"
-perturbation = 0.05
-[shape]
-x2_1 = 1.0
-y2_1 = 1.0
-x2_3 = -1.0
-y2_3 = 1.0
-x2_4 = 0.0
-y2_4 = -1.2
-gx1_0 = 0.0
-gy1_0 = 0.0
-[trajectory]
-type = "line"
-speed = 0.2
-"""
+STAR = ("potential_star", ["partition:B@3+3"], [], 14.0)
 
 
 def _s(v: Any, unit: str = "s") -> str:
@@ -79,13 +54,8 @@ def main() -> None:
     ap.add_argument("--runs-dir", type=Path)
     ns = ap.parse_args()
     runs = ns.runs_dir or Path(tempfile.mkdtemp(prefix="netfaults-"))
-    star = runs / "star4.toml"
-    runs.mkdir(parents=True, exist_ok=True)
-    star.write_text(STAR)
     rows = []
-    for name, (ref, faults, clock, duration) in (("chain:6", CHAIN),
-                                                 ("potential star", (str(star),
-                                                  ["partition:B@3+3"], [], 14.0))):
+    for name, (ref, faults, clock, duration) in (("chain:6", CHAIN), ("potential_star", STAR)):
         run_dir, d = drill(ref, faults, clock, duration, runs)
         heals = {(f.host, round(f.t, 3)): f.detail for f in read_faults(run_dir)
                  if f.signal == "HEAL"}

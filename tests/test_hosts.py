@@ -53,11 +53,12 @@ def _drill(tmp: Path, scenario: str, faults: list[str], duration: float,
     run_dir = (tmp / "current").resolve()
     assert res.returncode == 0, f"clusterspace hosts failed ({res.returncode}):\n" \
         f"{res.stdout}\n{res.stderr}"
-    # nothing is left behind: no namespace of this run
+    d = json.loads((run_dir / "drill.json").read_text())
+    # nothing is left behind: none of this run's namespaces (and so links, nft tables)
     left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
-    pid_tag = [ln for ln in left.splitlines() if ln.startswith("csnet-")]
-    assert not pid_tag, f"namespaces left behind: {pid_tag}"
-    return run_dir, json.loads((run_dir / "drill.json").read_text())
+    names = {ln.split()[0] for ln in left.splitlines() if ln.strip()}
+    assert len(d["namespaces"]) == 4 and not names & set(d["namespaces"]), (names, d)
+    return run_dir, d
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +86,7 @@ def test_chain_across_three_hosts_holds_its_formation(chain: tuple[Path, dict[st
     assert d["hosts"] == {"A": [1, 4], "B": [2, 5], "C": [3, 6]}
     before = _fault(d, "none")
     assert before["peak_error_m"] is not None and before["peak_error_m"] < 0.10, before
-    # every process ran to the end and stopped cleanly (the restarted router included)
+    # every agent and the supervisor ran to the end and stopped cleanly
     assert all(e["outcome"] == "exited" and e["code"] == 0 for n, e in d["exits"].items()
                if not n.startswith("router")), d["exits"]
     rec = json.loads((run_dir / "pids.json").read_text())
@@ -177,42 +178,13 @@ def test_clock_shift(chain: tuple[Path, dict[str, Any]]):
         assert 0.0 < age < 60.0, (rid, robots[rid])
 
 
-POTENTIAL = """\
-name = "potential_star4"
-description = "four robots around a centre (robot 2), the goal on robot 1"
-[definition]
-type = "potential_field"
-edges = [[2, 1], [2, 3], [2, 4]]
-goals = [[1, 0]]
-metric = "vector"
-xi = 2.0
-xi_goal = 2.0
-[robots]
-ids = [1, 2, 3, 4]
-model = "holonomic"
-perturbation = 0.05
-[shape]
-x2_1 = 1.0
-y2_1 = 1.0
-x2_3 = -1.0
-y2_3 = 1.0
-x2_4 = 0.0
-y2_4 = -1.2
-gx1_0 = 0.0
-gy1_0 = 0.0
-[trajectory]
-type = "line"
-speed = 0.2
-"""
 
 
 def test_potential_field_rewires_around_a_lost_robot(tmp_path: Path):
     """The centre (robot 2, host B) is cut off: 1, 3 and 4 re-wire by the shared rule (edges
     1-3 and 1-4 with the offsets the shape implies; robot 1 keeps the goal) and keep their
     shape; the cut-off centre halts; on heal the designed graph is back."""
-    sc = tmp_path / "star4.toml"
-    sc.write_text(POTENTIAL)
-    run_dir, d = _drill(tmp_path / "runs", str(sc), ["partition:B@3+3"], 14.0)
+    run_dir, d = _drill(tmp_path / "runs", "potential_star", ["partition:B@3+3"], 14.0)
     f = _fault(d, "partition")
     t0, t1 = f["t_start"], f["t_end"]
     rw = [e for e in _events(run_dir, "rewired") if t0 <= e["recv"] <= t1]
