@@ -490,6 +490,7 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
     except KeyboardInterrupt:
         code = 130
     finally:
+        signal.signal(signal.SIGTERM, interrupt)  # asyncio.run left SIGTERM at its default
         try:
             exits = fleet.stop()
             hosts.leave()
