@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -243,3 +244,38 @@ def test_network_fault_lines_round_trip(tmp_path: Path):
               detail="loss 20%")
     append_fault(tmp_path, f)
     assert read_faults(tmp_path) == [f]
+
+
+def test_sigterm_cleans_up(tmp_path: Path):
+    """SIGTERM while the fleet runs: the drill stops every process (the supervisor still writes
+    its report), removes its namespaces and exits 130."""
+    try:
+        check_tools()
+    except NetnsError as exc:
+        pytest.fail(f"the multi-host harness cannot run on this machine: {exc}")
+    p = subprocess.Popen([sys.executable, "-m", "agents.cli", "hosts", "chain:3", "--duration",
+                          "60", "--runs-dir", str(tmp_path)], cwd=REPO, text=True,
+                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         env={"PYTHONPATH": str(REPO), "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
+    try:
+        assert p.stdout is not None
+        seen = []
+        for line in p.stdout:  # the drill says when the fleet runs (pytest's timeout bounds it)
+            seen.append(line)
+            if "fleet running" in line:
+                break
+        else:
+            raise AssertionError("".join(seen))
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(timeout=150) == 130, "".join(seen)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    run_dir = (tmp_path / "current").resolve()
+    d = json.loads((run_dir / "drill.json").read_text())
+    left = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    assert d["namespaces"] and not {ln.split()[0] for ln in left.splitlines() if ln.strip()} \
+        & set(d["namespaces"])
+    assert all(e["outcome"] == "exited" for e in d["exits"].values()), d["exits"]
+    assert (run_dir / "report.json").exists()
