@@ -78,7 +78,7 @@ def main() -> None:
             offs = {k: round(v["offset_ms"], 2) for k, v in rep["clock_offsets"].items()}
             print(f"{name}: clock shift {d['clock']}, estimated offsets (ms) {offs}")
             hop = {r["id"]: round(r["hop_latency_ms"]["p50"], 1) for r in rep["robots"]
-                   if r.get("hop_latency_ms")}
+                   if (r.get("hop_latency_ms") or {}).get("p50") is not None}
             print(f"{name}: hop latency p50 (ms, offsets removed) {hop}")
         print(f"{name}: run folder {run_dir}")
     head = ("fleet", "fault", "detection", "repair", "states again", "rejoin",
