@@ -63,6 +63,8 @@ ROUTER_PORT = 7447
 DRILL_FILE = "drill.json"
 #: How long the fleet may take to get going (s).
 START_WAIT = 60.0
+#: States lost are counted from this long (s) before a fault began (the last ones before it).
+LOST_MARGIN = 0.5
 #: Before the first fault, the formation is judged over this many seconds (s).
 HOLD_WINDOW = 2.0
 
@@ -354,7 +356,8 @@ def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[
     ``rejoined`` event of an affected robot), ``peak_error_m`` (worst formation error of the
     robots heard from, until the next fault), ``final_error_m`` (its median over the last
     second before the next fault or the end) and ``lost_states`` (states missing from the
-    recording between the fault's start and its end + 1 s: sequence gaps, all robots).
+    recording from :data:`LOST_MARGIN` s before the fault's start to 1 s after its end:
+    sequence gaps, all robots).
     Robot times are moved onto the supervisor's clock with the estimated offsets first.
     """
     from agents.metrics import clock_offsets
@@ -398,7 +401,7 @@ def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[
         fin = (ts >= nxt - 1.0) & (ts < nxt)
         gaps = 0
         for got in recv.values():
-            seqs = sorted(q for t, q in got if t0 <= t <= t1 + 1.0)
+            seqs = sorted(q for t, q in got if t0 - LOST_MARGIN <= t <= t1 + 1.0)
             if len(seqs) > 1:
                 gaps += (seqs[-1] - seqs[0] + 1) - len(set(seqs))
         out.append({**d,

@@ -10,6 +10,7 @@ the peak and final formation error, the states missing from the recording, and t
 nftables rule dropped; and the clock-offset estimates of the shifted host.
 
     .venv/bin/python bench/netfaults.py [--runs-dir DIR]     # about 1.5 min; needs root
+    .venv/bin/python bench/netfaults.py --again CHAIN_RUN STAR_RUN   # measure them again
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.drill import parse_clock, parse_fault, run_drill
+from agents.drill import measure, parse_clock, parse_fault, run_drill
 from agents.rundir import read_faults
 from agents.scenario import resolve_scenario
 
@@ -36,6 +37,13 @@ def _s(v: Any, unit: str = "s") -> str:
         return "-"
     return f"{v * 1000:.0f} ms" if unit == "ms" else f"{v:.2f} s" if unit == "s" else \
         f"{v * 100:.1f} cm"
+
+
+def again(run_dir: Path) -> tuple[Path, dict[str, Any]]:
+    """A drill's numbers measured again from its run folder (its recording)."""
+    d = json.loads((run_dir / "drill.json").read_text())
+    d["faults"] = measure(run_dir, d["applied"], d["t_end"])
+    return run_dir, d
 
 
 def drill(ref: str, faults: list[str], clock: list[str], duration: float,
@@ -52,11 +60,14 @@ def drill(ref: str, faults: list[str], clock: list[str], duration: float,
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs-dir", type=Path)
+    ap.add_argument("--again", type=Path, nargs=2, metavar=("CHAIN_RUN", "STAR_RUN"),
+                    help="measure two earlier drills' run folders again instead of running")
     ns = ap.parse_args()
     runs = ns.runs_dir or Path(tempfile.mkdtemp(prefix="netfaults-"))
     rows = []
     for name, (ref, faults, clock, duration) in (("chain:6", CHAIN), ("potential_star", STAR)):
-        run_dir, d = drill(ref, faults, clock, duration, runs)
+        run_dir, d = (again(ns.again[0 if name == "chain:6" else 1]) if ns.again
+                      else drill(ref, faults, clock, duration, runs))
         heals = {(f.host, round(f.t, 3)): f.detail for f in read_faults(run_dir)
                  if f.signal == "HEAL"}
         for f in d["faults"]:
