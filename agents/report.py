@@ -277,8 +277,11 @@ def _events(data: RunRecord) -> list[dict[str, Any]]:
     end = min(ends) if ends else float("inf")
     kills = sorted(data.faults, key=lambda f: f.get("t", 0.0))
     for f in kills:
+        # a network fault (multi-host drill) says first what it was and where
+        keys = ("detail", "host", "process", "pid", "t")
+        shown: dict[str, Any] = {k: f[k] for k in keys if k in f} if f.get("host") else f
         out.append({"t": f.get("t", 0.0) - t0, "kind": f"fault:{f.get('signal', '?')}",
-                    "robot": f.get("robot"), "detection_ms": None, "detail": f})
+                    "robot": f.get("robot"), "detection_ms": None, "detail": shown})
     for lv in data.liveliness:
         rid = lv.get("robot")
         kind = "alive" if lv.get("alive") else "lost"
