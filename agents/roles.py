@@ -5,7 +5,9 @@ A robot agent (:mod:`agents.robot`) runs exactly one role at a time:
 - :class:`Leader`: the root of a lead-follower tree tracks the trajectory (at its own slot
   when it was promoted after the root was lost);
 - :class:`Follower`: regulates its ``(d, psi, phi)`` block relative to its effective leader,
-  feeding the leader's published velocity forward (the local inverse block), on floats;
+  feeding the leader's published velocity forward (the local inverse block), on floats; it
+  slows down near a singularity and says so (``near_singular`` / ``singularity_clear``
+  events, :mod:`cluster.conditioning`);
 - :class:`PotentialMember`: a potential-field robot descends the potential of its graph
   neighbours' positions;
 - :class:`Member`: a robot of a centralized cluster applies the controller's latest command,
@@ -28,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.ordering import newer
+from cluster.conditioning import COND_SLOW, ConditionWatch
 from cluster.control import VelocityLimits
 from cluster.exceptions import NotInvertibleError
 from cluster.formation import formation_poses
@@ -139,6 +142,7 @@ class Follower(Role):
         self.law = FollowerLaw(sc.gains, sc.limits, body=body, controls_heading=agent.turns)
         lab = sc.definition.labels[agent.index]
         self.keys = (f"d{lab}", f"psi{lab}", f"phi{lab}")
+        self.watch = ConditionWatch()
 
     def source(self, now: float) -> Provenance | None:
         heard = self.agent.leader_state(now)
@@ -174,7 +178,12 @@ class Follower(Role):
         c_des, cd_des = self.law.targets(
             shape[kd], shape[kp], shape[kf],
             (rates.get(kd, 0.0), rates.get(kp, 0.0), rates.get(kf, 0.0)), ref_th, ref_w)
-        return self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
+        u = self.law.command(pose, heard.pose, heard.vel, c_des, cd_des, dt)
+        warn = self.watch.update(self.law.condition)
+        if warn is not None:
+            a.event(warn, {"condition": self.law.condition, "speed_scale": self.law.scale,
+                           "threshold": COND_SLOW, "leader": heard.id})
+        return u
 
 
 class _Wiring:
@@ -204,7 +213,7 @@ class _Wiring:
             leaders=[(float(x), float(y)) for x, y in pf.leaders], metric=pf.metric, xi=pf.xi,
             xi_goal=pf.xi_goal, heading_gain=pf.heading_gain,
             repulsion_radius=pf.repulsion_radius, repulsion_gain=pf.repulsion_gain,
-            labels=labels)
+            gradient=pf.gradient, labels=labels)
         shape: dict[str, float] = {}
         for (a, b), des in zip(r.edges, r.edge_des, strict=True):
             name = f"{pf.labels[a]}_{pf.labels[b]}"
@@ -219,8 +228,10 @@ class _Wiring:
         self.shape = shape
         self.me = at[me]
         self.block = PotentialBlock(self.field, [self.me], limits, controls_heading=turns)
-        #: original indices of this robot's neighbours in the re-wired graph
-        self.neighbours = frozenset(self.live[k] for k in self.field.neighbours(self.me))
+        #: original indices of the robots this robot's block needs in the re-wired graph
+        #: (its neighbours; with the cluster-space law, the robots along its row of J^-1)
+        self.neighbours = frozenset(self.live[k]
+                                    for k in self.field.dependencies()[self.me] - {self.me})
 
 
 class PotentialMember(Role):

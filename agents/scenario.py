@@ -22,11 +22,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cluster.base import ClusterDefinition
+from cluster.conditioning import check_shape_condition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
 from cluster.formation import formation_poses
 from cluster.leadfollower import LeadFollower
-from cluster.options import LAW_MODES, ROBOT_MODELS, LawMode, RobotModel, check_option
+from cluster.options import (
+    GRADIENTS,
+    LAW_MODES,
+    ROBOT_MODELS,
+    LawMode,
+    RobotModel,
+    check_option,
+)
 from cluster.potential import PotentialField
 from cluster.structure import VirtualStructure
 from cluster.trajectory import ShapeRamp, ShapeSchedule, Trajectory, trajectory_from_spec
@@ -73,7 +81,7 @@ _DEF_KEYS = {
     "triangle": {"type", "heading_offset"},
     "lead_follower": {"type", "parents", "bearing"},
     "potential_field": {"type", "edges", "goals", "leaders", "metric", "xi", "xi_goal",
-                        "heading_gain", "repulsion_radius", "repulsion_gain"},
+                        "heading_gain", "repulsion_radius", "repulsion_gain", "gradient"},
     "virtual_structure": {"type", "points", "heading_offset"},
 }
 _ROBOT_KEYS = {"ids", "initial", "model", "lookahead", "perturbation", "seed"}
@@ -290,9 +298,12 @@ def _build_definition(spec: dict[str, Any], ids: list[int], source: str) -> Clus
             gains = {k: _number(spec[k], source, f"definition.{k}")
                      for k in ("xi", "xi_goal", "heading_gain", "repulsion_radius",
                                "repulsion_gain") if k in spec}
+            gradient = _option(source, "definition.gradient", spec.get("gradient", "robot"),
+                               GRADIENTS)
             return PotentialField(
                 len(ids), [tuple(e) for e in edges], [tuple(g) for g in goals],  # type: ignore[misc]
-                leaders=lead, metric=spec.get("metric", "vector"), labels=ids, **gains)
+                leaders=lead, metric=spec.get("metric", "vector"), gradient=gradient,
+                labels=ids, **gains)
         pts = _pairs(spec.get("points"), source, "definition.points", numbers=True)
         if len(pts) != len(ids):
             raise _err(source, "definition.points",
@@ -387,8 +398,13 @@ def _parse(doc: dict[str, Any], source: str) -> Scenario:
                                _number(r.get("duration", 0.0), source, f"{where}.duration")))
     schedule = ShapeSchedule(base, tuple(ramps))
     try:
+        check_shape_condition(definition, base)
+    except SpecificationError as exc:
+        raise _err(source, "[shape]", str(exc)) from None
+    try:
         for t in np.linspace(0.0, duration, 41):
             definition.check_shape(schedule.at(float(t))[0])
+            check_shape_condition(definition, schedule.at(float(t))[0], f"shape at t={t:.3g} s")
     except SpecificationError as exc:
         raise _err(source, "shape_ramps", f"the ramped shape becomes unreachable: {exc}") from None
 
