@@ -237,6 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list and check the shipped scenarios")
 
+    from agents.drill import add_parser as add_hosts_parser
+
+    add_hosts_parser(sub)
     p = sub.add_parser("view", help="serve a running fleet to Foxglove over WebSocket")
     _watch_args(p)
     p.add_argument("--port", type=_port, default=8765, help="WebSocket port (default 8765)")
@@ -502,6 +505,10 @@ def _dispatch(ns: argparse.Namespace) -> int:
         return _cmd_router(_own_settings(ns, "router"))
     if cmd == "fleet":
         return _cmd_fleet(ns)
+    if cmd == "hosts":
+        from agents.drill import main as hosts_main
+
+        return hosts_main(ns)
     if cmd in ("view", "top"):
         return _cmd_watch(ns)
     if cmd == "ros2-sim-robot":

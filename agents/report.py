@@ -243,7 +243,7 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     run_final = (final_error(err, rel, max(transient, 0.8 * float(rel[-1]))) if rel.size
                  else None)
     report["final_formation_error_m"] = run_final
-    report["series"] = {"t": rel.tolist(), "error_max": [
+    report["series"] = {"t0": t0, "t": rel.tolist(), "error_max": [
         None if np.all(np.isnan(row)) else float(np.nanmax(row)) for row in err]}
     if with_reference:
         report["reference"] = _reference(sc, run_final, float(rel[-1]) if rel.size else 0.0)
@@ -319,15 +319,19 @@ def _events(data: RunRecord) -> list[dict[str, Any]]:
     end = min(ends) if ends else float("inf")
     kills = sorted(data.faults, key=lambda f: f.get("t", 0.0))
     for f in kills:
+        # a network fault (multi-host drill) says first what it was and where
+        keys = ("detail", "host", "process", "pid", "t")
+        shown: dict[str, Any] = {k: f[k] for k in keys if k in f} if f.get("host") else f
         out.append({"t": f.get("t", 0.0) - t0, "kind": f"fault:{f.get('signal', '?')}",
-                    "robot": f.get("robot"), "detection_ms": None, "detail": f})
+                    "robot": f.get("robot"), "detection_ms": None, "detail": shown})
     for lv in data.liveliness:
         rid = lv.get("robot")
         kind = "alive" if lv.get("alive") else "lost"
         det = None
         if kind == "lost":
             prior = [f for f in kills if f.get("robot") == rid and f.get("t", 0) <= lv["t"]]
-            if prior and prior[-1].get("signal") in ("KILL", "STOP", "TERM", "INT"):
+            if prior and prior[-1].get("signal") in ("KILL", "STOP", "TERM", "INT",
+                                                         "PARTITION"):
                 det = (lv["t"] - prior[-1]["t"]) * 1000.0
         if data.t0 is not None and lv["t"] < data.t0 and kind == "alive":
             continue  # start-up
