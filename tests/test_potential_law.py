@@ -174,7 +174,8 @@ async def test_agents_run_the_cluster_gradient_with_the_dependencies_of_its_inve
     try:
         await h.start()
         await h.wait_for(h.running, 45, "the trajectory to reach all three agents")
-        await h.wait_for(lambda: h.events_of("stats", 3), 10, "stats of robot 3")
+        await h.wait_for(lambda: all(h.events_of("stats", r) for r in (1, 3)), 10,
+                         "stats of robots 1 and 3")
         assert h.events_of("stats", 3)[-1].detail["depends_on"] == [1, 2]
         assert h.events_of("stats", 1)[-1].detail["depends_on"] == []
         t_run = time.time()
