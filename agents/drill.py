@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import itertools
 import json
 import math
 import re
@@ -54,8 +55,8 @@ from transport.codec import Event, decode
 from transport.config import SessionSettings
 from transport.keys import FleetKeys
 
-__all__ = ["DRILL_FILE", "ROUTER_PORT", "FaultKind", "NetFault", "add_parser", "host_of",
-           "parse_clock", "parse_fault", "run_drill"]
+__all__ = ["DRILL_FILE", "ROUTER_PORT", "FaultKind", "NetFault", "add_parser",
+           "check_overlaps", "host_of", "parse_clock", "parse_fault", "run_drill"]
 
 #: Port every host's router listens on (inside its namespace).
 ROUTER_PORT = 7447
@@ -128,6 +129,25 @@ def parse_fault(text: str) -> NetFault:
     if length <= 0:
         raise ScenarioError(f"--fault {text!r}: the length must be > 0 s")
     return NetFault(kind, host, float(m["at"]), length, value)  # type: ignore[arg-type]
+
+
+def check_overlaps(faults: list[NetFault]) -> None:
+    """Refuse two partition/loss faults on one host that overlap in time: each sets that
+    host's whole nftables rule set, so the second would silently end the first.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the two faults.
+    """
+    nft = sorted((x for x in faults if x.kind in ("partition", "loss")),
+                 key=lambda x: (x.host, x.at))
+    for a, b in itertools.pairwise(nft):
+        if a.host == b.host and b.at < a.at + a.length:
+            raise ScenarioError(
+                f"--fault {b.kind}:{b.host}@{b.at:g}+{b.length:g} overlaps "
+                f"{a.kind}:{a.host}@{a.at:g}+{a.length:g}: one partition or loss per host at a "
+                "time")
 
 
 def parse_clock(text: str) -> tuple[str, float]:
@@ -451,6 +471,7 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
         If the hosts cannot be built (missing tool, no permission).
     """
     clock = dict(clock or {})
+    check_overlaps(faults)
     check_tools(clock=bool(clock))
     if one_router and any(x.kind == "router" and x.host != "A" for x in faults):
         raise ScenarioError("--one-router: only host A runs a router (router:A@...)")
@@ -493,13 +514,17 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
     except KeyboardInterrupt:
         code = 130
     finally:
-        signal.signal(signal.SIGTERM, interrupt)  # asyncio.run left SIGTERM at its default
+        # the cleanup runs to its end: a second Ctrl-C or SIGTERM while the fleet stops (with
+        # its own grace periods) must not leave namespaces behind
+        old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         try:
             exits = fleet.stop()
             hosts.leave()
         finally:
             hosts.down()
             signal.signal(signal.SIGTERM, old_term)
+            signal.signal(signal.SIGINT, old_int)
     bad = {n: e for n, e in exits.items() if not e.ok and not n.startswith("router")}
     if bad and code == 0:
         code = 1

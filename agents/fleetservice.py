@@ -117,16 +117,18 @@ class FleetService(Service):
             node.declare_token(self.token)
             with node.lock:
                 self.setup(node)
-            async with asyncio.TaskGroup() as tg:
-                for name, coro in self.tasks():
-                    self.spawn(tg, coro, name)
-                if self.stats_period is not None:
-                    self.spawn(tg, self.every(self.stats_period, self.publish_stats,
-                                              first=self.stats_period), "stats")
-            with node.lock:
-                self.finish()
-                if self.stats_period is not None:
-                    self.publish_stats(final=True)
+            try:
+                async with asyncio.TaskGroup() as tg:
+                    for name, coro in self.tasks():
+                        self.spawn(tg, coro, name)
+                    if self.stats_period is not None:
+                        self.spawn(tg, self.every(self.stats_period, self.publish_stats,
+                                                  first=self.stats_period), "stats")
+            finally:  # also after a crashed task: a real robot's base is still stopped
+                with node.lock:
+                    self.finish()
+                    if self.stats_period is not None:
+                        self.publish_stats(final=True)
         with node.lock:  # a direct handler still running sees either the node or None
             self.node = None
 

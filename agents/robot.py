@@ -248,7 +248,9 @@ class RobotAgent(FleetService):
 
     def halt(self, reason: str, detail: dict[str, object]) -> None:
         """The robot brakes to rest (its command is zero) because of ``reason``: say so once."""
-        if self.halted != reason and self.track.started:
+        if not self.track.started:
+            return  # at rest anyway; a halt that lasts into the run is said once it starts
+        if self.halted != reason:
             # the event may not get out (a partitioned host): the log says it too
             _log.warning("%s: halt (%s): braking to rest; %s", self.name, reason, detail)
             self.event("halt", {"reason": reason, "brake_after_s": self.stale_after, **detail})

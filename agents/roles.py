@@ -31,10 +31,10 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from agents.ordering import newer
+from agents.ordering import newer, order_time
 from cluster.conditioning import COND_SLOW, ConditionWatch
 from cluster.control import VelocityLimits
-from cluster.exceptions import NotInvertibleError
+from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
 from cluster.formation import formation_poses
 from cluster.law import PotentialBlock
 from cluster.leadfollower import LeadFollower
@@ -128,6 +128,7 @@ class Leader(Role):
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         if not self.agent.track.started:
             return _ZERO
+        self.agent.unhalt()  # a robot that leads (again) is not halted
         ref, rate = self.reference(now)
         return self.law.command(pose, ref, rate, dt)
 
@@ -165,7 +166,11 @@ class Follower(Role):
             self._sensing = a.current_leader
         if heard is None:
             return None
-        self.sensor.observe(heard.t, heard.pose, heard.vel, heard)
+        # stamped by the ordering rule's time, min(t, received): a leader whose clock runs
+        # ahead cannot hold its states back from the sensor (agents/ordering.py)
+        h = a.heard.get(a.current_leader) if a.current_leader is not None else None
+        self.sensor.observe(heard.t if h is None else order_time(heard.t, h[1]),
+                            heard.pose, heard.vel, heard)
         got = self.sensor.sensed(now)
         if got is None:
             return None
@@ -188,6 +193,8 @@ class Follower(Role):
         a = self.agent
         heard = a.leader_state(now)
         if heard is None:  # brake to rest (under the base's limits): never drive on stale data
+            if self.sensor is not None:
+                self.sensor.reset()  # what was sensed before the silence is stale too
             lead = a.current_leader
             if lead is not None:
                 h = a.heard.get(lead)
@@ -336,6 +343,15 @@ class PotentialMember(Role):
         return best
 
     def command(self, now: float, pose: Vec3, dt: float) -> Vec3:
+        try:
+            return self._command(now, pose, dt)
+        except (SpecificationError, SingularityError) as exc:
+            # a re-wired field that cannot be built, or neighbours at one point: brake and
+            # say why rather than end the control task
+            self.agent.halt("unsolvable", {"error": str(exc)})
+            return _ZERO
+
+    def _command(self, now: float, pose: Vec3, dt: float) -> Vec3:
         a = self.agent
         w = self.wiring(now)
         field, block = (self.pf, self.block) if w is None else (w.field, w.block)

@@ -229,8 +229,9 @@ class Ros2Base:
     def read(self, now: float) -> Reading:
         self._check(now)
         age = self.age(now)
-        if age is None:
-            return Reading(self.initial, _ZERO, now, True)
+        if age is None:  # held at its initial pose; with no odometry for MISSING_AFTER s it
+            # is not fresh: the agent leaves the formation and its followers repair around it
+            return Reading(self.initial, _ZERO, now, now - self._attached <= MISSING_AFTER)
         if self.stale:
             return Reading(self._pose, _ZERO, self._heard or now, False)
         x, y, th = self._pose

@@ -61,6 +61,9 @@ FINISH_NOTE_WAIT = 3.0
 #: runs (a client's single attempt waits 10 s; a loaded machine can start slower).
 FOLLOW_OPEN_WAIT = 60.0
 
+#: Pause between two attempts to open that session (s).
+FOLLOW_RETRY = 0.5
+
 #: Agent and controller events relayed to the terminal.
 _RELAYED = ("repair", "rejoined", "watchdog", "refused", "controller_halt",
             "controller_resume", "inject_accepted", "inject_refused")
@@ -224,6 +227,10 @@ async def _follow(f: Follower, watch: SessionSettings, stop: asyncio.Event) -> s
                 f.say(f"{'lost' if opened else 'cannot follow'} the fleet: {exc}", always=True)
                 return "error"
             f.say(f"the fleet's endpoint is not open yet ({exc}); trying again")
+            with contextlib.suppress(TimeoutError):  # a failure can be quick: not a hot loop
+                await asyncio.wait_for(stop.wait(), timeout=FOLLOW_RETRY)
+            if stop.is_set():
+                return "interrupted"
 
 
 async def _watch(f: Follower, node: Node, stop: asyncio.Event) -> str:

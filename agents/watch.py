@@ -466,10 +466,14 @@ async def follow(watch: FleetWatch, settings: SessionSettings, stop: asyncio.Eve
         try:
             await node.open()
         except TransportError:
-            if stop.is_set() or time.monotonic() >= deadline:
+            if stop.is_set():
+                return "stopped"
+            if time.monotonic() >= deadline:
                 raise
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=0.5)
+            if stop.is_set():
+                return "stopped"
             continue
         try:
             return await _follow_on(watch, node, stop, tick, period, end_when_gone)

@@ -144,6 +144,10 @@ def _t0(run_dir: Path) -> float | None:
     return float(json.loads(m.group(1))["t0"]) if m else None
 
 
+#: How long past its duration a run may take (start-up, report) before the bench gives up.
+RUN_SLACK = 120.0
+
+
 def run(v: Variant, runs_dir: Path, *, duration: float, control: str = "periodic",
         delay_ms: int = 0, kill_at: float | None = None) -> Run:
     """``clusterspace run`` of a variant; samples every process's CPU; kills robot 2
@@ -168,7 +172,10 @@ def run(v: Variant, runs_dir: Path, *, duration: float, control: str = "periodic
                     if m:
                         run_dir = Path(m.group(1))
                         run_dir = run_dir if run_dir.is_absolute() else REPO / run_dir
-                if run_dir is not None and not pids:
+                if time.monotonic() - started > duration + RUN_SLACK:
+                    raise RuntimeError(f"{v.name}: clusterspace run still runs "
+                                       f"{RUN_SLACK:g} s after its duration; see {log}")
+                if run_dir is not None and t0 is None:  # until every process is started
                     try:
                         pids = {n: e.pid for n, e in read_pids(run_dir).procs.items()}
                     except Exception:
@@ -342,19 +349,16 @@ def survivor_error(sc: Scenario, data: RunRecord, after: float) -> float | None:
     d = sc.definition
     live = [i for i, rid in enumerate(sc.ids) if rid != KILLED]
     worst = 0.0
-    if isinstance(d, LeadFollower):
+    tree = None
+    offsets: dict[int, tuple[int, np.ndarray | None]] = {}
+    if isinstance(d, LeadFollower):  # the repaired tree's slots (bearing direction, body)
         tree = effective_tree(d, sc.shape.base, live)
-        pairs = [(j, tree.leader_of(j)) for j in live]
-        offsets = {}
-        for j, lead in pairs:
-            if lead is None:
-                continue
-            lab = sc.ids[j]
-            dd, psi = tree.shape[f"d{lab}"], tree.shape[f"psi{lab}"]
-            offsets[j] = (lead, np.array([dd * math.cos(psi), dd * math.sin(psi)]))
+        for j in live:
+            lead = tree.leader_of(j)
+            if lead is not None:
+                offsets[j] = (lead, None)
     elif isinstance(d, PotentialField) and d.metric == "vector":
         ed, _ = d.split_shape(sc.shape.base)
-        offsets = {}
         for e, (a, b) in enumerate(d.edges.tolist()):
             if a in live and b in live:
                 offsets[b] = (a, ed[e])
@@ -369,7 +373,8 @@ def survivor_error(sc: Scenario, data: RunRecord, after: float) -> float | None:
             if ts < after or k < 0:
                 continue
             L = theirs[k]
-            target = np.array(L["pose"][:2]) + np.array(L["vel"][:2]) * (ts - float(L["t"])) + off
+            lead_now = np.array(L["pose"]) + np.array(L["vel"]) * (ts - float(L["t"]))
+            target = tree.slot(j, lead_now) if off is None else lead_now[:2] + off
             worst = max(worst, float(np.hypot(*(np.array(s["pose"][:2]) - target))))
     return worst
 

@@ -78,9 +78,6 @@ def drill(ref: str, victim: int, runs: Path, before: float, after: float) -> dic
             mine = data.states.get(sc.ids[j], [])
             theirs = data.states.get(sc.ids[lead], [])
             lt = np.array([float(s["t"]) for s in theirs])
-            lab = sc.ids[j]
-            off = tree.shape[f"d{lab}"] * np.array([math.cos(tree.shape[f"psi{lab}"]),
-                                                    math.sin(tree.shape[f"psi{lab}"])])
             for s in mine:
                 ts = float(s["t"])
                 if ts < t_det + 5.0:
@@ -89,8 +86,9 @@ def drill(ref: str, victim: int, runs: Path, before: float, after: float) -> dic
                 if k < 0:
                     continue
                 L = theirs[k]
-                target = (np.array(L["pose"][:2]) + np.array(L["vel"][:2]) * (ts - float(L["t"]))
-                          + off)
+                # the repaired tree's slot next to the leader where it is now
+                target = tree.slot(j, np.array(L["pose"]) + np.array(L["vel"])
+                                   * (ts - float(L["t"])))
                 worst = max(worst, float(np.hypot(*(np.array(s["pose"][:2]) - target))))
         out["survivor_formation_error_m"] = worst
     else:

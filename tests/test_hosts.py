@@ -25,7 +25,7 @@ from typing import Any
 
 import pytest
 
-from agents.drill import parse_clock, parse_fault
+from agents.drill import check_overlaps, parse_clock, parse_fault
 from agents.netns import NetnsError, check_tools
 from agents.rundir import read_faults
 from agents.scenario import ScenarioError
@@ -224,6 +224,10 @@ def test_fault_and_clock_options_are_checked():
         with pytest.raises(ScenarioError, match=why):
             parse_fault(bad)
     assert parse_clock("C=+0.25") == ("C", 0.25)
+    check_overlaps([parse_fault("partition:C@3+4"), parse_fault("loss:C:20@7+2"),
+                    parse_fault("loss:B:20@4+6"), parse_fault("router:C@4+1")])
+    with pytest.raises(ScenarioError, match="overlaps partition:C@3"):
+        check_overlaps([parse_fault("loss:C:20@5+4"), parse_fault("partition:C@3+4")])
     with pytest.raises(ScenarioError, match="HOST=SECONDS"):
         parse_clock("D=1")
 

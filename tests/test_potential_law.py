@@ -1,7 +1,8 @@
 """Tests of the potential-field laws: each robot's own virtual-leader feed-forward, and the
 paper's cluster-space gradient (``gradient = "cluster"``) beside the robot-space one.
 
-All in the reference simulator or on the pure maths; no processes, no wall clock.
+Mostly in the reference simulator or on the pure maths; one integration test runs the
+cluster-space law in a real fleet of agents.
 """
 
 from __future__ import annotations
