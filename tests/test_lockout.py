@@ -128,15 +128,16 @@ async def test_a_flood_on_one_key_costs_the_supervisor_bounded_work(tmp_path):
         async with Node(SessionSettings(connect=(h.seed,)), name="flood") as flood:
             flood.declare_publisher(h.keys.state(1))
             t_start = time.time()
-            sent = 0
-            while time.time() - t_start < seconds:
+            sent, total = 0, int(rate * seconds)
+            # the whole flood is sent, paced at `rate` at most: a loaded machine only makes it
+            # last longer (the test's own process is the flooder)
+            while sent < total:
                 # one millisecond's worth at a time, then let the event loop breathe
                 for _ in range(rate // 1000):
                     flood.publish(h.keys.state(1), stale)
                     sent += 1
                 await asyncio.sleep(max(0.0, t_start + sent / rate - time.time()))  # pacing
             t_end = time.time()
-        assert sent >= rate * seconds * 0.9
         await h.wait_for(lambda: len(h.states.get(3, [])) > 0 and h.states[3][-1].t > t_end + 1,
                          10, "a second of states after the flood")
     finally:
