@@ -357,6 +357,7 @@ class Supervisor(FleetService):
                                      lambda: self._scene.tick(time.time())))]
 
     def finish(self) -> None:
+        self._scene.tick(time.time())  # the last round: no event since the last tick is lost
         self._note("stopped", {"reason": self.stop_reason})
 
     async def main(self) -> None:
