@@ -154,11 +154,11 @@ class Follower(Role):
             None if sc.knowledge.exact else LeaderSensor(sc.knowledge, agent.index))
         self._sensing: int | None = None  # the leader index the sensor has been fed
 
-    def sensed(self, now: float) -> tuple[Vec3, Vec3, State] | None:
+    def sensed(self, now: float, heard: State | None) -> tuple[Vec3, Vec3, State] | None:
         """The leader's pose, the velocity fed forward and the state they come from, as this
-        follower knows them at ``now`` (None: nothing heard or sensed yet)."""
+        follower knows them at ``now``, given the leader's fresh state ``heard`` (None:
+        nothing heard or sensed yet)."""
         a = self.agent
-        heard = a.leader_state(now)
         if self.sensor is None:
             return None if heard is None else (heard.pose, heard.vel, heard)
         if a.current_leader != self._sensing:
@@ -177,7 +177,7 @@ class Follower(Role):
         return got.pose, feedforward_velocity(self.knowledge.feedforward, got), got.tag
 
     def source(self, now: float) -> Provenance | None:
-        got = self.sensed(now)
+        got = self.sensed(now, self.agent.leader_state(now))
         return None if got is None else provenance(got[2])
 
     def slot(self, now: float) -> tuple[float, float] | None:
@@ -204,7 +204,7 @@ class Follower(Role):
                 a.halt("no_leader", {})
             return _ZERO
         a.unhalt()
-        got = self.sensed(now)
+        got = self.sensed(now, heard)
         if got is None:  # heard, but nothing sensed yet (a sensing delay)
             return _ZERO
         lead_pose, lead_vel, _ = got
