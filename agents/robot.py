@@ -108,8 +108,9 @@ class RobotAgent(FleetService):
         else:  # pragma: no cover - scenario validation prevents this
             raise ScenarioError(f"{type(d).__name__} cannot run distributed")
         self.rejoin = Rejoin(rejoin and self.membership is not None)
-        #: an event-mode follower handles its leader's states on the Zenoh thread
-        self.direct = self.mode == "event" and not self.link.delays and self.membership is not None
+        #: states are handled on the Zenoh thread that received them, with no hand-over to the
+        #: loop (an event-mode follower also steps there); a delaying link needs the loop
+        self.direct = not self.link.delays
         self.current_leader: int | None = None
         #: the supervisor's token is seen (with a majority of robots, a quorum: see quorum)
         self.supervisor_seen = False
@@ -284,6 +285,7 @@ class RobotAgent(FleetService):
         old, self.current_leader = self.current_leader, lead
         if lead is not None:
             self._listen(lead)
+        self._prune()
         self.role = role
         first, self._tree_known = not self._tree_known, True
         if first and lead == self.membership.definition.leader_of(self.index):
@@ -293,6 +295,19 @@ class RobotAgent(FleetService):
             "new_leader": None if lead is None else self.sc.ids[lead],
             "role": self.role.name, "detect_ms": max(0.0, (time.time() - t_detect) * 1000.0),
             "alive": sorted(self.sc.ids[j] for j in self.membership.alive | {self.index})})
+
+    def _prune(self) -> None:
+        """Drop the subscriptions a repair made that the tree no longer needs: keep the
+        leader and the ancestors still rejoining (to hear them say they are back)."""
+        if self.membership is None or self.node is None:
+            return
+        keep = self.membership.pending & self.ancestors
+        if self.current_leader is not None:
+            keep.add(self.current_leader)
+        for j in sorted(self._subscribed - keep):
+            self._subscribed.discard(j)
+            self.heard.pop(j, None)
+            self.node.unsubscribe(self.keys.state(self.sc.ids[j]))
 
     def fresh(self, j: int, now: float) -> State | None:
         """Robot ``j``'s latest state if it is usable and not stale."""
@@ -311,7 +326,10 @@ class RobotAgent(FleetService):
         self.last_step = now
         if self.base.advance(dt):
             self.event("resumed", {"gap_s": dt})
-            if self.membership is not None:
+            if self.membership is not None and self.track.running(now):
+                # it may have moved off its place while it did not run; a stall at rest
+                # before the trajectory runs (a loaded machine starting a fleet) leaves it
+                # where it was
                 self.rejoin.resumed()
         reading = self.base.read(now)
         if not reading.fresh and self.membership is not None and not self.rejoin.rejoining:
@@ -350,6 +368,7 @@ class RobotAgent(FleetService):
         if node is None:
             return
         ticker = Ticker(self.period, self.timing, time.monotonic())
+        self.last_step = time.time()  # start-up (setup, history) is not a stall
         while not self.stopping:
             following = self.role is self.follower_role and self.current_leader is not None
             if self.mode == "event" and following and \

@@ -47,6 +47,10 @@ class TrajectoryState:
         """Whether a start time is known."""
         return self.t0 is not None
 
+    def running(self, now: float) -> bool:
+        """Whether the trajectory has begun at wall-clock time ``now`` (s)."""
+        return self.t0 is not None and now >= self.t0
+
     def apply(self, msg: TrajectoryMsg, where: str = "trajectory") -> bool:
         """Take a newer revision; False if ``msg`` is not newer.
 

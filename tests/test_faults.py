@@ -138,6 +138,11 @@ async def test_chain_middle_follower(tmp_path, sig):
         start3 = await steady(h, 3, t_ok, 0.5, 1.5)
         assert pair_error(h, 2, 1, 1.5, NORTH, since=start2) < 0.05
         assert pair_error(h, 3, 2, 1.5, NORTH, since=start3) < 0.05
+        # the repair's subscription to robot 1 is dropped: robot 3 hears only robot 2 again
+        await h.wait_for(lambda: [e for e in h.events_of("stats", 3) if e.t > t_ok], 10,
+                         "stats of robot 3 after the chain is restored")
+        subs = next(e for e in h.events_of("stats", 3) if e.t > t_ok).detail["subscriptions"]
+        assert [k for k in subs if k.endswith("/state")] == [h.keys.state(2)], subs
     finally:
         await h.close()
 

@@ -480,15 +480,15 @@ class Node:
         if loop is None:
             raise TransportError(f"node {self.name!r}: subscribe: no event loop")
         if direct:
-            callback = self._direct_callback(handler)
+            # on Zenoh's own receiving thread: no hand-over to a thread of zenoh-python's
+            callback = zenoh.handlers.Callback(self._direct_callback(handler), indirect=False)
         elif latest_only:
             callback = self._latest_callback(loop, handler)
         else:
             callback = self._fifo_callback(loop, handler)
         self._declare_subscriber(session, key_expr, callback)
 
-    def _declare_subscriber(self, session: Any, key_expr: str,
-                            callback: Callable[[Any], None]) -> None:
+    def _declare_subscriber(self, session: Any, key_expr: str, callback: Any) -> None:
         try:
             subscriber = session.declare_subscriber(key_expr, callback)
         except Exception as exc:
@@ -497,6 +497,40 @@ class Node:
             ) from exc
         self._subscribers.append(subscriber)
         self.subscriptions.append(key_expr)
+
+    def unsubscribe(self, key_expr: str) -> bool:
+        """Undeclare the subscription to ``key_expr`` (the first one, if there are several).
+
+        The undeclare runs on the event loop, outside :attr:`lock`, so a ``direct`` handler
+        waiting for the lock on a Zenoh thread never waits on it; until then a sample or two
+        may still be handled. Callable from any thread.
+
+        Returns
+        -------
+        bool
+            Whether there was such a subscription.
+        """
+        with self._lock:
+            try:
+                i = self.subscriptions.index(key_expr)
+            except ValueError:
+                return False
+            del self.subscriptions[i]
+            subscriber = self._subscribers.pop(i)
+        loop = self._loop
+
+        def undeclare() -> None:
+            try:
+                subscriber.undeclare()
+            except Exception as exc:  # closed meanwhile: close_sync no longer holds it
+                _log.debug("node %r: undeclare of %r failed: %s", self.name, key_expr, exc)
+
+        if loop is None or self._closed:
+            undeclare()
+        else:
+            with contextlib.suppress(RuntimeError):  # loop closed: the node is going away
+                loop.call_soon_threadsafe(undeclare)
+        return True
 
     def subscribe_attached(self, key_expr: str, handler: AttachedHandler) -> None:
         """Subscribe ``handler`` to ``key_expr``, with each sample's attachment.
