@@ -47,6 +47,16 @@ STALE_S = 0.5
 STATS_PERIOD = 2.0
 
 
+#: Run callbacks on Zenoh's own thread (``indirect=False``) instead of a Python thread of
+#: zenoh-python's (the default): ``BARE_CALLBACKS=direct``.
+DIRECT = os.environ.get("BARE_CALLBACKS", "indirect") == "direct"
+
+
+def cb(fn: Any) -> Any:
+    """``fn`` as a Zenoh handler, direct or indirect as :data:`DIRECT` says."""
+    return zenoh.handlers.Callback(fn, indirect=False) if DIRECT else fn
+
+
 def config(mode: str, listen: list[str], connect: list[str], lease_ms: int) -> zenoh.Config:
     """The Zenoh configuration ``transport.config.build_config`` makes for these settings."""
     conf = zenoh.Config()
@@ -81,13 +91,13 @@ class Robot:
         self.received = 0
         # declared in the agent's order; undeclared in the Node's order (see close)
         self.tokens = [session.liveliness().declare_token(f"{p}/robot/{ns.id}/alive")]
-        self.subs = [session.declare_subscriber(f"{p}/{k}", self._on_misc)
+        self.subs = [session.declare_subscriber(f"{p}/{k}", cb(self._on_misc))
                      for k in ("trajectory", "shape", "clock")]
         self.live_subs = [session.liveliness().declare_subscriber(
-            f"{p}/robot/*/alive", self._on_alive, history=True)]
+            f"{p}/robot/*/alive", cb(self._on_alive), history=True)]
         for f in ns.follow:
             self.subs.append(session.declare_subscriber(f"{p}/robot/{f}/state",
-                                                        self._state_callback(f)))
+                                                        cb(self._state_callback(f))))
         drop = zenoh.CongestionControl.DROP
         self.pub = session.declare_publisher(f"{p}/robot/{ns.id}/state", congestion_control=drop)
         self.events = session.declare_publisher(f"{p}/events", congestion_control=drop)

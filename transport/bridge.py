@@ -479,6 +479,7 @@ class Node:
         loop = self._loop
         if loop is None:
             raise TransportError(f"node {self.name!r}: subscribe: no event loop")
+        callback: Any
         if direct:
             # on Zenoh's own receiving thread: no hand-over to a thread of zenoh-python's
             callback = zenoh.handlers.Callback(self._direct_callback(handler), indirect=False)
