@@ -34,7 +34,7 @@ from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
 from cluster.potential import PotentialField
 from cluster.single import Vec3
-from transport.bridge import Node
+from transport.bridge import Mailbox, Node
 from transport.codec import State, encode_state
 from transport.config import SessionSettings
 
@@ -108,9 +108,13 @@ class RobotAgent(FleetService):
         else:  # pragma: no cover - scenario validation prevents this
             raise ScenarioError(f"{type(d).__name__} cannot run distributed")
         self.rejoin = Rejoin(rejoin and self.membership is not None)
-        #: states are handled on the Zenoh thread that received them, with no hand-over to the
-        #: loop (an event-mode follower also steps there); a delaying link needs the loop
-        self.direct = not self.link.delays
+        #: an event-mode follower handles its leader's states on the Zenoh thread that
+        #: received them, and steps there
+        self.direct = self.mode == "event" and not self.link.delays and self.membership is not None
+        #: otherwise the states of each robot wait in a mailbox until the control tick takes
+        #: them (no hand-over to the loop per state); a delaying link needs the loop
+        self.polled = not self.direct and not self.link.delays
+        self._mail: dict[int, Mailbox] = {}
         self.current_leader: int | None = None
         #: the supervisor's token is seen (with a majority of robots, a quorum: see quorum)
         self.supervisor_seen = False
@@ -163,8 +167,19 @@ class RobotAgent(FleetService):
         if index in self._subscribed or self.node is None:
             return
         self._subscribed.add(index)
-        self.node.subscribe(self.keys.state(self.sc.ids[index]), self._on_state,
-                            latest_only=not self.direct, direct=self.direct)
+        key = self.keys.state(self.sc.ids[index])
+        if self.polled:
+            self._mail[index] = self.node.mailbox(key)
+        else:
+            self.node.subscribe(key, self._on_state, latest_only=not self.direct,
+                                direct=self.direct)
+
+    def _collect(self) -> None:
+        """Take the states that arrived since the last tick from the mailboxes, in order (on
+        the loop, in a tick): every one is checked, as if it had been handled on arrival."""
+        for box in list(self._mail.values()):
+            for key, payload, t_recv in box.take():
+                self._on_state(key, payload, t_recv)
 
     # ---------------------------------------------------------------------------- handlers
     def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
@@ -181,7 +196,7 @@ class RobotAgent(FleetService):
     def _accept_state(self, msg: State, t_recv: float) -> None:
         j = self.sc.ids.index(msg.id)
         old = self.heard.get(j)
-        now = time.time()
+        now = t_recv if self.polled else time.time()  # (a mailbox is read after the arrival)
         if old is not None and not newer(msg.t, now, old[0].t, old[1]):
             self.stale += 1  # reordered, duplicated or shadowed (agents/ordering.py)
             return
@@ -306,6 +321,7 @@ class RobotAgent(FleetService):
             keep.add(self.current_leader)
         for j in sorted(self._subscribed - keep):
             self._subscribed.discard(j)
+            self._mail.pop(j, None)
             self.heard.pop(j, None)
             self.node.unsubscribe(self.keys.state(self.sc.ids[j]))
 
@@ -379,6 +395,8 @@ class RobotAgent(FleetService):
                     break
                 continue
             with node.lock:
+                self._collect()
+                following = self.role is self.follower_role and self.current_leader is not None
                 if not (self.mode == "event" and following
                         and time.time() - self.last_step < 2 * self.period):
                     self._step()  # (an event step may have come while waiting for the lock)

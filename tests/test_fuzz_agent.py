@@ -66,7 +66,9 @@ def _flip(rng: random.Random, data: bytes) -> bytes:
 
 
 async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_path):
-    h = FleetHarness("chain:3", tmp_path)
+    # a long lease: a loaded machine must not drop a link (and the samples on it) mid-flood,
+    # since the counts below are exact; liveliness is not what this test is about
+    h = FleetHarness("chain:3", tmp_path, lease_ms=10_000)
     payloads = malformed(random.Random(1234), 2800)
     try:
         h.start_supervisor()
@@ -80,12 +82,29 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
         node = h.node
         assert node is not None
         key = h.keys.state(1)
+        # the peers gossip their way to a direct link: until the agent has counted a probe of
+        # ours, what we send may have no route to it. Probes are counted in what was sent.
+        probes = 0
+
+        def rejected() -> int:
+            ev = h.events_of("stats", 2)
+            return int(ev[-1].detail["rejected"]) if ev else 0
+
+        while True:
+            node.publish(key, b"\xc1")  # never-valid msgpack
+            probes += 1
+            try:  # (a stats event comes every 2 s)
+                await h.wait_for(lambda: rejected() > 0, 2.5, "robot 2 to count a probe")
+                break
+            except AssertionError:
+                if probes >= 12:  # 30 s
+                    raise
         started = time.monotonic()
         # the observer's puts block instead of dropping when Zenoh's queue is full, so every
         # payload reaches the agent however loaded the machine is, and the counts are exact
         # bursts of 1..20, each followed by one control period of robot 2 (its next state),
-        # so the agent drains between bursts; within a burst only the newest sample of the key
-        # is looked at (latest-only state streams), the others are counted as superseded
+        # so the agent empties its mailbox between bursts: every sample is looked at, and
+        # only a backlog beyond the mailbox's size would be counted as superseded
         rng = random.Random(99)
         k = 0
         while k < len(payloads):
@@ -98,7 +117,7 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
         node.publish(h.keys.trajectory, encode(Trajectory(rev=50, t0=time.time(),
                                                           spec={"type": "spiral"})))
         node.publish(h.keys.trajectory, b"\x93\x01\x02")
-        sent = len(payloads) + 2
+        sent = probes + len(payloads) + 2
 
         def counted() -> bool:
             ev = h.events_of("stats", 2)
@@ -111,7 +130,7 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
         elapsed = time.monotonic() - started
         d = h.events_of("stats", 2)[-1].detail
         assert d["rejected"] + d["superseded"] == sent, d
-        assert d["rejected"] > 200, d  # the newest of every burst was looked at
+        assert d["rejected"] > 200, d  # (at least the newest of every burst was looked at)
         reasons = d["rejected_by_reason"]
         for reason in ("msgpack", "version", "type", "non_finite", "id_mismatch", "too_large",
                        "not_a_map", "kind"):

@@ -15,6 +15,9 @@ zenoh-python has no asyncio API and runs subscriber callbacks on its own threads
   it holds :attr:`Node.lock` too (:meth:`Node.locked`);
 - with ``latest_only=True`` only the newest sample per key is kept while the loop is busy, and
   at most one drain is scheduled per burst (for state streams, where old samples are useless);
+- a :class:`Mailbox` (:meth:`Node.mailbox`) keeps the samples of one key on Zenoh's
+  receiving thread and wakes nobody: the loop takes them when it needs them (a periodic
+  control tick), so a state stream costs no hand-over to the loop at all;
 - :meth:`Node.close` (also run by ``async with``, and :meth:`Node.close_sync` for ``finally``
   blocks) undeclares every publisher, subscriber, liveliness token and liveliness subscriber,
   then closes the session. A process whose session is left open hangs at interpreter exit and
@@ -44,7 +47,8 @@ from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError, TransportError
 
 __all__ = [
-    "AttachedHandler", "Congestion", "DataHandler", "LivelinessHandler", "Node", "NodeStats",
+    "AttachedHandler", "Congestion", "DataHandler", "LivelinessHandler", "Mailbox", "Node",
+    "NodeStats",
 ]
 
 _log = logging.getLogger(__name__)
@@ -115,6 +119,58 @@ def _retrieve_exception(future: asyncio.Future[None]) -> None:
     """Done callback of an abandoned open: consume its outcome (no "never retrieved")."""
     if not future.cancelled():
         future.exception()
+
+
+class Mailbox:
+    """The samples of one key expression that arrived since its reader last looked, for a
+    reader that polls (see :meth:`Node.mailbox`).
+
+    The Zenoh callback runs on Zenoh's receiving thread and only stores the payload bytes
+    and the receive time, waking nobody; :meth:`take` hands over what arrived, oldest first.
+    At most ``size`` samples wait: when more arrive the oldest is dropped. Both ends are safe
+    from any thread, and every sample is counted exactly once: taken (``stats.delivered``)
+    or dropped for a newer one (``stats.coalesced``).
+
+    Attributes
+    ----------
+    key_expr : str
+        What it is subscribed to.
+    size : int
+        How many samples wait at most.
+    """
+
+    __slots__ = ("_items", "_lock", "_stats", "key_expr", "size")
+
+    def __init__(self, key_expr: str, stats: NodeStats, size: int = 32) -> None:
+        if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+            raise ConfigError(f"mailbox {key_expr!r}: size must be an int >= 1, got {size!r}")
+        self.key_expr = key_expr
+        self.size = size
+        self._stats = stats
+        self._items: list[tuple[str, bytes, float]] = []
+        self._lock = threading.Lock()
+
+    def put(self, sample: Any) -> None:
+        """Zenoh callback: keep this sample (dropping the oldest one when full)."""
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time())
+        stats = self._stats
+        with self._lock:
+            stats.received += 1
+            if len(self._items) >= self.size:
+                del self._items[0]
+                stats.coalesced += 1
+            self._items.append(item)
+
+    def take(self) -> list[tuple[str, bytes, float]]:
+        """``(key, payload, receive time)`` of every sample not taken yet, oldest first."""
+        if not self._items:  # (the common empty case without the lock)
+            return []
+        with self._lock:
+            items, self._items = self._items, []
+            self._stats.delivered += len(items)
+        return items
 
 
 @dataclass
@@ -498,6 +554,25 @@ class Node:
             ) from exc
         self._subscribers.append(subscriber)
         self.subscriptions.append(key_expr)
+
+    def mailbox(self, key_expr: str, size: int = 32) -> Mailbox:
+        """Subscribe to ``key_expr`` into a :class:`Mailbox` of at most ``size`` samples.
+
+        Nothing runs on the event loop when a sample arrives; the owner takes what arrived
+        with :meth:`Mailbox.take` when it needs it (samples dropped for newer ones before
+        that are counted in ``stats.coalesced``). :meth:`unsubscribe` ends it like any
+        subscription.
+
+        Raises
+        ------
+        TransportError
+            If the node is not open or Zenoh refuses the key expression.
+        """
+        session = self._require_open("mailbox")
+        box = Mailbox(key_expr, self.stats, size)
+        self._declare_subscriber(session, key_expr,
+                                 zenoh.handlers.Callback(box.put, indirect=False))
+        return box
 
     def unsubscribe(self, key_expr: str) -> bool:
         """Undeclare the subscription to ``key_expr`` (the first one, if there are several).
