@@ -380,19 +380,25 @@ class RobotAgent(FleetService):
             self.event("rejoined", {"error_m": self.rejoin.error})
 
     async def _control_loop(self) -> None:
+        if self.node is not None:
+            await self.in_thread(self._control, "control")
+
+    def _control(self) -> None:
+        """The control loop, on a thread of its own (a timed wake there costs a third of one
+        through the event loop); every step holds the node's lock."""
         node = self.node
         if node is None:
             return
         ticker = Ticker(self.period, self.timing, time.monotonic())
         self.last_step = time.time()  # start-up (setup, history) is not a stall
-        while not self.stopping:
+        while True:
             following = self.role is self.follower_role and self.current_leader is not None
             if self.mode == "event" and following and \
                     time.time() - self.last_step < 2 * self.period:
                 # leader states step the robot; step here only when none came for two
                 # periods, so a silent leader still gets the stale-state stop
-                if await self.sleep(2 * self.period - (time.time() - self.last_step)):
-                    break
+                if self.pause(2 * self.period - (time.time() - self.last_step)):
+                    return
                 continue
             with node.lock:
                 self._collect()
@@ -402,8 +408,8 @@ class RobotAgent(FleetService):
                     self._step()  # (an event step may have come while waiting for the lock)
             now = time.monotonic()
             due = ticker.next(now, self._arrival if following else None)
-            if await self.sleep(due - time.monotonic()):
-                break
+            if self.pause(due - time.monotonic()):
+                return
 
     def stats_detail(self) -> dict[str, object]:
         lead = self.current_leader

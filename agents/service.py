@@ -5,22 +5,33 @@ Every process of a fleet (robot agent, controller, supervisor) is a :class:`Serv
 ``main()`` opens the Zenoh node inside ``async with`` and runs its tasks in an
 ``asyncio.TaskGroup``; a signal sets the stop event, tasks see it through :meth:`Service.sleep`
 or :meth:`Service.wait_stopped`, and the ``async with`` closes the session on every exit path.
+
+A task whose every iteration is a timed wake (a robot's 20 Hz control loop) may run its body
+on a thread of its own (:meth:`Service.in_thread`), sleeping with :meth:`Service.pause`: a
+wake there costs about a third of one through the event loop (BENCHMARKS.md). The task still
+supervises it: it ends when the body returns and fails with what the body raised.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import os
 import signal
 import sys
+import threading
+import time
 from abc import ABC, abstractmethod
-from collections.abc import Coroutine
+from collections.abc import Callable, Coroutine
 from typing import Any
 
 __all__ = ["Service", "run_service"]
 
 _log = logging.getLogger(__name__)
+
+#: Longest single ``time.sleep`` of :meth:`Service.pause` (s): how late a thread sees a stop.
+PAUSE_SLICE = 0.05
 
 
 def _wake(fut: asyncio.Future[None]) -> None:
@@ -40,6 +51,8 @@ class Service(ABC):
     def __init__(self) -> None:
         self._stop: asyncio.Event | None = None
         self._sleepers: set[asyncio.Future[None]] = set()
+        #: set with the stop event, and when a task running a thread body is cancelled
+        self._threads_stop = threading.Event()
         self.stop_reason = ""
         self.exit_code = 0
 
@@ -62,6 +75,7 @@ class Service(ABC):
             if exit_code is not None:
                 self.exit_code = exit_code
             self.stop_event.set()
+            self._threads_stop.set()
             for fut in list(self._sleepers):
                 _wake(fut)
 
@@ -84,6 +98,52 @@ class Service(ABC):
             timer.cancel()
             self._sleepers.discard(fut)
         return self.stopping
+
+    def pause(self, seconds: float) -> bool:
+        """The stop-aware sleep of a thread body (:meth:`in_thread`): sleep up to ``seconds``
+        in slices of at most :data:`PAUSE_SLICE`; return True once the service is stopping."""
+        end = time.monotonic() + seconds
+        while not self._threads_stop.is_set():
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            time.sleep(min(left, PAUSE_SLICE))
+        return True
+
+    async def in_thread(self, body: Callable[[], None], name: str) -> None:
+        """Run ``body()`` on a thread of its own and wait until it returns.
+
+        ``body`` sleeps with :meth:`pause` and returns once that says the service is
+        stopping; whatever it shares with the event loop it guards with a lock both sides
+        hold. What it raises is raised here. If this task is cancelled, the body is told to
+        stop (it sees it at its next :meth:`pause`) and the cancellation goes on.
+        """
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[None] = loop.create_future()
+
+        def settle(exc: BaseException | None) -> None:
+            if done.done():
+                return
+            if exc is None:
+                done.set_result(None)
+            else:
+                done.set_exception(exc)
+
+        def run() -> None:
+            outcome: BaseException | None = None
+            try:
+                body()
+            except BaseException as exc:  # handed to the awaiting task, which re-raises it
+                outcome = exc
+            with contextlib.suppress(RuntimeError):  # loop closed: nobody waits any more
+                loop.call_soon_threadsafe(settle, outcome)
+
+        threading.Thread(target=run, name=f"{self.name}:{name}", daemon=True).start()
+        try:
+            await done
+        except asyncio.CancelledError:
+            self._threads_stop.set()
+            raise
 
     async def wait_stopped(self) -> None:
         """Wait until a stop is requested."""

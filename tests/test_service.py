@@ -1,0 +1,84 @@
+"""The service skeleton's thread bodies (agents/service.py): a body run by ``in_thread`` ends
+when the service stops, what it raises reaches the awaiting task, and a cancelled task tells
+its body to stop. No Zenoh, no processes: the skeleton's own logic."""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+
+import pytest
+
+from agents.service import PAUSE_SLICE, Service
+from tests.waiting import until_async
+
+
+class Ticking(Service):
+    """Counts ticks on a thread until it is stopped."""
+
+    name = "ticking"
+
+    def __init__(self, period: float = 0.01, fail_after: int | None = None) -> None:
+        super().__init__()
+        self.period = period
+        self.fail_after = fail_after
+        self.ticks = 0
+        self.thread: str | None = None
+        self.ended = threading.Event()
+
+    def body(self) -> None:
+        self.thread = threading.current_thread().name
+        try:
+            while not self.pause(self.period):
+                self.ticks += 1
+                if self.fail_after is not None and self.ticks >= self.fail_after:
+                    raise ValueError(f"tick {self.ticks} failed")
+        finally:
+            self.ended.set()
+
+    async def main(self) -> None:
+        await self.in_thread(self.body, "ticks")
+
+
+async def test_a_thread_body_runs_off_the_loop_and_ends_at_the_stop():
+    svc = Ticking()
+    task = asyncio.create_task(svc.main())
+    await until_async(lambda: svc.ticks >= 5, 5, "five ticks")
+    assert svc.thread == "ticking:ticks" != threading.current_thread().name
+    t_stop = time.monotonic()
+    svc.stop("test")
+    await asyncio.wait_for(task, 5)
+    # it saw the stop at its next pause: within one slice (plus scheduling slack)
+    assert time.monotonic() - t_stop < PAUSE_SLICE + 0.5
+    assert svc.ended.is_set()
+
+
+async def test_what_a_thread_body_raises_reaches_the_awaiting_task():
+    svc = Ticking(fail_after=3)
+    with pytest.raises(ValueError, match="tick 3 failed"):
+        await asyncio.wait_for(svc.main(), 5)
+    assert svc.ended.is_set()
+
+
+async def test_a_cancelled_task_tells_its_body_to_stop():
+    svc = Ticking()
+    task = asyncio.create_task(svc.main())
+    await until_async(lambda: svc.ticks >= 2, 5, "two ticks")
+    task.cancel()
+    with pytest.raises(asyncio.CancelledError):
+        await task
+    assert await asyncio.to_thread(svc.ended.wait, 5)
+    assert not svc.stopping  # the service itself was not asked to stop
+
+
+async def test_pause_returns_at_once_when_stopping_and_waits_otherwise():
+    svc = Ticking()
+    t0 = time.monotonic()
+    assert svc.pause(0.03) is False
+    assert time.monotonic() - t0 >= 0.03
+    svc.stop("test")
+    t0 = time.monotonic()
+    assert svc.pause(10.0) is True
+    assert time.monotonic() - t0 < 0.1
+    assert svc.pause(-1.0) is True  # a stop is reported even for a sleep already over
