@@ -214,6 +214,8 @@ class RobotAgent(FleetService):
                 self._step()  # event-driven: act on the new leader state right away
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
+        if self.stopping:
+            return  # a fleet stopping together: no repair (and no subscribing) on the way out
         rid = self.robot_of(key)
         if rid is None or rid not in self.sc.ids or rid == self.id:
             return
@@ -236,6 +238,8 @@ class RobotAgent(FleetService):
         self._refresh_tree(t)
 
     def _on_supervisor(self, key: str, alive: bool, t: float) -> None:
+        if self.stopping:
+            return
         self.supervisor_seen = alive
         if self.membership is not None:
             self._refresh_tree(t)
