@@ -8,9 +8,12 @@ leader, a potential-field robot its graph neighbours, a centralized member only 
 command), and publishes its state with the provenance of the leader state it used.
 
 Timing: the root and centralized members run a fixed-rate loop; a periodic follower is
-phase-locked to its leader by default (:mod:`agents.timing`). In ``event`` mode a follower
-steps on every new leader state, on the Zenoh thread that received it (holding the node's
-lock), as a bare relay would. The robot base it drives (simulated, or a ROS 2 robot):
+phase-locked to its leader by default (:mod:`agents.timing`). The loop runs on a thread of its
+own (:meth:`agents.service.Service.in_thread`) and holds the node's lock for each step; the
+states it needs wait in mailboxes on Zenoh's receiving thread until its tick takes them. In
+``event`` mode a follower steps on every new leader state, on the Zenoh thread that received
+it (holding the node's lock), as a bare relay would. Liveliness, trajectory, shape and stats
+stay on the event loop. The robot base it drives (simulated, or a ROS 2 robot):
 :mod:`agents.base`.
 """
 

@@ -152,16 +152,18 @@ class Mailbox:
 
     def put(self, sample: Any) -> None:
         """Zenoh callback: keep this sample (dropping the oldest one when full)."""
-        if sample.kind != zenoh.SampleKind.PUT:
-            return
-        item = (str(sample.key_expr), sample.payload.to_bytes(), time.time())
+        if sample.kind == zenoh.SampleKind.PUT:
+            self.keep(str(sample.key_expr), sample.payload.to_bytes(), time.time())
+
+    def keep(self, key: str, payload: bytes, t_recv: float) -> None:
+        """Keep one sample's key, payload and receive time (dropping the oldest when full)."""
         stats = self._stats
         with self._lock:
             stats.received += 1
             if len(self._items) >= self.size:
                 del self._items[0]
                 stats.coalesced += 1
-            self._items.append(item)
+            self._items.append((key, payload, t_recv))
 
     def take(self) -> list[tuple[str, bytes, float]]:
         """``(key, payload, receive time)`` of every sample not taken yet, oldest first."""
