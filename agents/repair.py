@@ -58,14 +58,20 @@ class Membership:
 
     def lost(self, j: int) -> None:
         """Robot ``j``'s token went away."""
+        if j != self.me and (j in self.alive or j in self.pending):
+            self._changes += 1  # (``me`` is always a member)
         self.alive.discard(j)
         self.pending.discard(j)
         self.lost_ever.add(j)
-        self._changes += 1
 
     def appeared(self, j: int) -> None:
-        """Robot ``j``'s token is alive (again): a robot that was lost must first rejoin."""
-        if j in self.lost_ever and j not in self.alive:
+        """Robot ``j``'s token is alive (again): a robot that was lost must first rejoin.
+
+        A token seen for a robot already counted alive changes nothing (a fleet starting up
+        announces every token to every robot: the tree must not be rebuilt N^2 times)."""
+        if j in self.alive:
+            return
+        if j in self.lost_ever:
             self.pending.add(j)
         self.alive.add(j)
         self._changes += 1

@@ -95,6 +95,26 @@ def test_membership_tracks_loss_return_and_rejoin():
     assert t2 is m.tree(shape, 3) and t2 is not t1
 
 
+@settings(max_examples=200, deadline=None)
+@given(events=st.lists(st.tuples(st.sampled_from(["appeared", "lost"]), st.integers(0, 4)),
+                       max_size=30))
+def test_the_tree_is_rebuilt_only_when_the_members_change(events):
+    """A fleet starting up announces every token to every robot: tokens of robots already
+    counted alive (and losses of robots already lost) must not rebuild the tree."""
+    lf = LeadFollower.chain(5)
+    shape = {f"{k}{i}": v for i in range(2, 6) for k, v in (("d", 1.5), ("psi", 1.0), ("phi", 0))}
+    m = Membership(lf, me=4)
+    tree = m.tree(shape, 1)
+    for what, j in events:
+        before = m.members
+        getattr(m, what)(j)
+        now = m.tree(shape, 1)
+        if m.members == before:
+            assert now is tree, (what, j)
+        tree = now
+    assert m.tree(shape, 1).leader_of(4) == effective_tree(lf, shape, m.members).leader_of(4)
+
+
 def test_membership_marks_a_live_robot_that_turns_rejoining():
     lf = LeadFollower.chain(3)
     m = Membership(lf, me=2)
