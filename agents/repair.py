@@ -58,8 +58,8 @@ class Membership:
 
     def lost(self, j: int) -> None:
         """Robot ``j``'s token went away."""
-        if j != self.me and (j in self.alive or j in self.pending):
-            self._changes += 1  # (``me`` is always a member)
+        if j != self.me and j in self.alive and j not in self.pending:
+            self._changes += 1  # it was a member (``me`` always is)
         self.alive.discard(j)
         self.pending.discard(j)
         self.lost_ever.add(j)
@@ -71,10 +71,11 @@ class Membership:
         announces every token to every robot: the tree must not be rebuilt N^2 times)."""
         if j in self.alive:
             return
-        if j in self.lost_ever:
-            self.pending.add(j)
         self.alive.add(j)
-        self._changes += 1
+        if j in self.lost_ever:
+            self.pending.add(j)  # not a member yet: the tree does not change
+        else:
+            self._changes += 1
 
     def heard(self, j: int, rejoining: bool) -> bool:
         """Robot ``j`` published a state with or without role ``rejoining``.
