@@ -85,7 +85,7 @@ class Membership:
         bool
             Whether the members changed.
         """
-        if j not in self.alive:
+        if j not in self.alive or j == self.me:
             return False
         if rejoining and j not in self.pending:
             self.pending.add(j)

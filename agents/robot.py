@@ -180,9 +180,14 @@ class RobotAgent(FleetService):
     def _collect(self) -> None:
         """Take the states that arrived since the last tick from the mailboxes, in order (on
         the loop, in a tick): every one is checked, as if it had been handled on arrival."""
+        node = self.node
         for box in list(self._mail.values()):
             for key, payload, t_recv in box.take():
-                self._on_state(key, payload, t_recv)
+                try:
+                    self._on_state(key, payload, t_recv)
+                except Exception:  # counted and logged; the stream and the step go on
+                    if node is not None:
+                        node.handler_failed(key)
 
     # ---------------------------------------------------------------------------- handlers
     def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
@@ -194,7 +199,17 @@ class RobotAgent(FleetService):
         if msg is None:
             return
         self.received += 1
-        self.link.deliver(self._accept_state, msg, t_recv)
+        # a delayed state is accepted later on the loop: holding the node's lock there, as
+        # everything does that the control thread may be reading
+        self.link.deliver(self._accept_locked if self.link.delays else self._accept_state,
+                          msg, t_recv)
+
+    def _accept_locked(self, msg: State, t_recv: float) -> None:
+        node = self.node
+        if node is None:
+            return
+        with node.lock:
+            self._accept_state(msg, t_recv)
 
     def _accept_state(self, msg: State, t_recv: float) -> None:
         j = self.sc.ids.index(msg.id)
@@ -233,8 +248,10 @@ class RobotAgent(FleetService):
             return
         if alive:
             self.membership.appeared(j)
-            if j in self.membership.pending and j in self.ancestors:
-                self._listen(j)  # hear it say it is back in its place
+            if j in self.membership.pending:
+                # hear it say it is back in its place: any robot, not only an ancestor (a
+                # replacement root may be a sibling), until it has rejoined
+                self._listen(j)
         else:
             self.membership.lost(j)
             self.heard.pop(j, None)
@@ -303,6 +320,7 @@ class RobotAgent(FleetService):
         role = self.follower_role if lead is not None or halted else self.leader_role
         if lead == self.current_leader and role is self.role and (
                 lead is None or lead in self._subscribed):
+            self._prune()  # (a robot that rejoined is no longer heard)
             return
         old, self.current_leader = self.current_leader, lead
         if lead is not None:
@@ -320,10 +338,10 @@ class RobotAgent(FleetService):
 
     def _prune(self) -> None:
         """Drop the subscriptions a repair made that the tree no longer needs: keep the
-        leader and the ancestors still rejoining (to hear them say they are back)."""
+        leader and the robots still rejoining (to hear them say they are back)."""
         if self.membership is None or self.node is None:
             return
-        keep = self.membership.pending & self.ancestors
+        keep = set(self.membership.pending)
         if self.current_leader is not None:
             keep.add(self.current_leader)
         for j in sorted(self._subscribed - keep):
@@ -391,8 +409,8 @@ class RobotAgent(FleetService):
             await self.in_thread(self._control, "control")
 
     def _control(self) -> None:
-        """The control loop, on a thread of its own (a timed wake there costs a third of one
-        through the event loop); every step holds the node's lock."""
+        """The control loop, on a thread of its own (a timed wake there costs about a quarter
+        of one through the event loop); every step holds the node's lock."""
         node = self.node
         if node is None:
             return
@@ -408,6 +426,8 @@ class RobotAgent(FleetService):
                     return
                 continue
             with node.lock:
+                if self.threads_stopping:
+                    return  # finish() may have stopped the base: no step after it
                 self._collect()
                 following = self.role is self.follower_role and self.current_leader is not None
                 if not (self.mode == "event" and following

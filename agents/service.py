@@ -8,7 +8,7 @@ or :meth:`Service.wait_stopped`, and the ``async with`` closes the session on ev
 
 A task whose every iteration is a timed wake (a robot's 20 Hz control loop) may run its body
 on a thread of its own (:meth:`Service.in_thread`), sleeping with :meth:`Service.pause`: a
-wake there costs about a third of one through the event loop (BENCHMARKS.md). The task still
+wake there costs about a quarter of one through the event loop (BENCHMARKS.md). The task still
 supervises it: it ends when the body returns and fails with what the body raised.
 """
 
@@ -32,6 +32,8 @@ _log = logging.getLogger(__name__)
 
 #: Longest single ``time.sleep`` of :meth:`Service.pause` (s): how late a thread sees a stop.
 PAUSE_SLICE = 0.05
+#: How long a cancelled :meth:`Service.in_thread` waits for its body to return (s).
+THREAD_STOP_WAIT = 1.0
 
 
 def _wake(fut: asyncio.Future[None]) -> None:
@@ -99,6 +101,12 @@ class Service(ABC):
             self._sleepers.discard(fut)
         return self.stopping
 
+    @property
+    def threads_stopping(self) -> bool:
+        """Whether thread bodies must return (the service stops, or their task was
+        cancelled); thread-safe."""
+        return self._threads_stop.is_set()
+
     def pause(self, seconds: float) -> bool:
         """The stop-aware sleep of a thread body (:meth:`in_thread`): sleep up to ``seconds``
         in slices of at most :data:`PAUSE_SLICE`; return True once the service is stopping."""
@@ -129,12 +137,16 @@ class Service(ABC):
             else:
                 done.set_exception(exc)
 
+        ended = threading.Event()
+
         def run() -> None:
             outcome: BaseException | None = None
             try:
                 body()
             except BaseException as exc:  # handed to the awaiting task, which re-raises it
                 outcome = exc
+            finally:
+                ended.set()
             with contextlib.suppress(RuntimeError):  # loop closed: nobody waits any more
                 loop.call_soon_threadsafe(settle, outcome)
 
@@ -142,7 +154,13 @@ class Service(ABC):
         try:
             await done
         except asyncio.CancelledError:
+            # what follows this task (a robot's finish() stopping its base) must not race
+            # the body: let it see the stop and return (bounded: it pauses in short slices)
             self._threads_stop.set()
+            deadline = loop.time() + THREAD_STOP_WAIT
+            with contextlib.suppress(asyncio.CancelledError):  # (cancelled again: go)
+                while not ended.is_set() and loop.time() < deadline:
+                    await asyncio.sleep(PAUSE_SLICE / 5)
             raise
 
     async def wait_stopped(self) -> None:

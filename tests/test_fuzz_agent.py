@@ -83,22 +83,26 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
         assert node is not None
         key = h.keys.state(1)
         # the peers gossip their way to a direct link: until the agent has counted a probe of
-        # ours, what we send may have no route to it. Probes are counted in what was sent.
+        # ours, what we send may have no route to it (and may be lost). So probe until one is
+        # counted, then count from the agent's next report on: a baseline.
         probes = 0
 
-        def rejected() -> int:
+        def accounted() -> int:
             ev = h.events_of("stats", 2)
-            return int(ev[-1].detail["rejected"]) if ev else 0
+            return int(ev[-1].detail["rejected"] + ev[-1].detail["superseded"]) if ev else 0
 
         while True:
             node.publish(key, b"\xc1")  # never-valid msgpack
             probes += 1
             try:  # (a stats event comes every 2 s)
-                await h.wait_for(lambda: rejected() > 0, 2.5, "robot 2 to count a probe")
+                await h.wait_for(lambda: accounted() > 0, 2.5, "robot 2 to count a probe")
                 break
             except AssertionError:
                 if probes >= 12:  # 30 s
                     raise
+        n_stats = len(h.events_of("stats", 2))
+        await h.wait_for(lambda: len(h.events_of("stats", 2)) > n_stats, 5, "a fresh report")
+        baseline = accounted()
         started = time.monotonic()
         # the observer's puts block instead of dropping when Zenoh's queue is full, so every
         # payload reaches the agent however loaded the machine is, and the counts are exact
@@ -117,19 +121,19 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
         node.publish(h.keys.trajectory, encode(Trajectory(rev=50, t0=time.time(),
                                                           spec={"type": "spiral"})))
         node.publish(h.keys.trajectory, b"\x93\x01\x02")
-        sent = probes + len(payloads) + 2
+        sent = len(payloads) + 2
 
         def counted() -> bool:
             ev = h.events_of("stats", 2)
             if not ev:
                 return False
             d = ev[-1].detail
-            return d["rejected"] + d["superseded"] >= sent
+            return d["rejected"] + d["superseded"] - baseline >= sent
 
         await h.wait_for(counted, 30, f"robot 2 to account for all {sent} bad messages")
         elapsed = time.monotonic() - started
         d = h.events_of("stats", 2)[-1].detail
-        assert d["rejected"] + d["superseded"] == sent, d
+        assert d["rejected"] + d["superseded"] - baseline == sent, (baseline, d)
         assert d["rejected"] > 200, d  # (at least the newest of every burst was looked at)
         reasons = d["rejected_by_reason"]
         for reason in ("msgpack", "version", "type", "non_finite", "id_mismatch", "too_large",

@@ -6,6 +6,7 @@ tests."""
 
 from __future__ import annotations
 
+import itertools
 import threading
 
 import pytest
@@ -39,7 +40,7 @@ def test_every_sample_is_counted_once_and_takes_keep_the_order(size, ops):
     assert stats.received == len(sent)
     assert stats.delivered + stats.coalesced == len(sent)
     assert stats.delivered == len(taken)
-    assert taken == sorted(taken)  # oldest first, nothing taken twice
+    assert all(a < b for a, b in itertools.pairwise(taken))  # oldest first, none twice
     assert set(taken) <= set(sent)
     # what was dropped is older than everything kept with it
     if sent:

@@ -96,8 +96,8 @@ def test_membership_tracks_loss_return_and_rejoin():
 
 
 @settings(max_examples=200, deadline=None)
-@given(events=st.lists(st.tuples(st.sampled_from(["appeared", "lost"]), st.integers(0, 4)),
-                       max_size=30))
+@given(events=st.lists(st.tuples(st.sampled_from(["appeared", "lost", "heard"]),
+                                 st.integers(0, 4)), max_size=30))
 def test_the_tree_is_rebuilt_only_when_the_members_change(events):
     """A fleet starting up announces every token to every robot: tokens of robots already
     counted alive (and losses of robots already lost) must not rebuild the tree."""
@@ -107,12 +107,17 @@ def test_the_tree_is_rebuilt_only_when_the_members_change(events):
     tree = m.tree(shape, 1)
     for what, j in events:
         before = m.members
-        getattr(m, what)(j)
+        if what == "heard":
+            m.heard(j, rejoining=j % 2 == 0)
+        else:
+            getattr(m, what)(j)
         now = m.tree(shape, 1)
         if m.members == before:
             assert now is tree, (what, j)
+        # and the cached tree is always the one the members give
+        fresh = effective_tree(lf, shape, m.members)
+        assert [now.leader_of(i) for i in m.members] == [fresh.leader_of(i) for i in m.members]
         tree = now
-    assert m.tree(shape, 1).leader_of(4) == effective_tree(lf, shape, m.members).leader_of(4)
 
 
 def test_membership_marks_a_live_robot_that_turns_rejoining():

@@ -68,8 +68,10 @@ async def test_a_cancelled_task_tells_its_body_to_stop():
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
         await task
-    assert await asyncio.to_thread(svc.ended.wait, 5)
-    assert not svc.stopping  # the service itself was not asked to stop
+    # the body has returned by the time the cancelled task ends: what runs after the task
+    # (a robot's finish() stopping its base) cannot race it
+    assert svc.ended.is_set()
+    assert svc.threads_stopping and not svc.stopping  # the service was not asked to stop
 
 
 async def test_pause_returns_at_once_when_stopping_and_waits_otherwise():

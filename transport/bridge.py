@@ -589,6 +589,8 @@ class Node:
             Whether there was such a subscription.
         """
         with self._lock:
+            if self._closed:  # close_sync undeclared everything already
+                return False
             try:
                 i = self.subscriptions.index(key_expr)
             except ValueError:
@@ -830,6 +832,12 @@ class Node:
             self._log_error("liveliness handler for %r raised", key, exc_info=True)
 
     # --- logging ---
+
+    def handler_failed(self, key: str) -> None:
+        """Count and log (rate-limited, with the traceback) a handler that raised on ``key``,
+        for owners that run handlers themselves (the samples of a :class:`Mailbox`)."""
+        self.stats.handler_errors += 1
+        self._log_error("handler for %r raised", key, exc_info=True)
 
     def _log_error(self, fmt: str, *args: Any, exc_info: bool = False) -> None:
         """Log an error at most once per second per node, counting the ones left out."""
