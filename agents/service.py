@@ -18,6 +18,7 @@ import asyncio
 import contextlib
 import logging
 import os
+import select
 import signal
 import sys
 import threading
@@ -115,7 +116,9 @@ class Service(ABC):
             left = end - time.monotonic()
             if left <= 0:
                 return False
-            time.sleep(min(left, PAUSE_SLICE))
+            # a relative timeout: libfaketime (a host's shifted clock in the multi-host
+            # drills) breaks time.sleep's absolute monotonic deadline (EINVAL)
+            select.select([], [], [], min(left, PAUSE_SLICE))
         return True
 
     async def in_thread(self, body: Callable[[], None], name: str) -> None:

@@ -1,7 +1,8 @@
 """What one timed wake of a 20 Hz loop costs in CPU on this machine, for each way a loop can
-sleep: ``time.sleep``, ``threading.Event.wait``, an asyncio future with ``call_later`` (what
-:meth:`agents.service.Service.sleep` does) and ``asyncio.sleep``. The four run at once, one
-process each, so they see the same machine.
+sleep: ``time.sleep``, ``select.select`` with no files (what
+:meth:`agents.service.Service.pause` does), ``threading.Event.wait``, an asyncio future with
+``call_later`` (what :meth:`agents.service.Service.sleep` does) and ``asyncio.sleep``. The
+five run at once, one process each, so they see the same machine.
 
     .venv/bin/python bench/wake.py            # 200 wakes at 20 Hz each, about 10 s
 """
@@ -10,12 +11,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import select
 import subprocess
 import sys
 import threading
 import time
 
-KINDS = ("time.sleep", "Event.wait", "future+call_later", "asyncio.sleep")
+KINDS = ("time.sleep", "select", "Event.wait", "future+call_later", "asyncio.sleep")
 
 
 def measure(kind: str, n: int, period: float) -> float:
@@ -24,6 +26,11 @@ def measure(kind: str, n: int, period: float) -> float:
         c0 = time.process_time()
         for _ in range(n):
             time.sleep(period)
+        return (time.process_time() - c0) / n
+    if kind == "select":  # what agents.service.Service.pause does
+        c0 = time.process_time()
+        for _ in range(n):
+            select.select([], [], [], period)
         return (time.process_time() - c0) / n
     if kind == "Event.wait":
         ev = threading.Event()
@@ -60,7 +67,7 @@ def main() -> int:
     children = {k: subprocess.Popen([sys.executable, __file__, "--kind", k, "--wakes",
                                      str(ns.wakes), "--rate", str(ns.rate)],
                                     stdout=subprocess.PIPE, text=True) for k in KINDS}
-    print(f"CPU per wake of a {ns.rate:g} Hz loop ({ns.wakes} wakes, the four kinds at once):")
+    print(f"CPU per wake of a {ns.rate:g} Hz loop ({ns.wakes} wakes, the five kinds at once):")
     for kind, p in children.items():
         out, _ = p.communicate(timeout=60 + 2 * ns.wakes / ns.rate)
         print(f"  {kind:18s} {out.strip():>7s} us")
