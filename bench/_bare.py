@@ -20,6 +20,10 @@ strict codec, the controller or the plant.
 and closes one session and exits 0: ``scale.py`` runs it to validate a ``ZENOH_RUNTIME``
 string before a long run.
 
+Callbacks run on a Python thread of zenoh-python's (its default); ``BARE_CALLBACKS=direct``
+in the environment runs them on Zenoh's own thread (``indirect=False``), as the agents' state
+mailboxes do (BENCHMARKS.md: same CPU, 6 threads instead of 11).
+
 The session configuration is the one ``transport/config.py`` builds for an agent: multicast
 scouting off, gossip on, the given lease, connect retries every 0.1-1 s, and for a client a
 10 s connect timeout after which it fails. SIGTERM and SIGINT undeclare everything and close
