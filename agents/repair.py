@@ -47,7 +47,6 @@ class Membership:
         self.alive: set[int] = set(range(definition.n))
         #: back (their token is alive again) but not yet holding their place
         self.pending: set[int] = set()
-        self.lost_ever: set[int] = set()
         self._changes = 0  # bumped on every change of the members: the tree cache's key
         self._cache: tuple[int, int, RepairedTree] | None = None
 
@@ -62,7 +61,6 @@ class Membership:
             self._changes += 1  # it was a member (``me`` always is)
         self.alive.discard(j)
         self.pending.discard(j)
-        self.lost_ever.add(j)
 
     def appeared(self, j: int) -> None:
         """Robot ``j``'s token is alive (again): a robot that was lost must first rejoin.
@@ -71,11 +69,10 @@ class Membership:
         announces every token to every robot: the tree must not be rebuilt N^2 times)."""
         if j in self.alive:
             return
+        # every robot starts alive, so one that is not was lost: it is not a member again
+        # until it has rejoined, and the tree does not change yet
         self.alive.add(j)
-        if j in self.lost_ever:
-            self.pending.add(j)  # not a member yet: the tree does not change
-        else:
-            self._changes += 1
+        self.pending.add(j)
 
     def heard(self, j: int, rejoining: bool) -> bool:
         """Robot ``j`` published a state with or without role ``rejoining``.

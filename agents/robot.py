@@ -178,8 +178,9 @@ class RobotAgent(FleetService):
                                 direct=self.direct)
 
     def _collect(self) -> None:
-        """Take the states that arrived since the last tick from the mailboxes, in order (on
-        the loop, in a tick): every one is checked, as if it had been handled on arrival."""
+        """Take the states that arrived since the last tick from the mailboxes, each robot's
+        in order (on the control thread, holding the node's lock): every one is checked, as
+        if it had been handled on arrival."""
         node = self.node
         for box in list(self._mail.values()):
             for key, payload, t_recv in box.take():

@@ -31,7 +31,7 @@ __all__ = ["Service", "run_service"]
 
 _log = logging.getLogger(__name__)
 
-#: Longest single ``time.sleep`` of :meth:`Service.pause` (s): how late a thread sees a stop.
+#: Longest single wait of :meth:`Service.pause` (s): how late a thread body sees a stop.
 PAUSE_SLICE = 0.05
 #: How long a cancelled :meth:`Service.in_thread` waits for its body to return (s).
 THREAD_STOP_WAIT = 1.0
@@ -127,7 +127,8 @@ class Service(ABC):
         ``body`` sleeps with :meth:`pause` and returns once that says the service is
         stopping; whatever it shares with the event loop it guards with a lock both sides
         hold. What it raises is raised here. If this task is cancelled, the body is told to
-        stop (it sees it at its next :meth:`pause`) and the cancellation goes on.
+        stop (it sees it at its next :meth:`pause`), the task waits up to
+        :data:`THREAD_STOP_WAIT` s for it to return, and the cancellation goes on.
         """
         loop = asyncio.get_running_loop()
         done: asyncio.Future[None] = loop.create_future()

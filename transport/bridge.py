@@ -16,7 +16,7 @@ zenoh-python has no asyncio API and runs subscriber callbacks on its own threads
 - with ``latest_only=True`` only the newest sample per key is kept while the loop is busy, and
   at most one drain is scheduled per burst (for state streams, where old samples are useless);
 - a :class:`Mailbox` (:meth:`Node.mailbox`) keeps the samples of one key on Zenoh's
-  receiving thread and wakes nobody: the loop takes them when it needs them (a periodic
+  receiving thread and wakes nobody: its owner takes them when it needs them (a periodic
   control tick), so a state stream costs no hand-over to the loop at all;
 - :meth:`Node.close` (also run by ``async with``, and :meth:`Node.close_sync` for ``finally``
   blocks) undeclares every publisher, subscriber, liveliness token and liveliness subscriber,
