@@ -40,7 +40,7 @@ from transport.config import SessionSettings
 from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 
-__all__ = ["CLOSE_TIMEOUT", "STATS_PERIOD", "FleetService"]
+__all__ = ["CLOSE_TIMEOUT", "RID_CACHE", "STATS_PERIOD", "FleetService"]
 
 _log = logging.getLogger(__name__)
 
@@ -50,6 +50,9 @@ _M = TypeVar("_M", State, Command, TrajectoryMsg, Shape, Event)
 STATS_PERIOD = 2.0
 #: How long a process that exits right after stopping waits for its session to close (s).
 CLOSE_TIMEOUT = 1.5
+
+#: How many distinct keys :meth:`FleetService.robot_of` remembers the robot id of.
+RID_CACHE = 4096
 
 
 class FleetService(Service):
@@ -87,6 +90,10 @@ class FleetService(Service):
         self.shape = ShapeState(scenario.definition, scenario.shape)
         self.sent = 0
         self.received = 0
+        self._fleet_ids = frozenset(scenario.ids)
+        #: robot id (or None) of each key seen, so a state stream parses its key once; at
+        #: most RID_CACHE keys (a wildcard subscriber could be sent any number of them)
+        self._rid_of: dict[str, int | None] = {}
 
     # ------------------------------------------------------------------ what a process adds
     @property
@@ -175,7 +182,7 @@ class FleetService(Service):
         except MessageError as exc:
             self.reject(exc.reason, key, str(exc))
             return None
-        if rid is not None and rid not in self.sc.ids:
+        if rid is not None and rid not in self._fleet_ids:
             self.reject("unknown_id", key, f"id {rid}")
             return None
         sent = getattr(msg, "t", None)
@@ -186,7 +193,13 @@ class FleetService(Service):
 
     def robot_of(self, key: str) -> int | None:
         """The robot id a state/command key names (None if it names none)."""
-        return self.keys.robot_id_from_key(key)
+        try:
+            return self._rid_of[key]
+        except KeyError:
+            rid = self.keys.robot_id_from_key(key)
+            if len(self._rid_of) < RID_CACHE:
+                self._rid_of[key] = rid
+            return rid
 
     def event(self, what: str, detail: dict[str, object]) -> None:
         """Publish an event on the fleet's ``events`` key."""

@@ -8,7 +8,8 @@ same arithmetic on floats for one robot:
 - :class:`HolonomicPlant` and :class:`DiffDrivePlant`: one robot of
   :class:`~cluster.robots.HolonomicRobots` / :class:`~cluster.robots.DifferentialDriveRobots`;
   :func:`advance` integrates one over a control period, in sub-steps, or in one step when the
-  robot's velocity already equals the command (then a step is exact for any length);
+  robot's velocity already equals the command (then a step is exact for any length) or, for a
+  holonomic robot whose limits do not bind, in one closed-form sum of its sub-steps;
 - :class:`LeaderLaw`: :class:`~cluster.law.LeaderBlock` (track the reference pose);
 - :class:`FollowerLaw`: one robot of :class:`~cluster.law.FollowerBlocks` (regulate its
   ``(d, psi, phi)`` block and map it through the local inverse block with its leader's
@@ -96,6 +97,41 @@ class HolonomicPlant:
         """Whether the velocity equals command ``u`` (a step of any length is then exact)."""
         return (abs(u[0] - self.vx) <= SETTLED and abs(u[1] - self.vy) <= SETTLED
                 and abs(u[2] - self.w) <= SETTLED)
+
+    def steps(self, u: Vec3, h: float, n: int) -> bool:
+        """Take ``n`` steps of ``h`` s under command ``u`` at once, in closed form, when no
+        limit binds in any of them; return False (and change nothing) when one might.
+
+        With no limit binding, step ``j`` gives ``v_j = u + (v_0 - u) r^j`` with
+        ``r = exp(-h / tau)`` (exactly :meth:`step`'s first-order lag), and the position sums
+        ``h v_j``: a geometric series. The first step's velocity change is the largest
+        (``|v_0 - u| (1 - r)``), and every ``v_j`` lies between ``v_0`` and ``u``, so checking
+        the acceleration caps on the first step and the speed caps at both ends is enough.
+        The result equals ``n`` calls of :meth:`step` to rounding (tests/test_single.py).
+        """
+        lim = self.limits
+        if n < 1 or h <= 0:
+            return False
+        if lim.tau > 0:
+            first = -math.expm1(-h / lim.tau)  # 1 - r, without cancellation for h << tau
+            r = 1.0 - first
+            rn = math.exp(-n * h / lim.tau)
+            geo = r * math.expm1(-n * h / lim.tau) / math.expm1(-h / lim.tau)
+        else:
+            first, r, rn, geo = 1.0, 0.0, 0.0, 0.0
+        ex, ey, ew = self.vx - u[0], self.vy - u[1], self.w - u[2]
+        if (math.hypot(ex, ey) * first > lim.a_max * h
+                or abs(ew) * first > lim.alpha_max * h
+                or math.hypot(u[0], u[1]) > lim.v_max or math.hypot(self.vx, self.vy) > lim.v_max
+                or abs(u[2]) > lim.w_max or abs(self.w) > lim.w_max):
+            return False
+        # geo = sum_{j=1..n} r^j = r (1 - r^n) / (1 - r)
+        t = h * n
+        self.x += u[0] * t + ex * h * geo
+        self.y += u[1] * t + ey * h * geo
+        self.th = wrap1(self.th + u[2] * t + ew * h * geo)
+        self.vx, self.vy, self.w = u[0] + ex * rn, u[1] + ey * rn, u[2] + ew * rn
+        return True
 
     def step(self, u: Vec3, dt: float) -> None:
         """Advance ``dt`` seconds under world-frame command ``u``."""
@@ -215,17 +251,25 @@ def advance(plant: Plant, u: Vec3, dt: float, max_step: float) -> int:
 
     The period is split into equal sub-steps of at most ``max_step`` s, as the agents always
     did, except when the plant is already settled on ``u`` (:meth:`HolonomicPlant.settled`):
-    then one step is exact and is taken alone.
+    then one step is exact and is taken alone. A holonomic plant whose limits do not bind
+    takes all the sub-steps at once in closed form (:meth:`HolonomicPlant.steps`), with the
+    same result.
 
     Returns
     -------
     int
-        The number of sub-steps taken (0 when ``dt <= 0``).
+        The number of steps computed: 1 for a settled plant or a closed-form advance, else the
+        number of sub-steps (0 when ``dt <= 0``).
     """
     if dt <= 0:
         return 0
-    k = 1 if plant.settled(u) else max(1, math.ceil(dt / max_step))
+    if plant.settled(u):
+        plant.step(u, dt)
+        return 1
+    k = max(1, math.ceil(dt / max_step))
     h = dt / k
+    if k > 1 and isinstance(plant, HolonomicPlant) and plant.steps(u, h, k):
+        return 1
     for _ in range(k):
         plant.step(u, h)
     return k

@@ -172,3 +172,48 @@ def test_plants_refuse_bad_input():
         DiffDrivePlant((0.0, 0.0, 0.0), VelocityLimits(), 0.0)
     with pytest.raises(ValueError, match="model"):
         make_plant("tank", (0.0, 0.0, 0.0), VelocityLimits())  # type: ignore[arg-type]
+
+
+def _same_pose(a: object, b: object) -> bool:
+    """Poses equal within TOL, the heading compared on the circle (a sum wrapped once and
+    one wrapped every sub-step may sit on either side of +-pi)."""
+    pa, pb = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    dth = (pa[2] - pb[2] + np.pi) % (2 * np.pi) - np.pi
+    return close(pa[:2], pb[:2]) and abs(dth) <= TOL
+
+
+def test_closed_form_advance_equals_the_sub_stepped_numpy_robot():
+    """A holonomic robot advanced over a control period takes its sub-steps at once in
+    closed form when no limit binds (HolonomicPlant.steps), and the result is the numpy
+    robot's, sub-stepped as the agents always did, over thousands of random cases; both
+    branches (closed form and sub-steps) are exercised."""
+    rng = np.random.default_rng(41)
+    taken = {1: 0, 5: 0}
+    for case in range(CASES):
+        lim = random_limits(rng)
+        pose = random_pose(rng)
+        ref = HolonomicRobots(np.array([pose]), lim)
+        fast = HolonomicPlant(pose, lim)
+        for _ in range(6):
+            # small commands near the current velocity (the limits mostly do not bind) and
+            # large ones (they do)
+            scale = float(rng.choice([0.05, 0.3, 3.0]))
+            u = tuple(float(v) for v in np.array(fast.velocity) + rng.normal(0, scale, 3))
+            n = advance(fast, u, 0.05, 0.01)  # type: ignore[arg-type]
+            for _ in range(5):
+                ref.step(np.array([u]), 0.01)
+            taken[n] = taken.get(n, 0) + 1
+            assert _same_pose(fast.pose, ref.pose[0]), (case, fast.pose, ref.pose[0])
+            assert close(fast.velocity, ref.velocity[0]), (case, fast.velocity, ref.velocity[0])
+    assert taken[1] > CASES and taken[5] > CASES  # both branches ran often
+
+
+def test_closed_form_steps_refuse_when_a_limit_would_bind():
+    lim = VelocityLimits(v_max=1.0, a_max=1.0, tau=0.05)
+    p = HolonomicPlant((0.0, 0.0, 0.0), lim)
+    before = (p.pose, p.velocity)
+    assert not p.steps((2.0, 0.0, 0.0), 0.01, 5)  # above v_max
+    assert not p.steps((0.9, 0.0, 0.0), 0.01, 5)  # first step's change > a_max h
+    assert (p.pose, p.velocity) == before  # nothing changed
+    assert p.steps((0.001, 0.0, 0.0), 0.01, 5)
+    assert p.velocity[0] > 0

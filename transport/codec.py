@@ -552,15 +552,16 @@ def encode_state(state: State) -> bytes:
     """
     pose, vel, src = state.pose, state.vel, state.src
     for name, vec in (("pose", pose), ("vel", vel)):
-        if len(vec) != 3 or not all(math.isfinite(v) for v in vec):
+        # x * 0.0 is 0.0 for every finite x and nan for inf and nan: one test for three
+        if len(vec) != 3 or vec[0] * 0.0 + vec[1] * 0.0 + vec[2] * 0.0 != 0.0:
             raise MessageError("non_finite", name, f"expected 3 finite floats, got {vec!r}")
     if not math.isfinite(state.t):
         raise MessageError("non_finite", "t", f"got {state.t!r}")
     if state.id < 0 or state.seq < 0:
         raise MessageError("value", "id", f"id and seq must be >= 0, got {state.id}, {state.seq}")
     wire = {"v": SCHEMA_VERSION, "k": "state", "id": state.id, "seq": state.seq,
-            "t": float(state.t), "pose": [float(v) for v in pose],
-            "vel": [float(v) for v in vel],
+            "t": float(state.t), "pose": [float(pose[0]), float(pose[1]), float(pose[2])],
+            "vel": [float(vel[0]), float(vel[1]), float(vel[2])],
             "src": None if src is None else {"leader": src.leader, "leader_seq": src.leader_seq,
                                              "origin": float(src.origin)},
             "role": state.role}
@@ -685,8 +686,9 @@ def _fast_uint(x: Any) -> bool:
 
 
 def _fast_vec3(x: Any) -> bool:
-    return (type(x) is list and len(x) == 3 and _fast_float(x[0]) and _fast_float(x[1])
-            and _fast_float(x[2]))
+    # three floats, all finite: x * 0.0 is 0.0 for a finite x and nan for inf and nan
+    return (type(x) is list and len(x) == 3 and type(x[0]) is float and type(x[1]) is float
+            and type(x[2]) is float and x[0] * 0.0 + x[1] * 0.0 + x[2] * 0.0 == 0.0)
 
 
 def decode_state(payload: bytes | bytearray | memoryview, *, rid: int | None = None) -> State:
