@@ -22,7 +22,6 @@ import os
 import re
 import signal
 import socket
-import subprocess
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -47,6 +46,7 @@ from agents.rundir import (
     write_pids,
 )
 from agents.scenario import Scenario
+from agents.spawner import FORK_THRESHOLD, Spawner, SpawnError
 from agents.topology import ROUTER_THRESHOLD
 from transport.config import DEFAULT_LISTEN, DEFAULT_SECURE_LISTEN, SessionSettings, free_port
 from transport.exceptions import ConfigError
@@ -254,13 +254,18 @@ class Fleet:
         The run folder.
     record : FleetRecord
         What was written to ``pids.json``.
-    children : dict of str to subprocess.Popen
-        The processes by name, in start order.
+    children : dict of str to procs.Child
+        The processes by name, in start order (a :class:`subprocess.Popen`, or an agent
+        forked by :mod:`agents.spawner`).
+    spawn_reason : str
+        How the agents were started, and why.
     """
 
     run_dir: Path
     record: FleetRecord
-    children: dict[str, subprocess.Popen[bytes]] = field(default_factory=dict)
+    children: dict[str, procs.Child] = field(default_factory=dict)
+    #: how the agents were started, and why (forked from the fork server or one by one)
+    spawn_reason: str = "agents started one by one"
 
     def handles(self) -> dict[str, procs.Handle]:
         """Every process of the fleet now, from ``pids.json``: a child where the pid is still
@@ -276,7 +281,7 @@ class Fleet:
         return out
 
 
-def _wait_listening(endpoint: str, proc: subprocess.Popen[bytes], timeout: float) -> bool:
+def _wait_listening(endpoint: str, proc: procs.Child, timeout: float) -> bool:
     m = _PORT_RE.match(endpoint)
     if m is None or not m["head"].startswith(("tcp/", "tls/")):  # TLS: probe its TCP port
         return True  # nothing to probe; clients retry anyway
@@ -341,10 +346,23 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
                          topology_reason=plan.reason, endpoint=plan.endpoint, join=plan.join,
                          started=time.time(), detached=detached)
     fleet = Fleet(run_dir=run_dir, record=record)
+    spawner: Spawner | None = None
+    if sc.n > FORK_THRESHOLD:
+        try:
+            spawner = Spawner(log_path(run_dir, "spawner"))
+            fleet.spawn_reason = (f"agents forked from one process that imported their code "
+                                  f"({sc.n} robots > {FORK_THRESHOLD})")
+        except (SpawnError, OSError) as exc:
+            fleet.spawn_reason = f"agents started one by one (no fork server: {exc})"
 
     def spawn(name: str, cmd: list[str], own_session: bool = detached) -> None:
         log = log_path(run_dir, name)
-        fleet.children[name] = procs.start(cmd, log, detached=own_session)
+        cli = _cli()
+        if spawner is not None and cmd[len(cli):len(cli) + 1] == ["agent"]:
+            fleet.children[name] = spawner.start(cmd[len(cli):], log, session=own_session)
+        else:
+            fleet.children[name] = procs.start(cmd, log, detached=own_session)
+        # the command line is the exec one even for a forked agent: a restart execs it
         record.procs[name] = ProcEntry(pid=fleet.children[name].pid, cmd=cmd,
                                        log=str(log.relative_to(run_dir)))
 
@@ -381,6 +399,9 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
     except BaseException:  # Ctrl-C or a failed start half-way: stop what was started
         procs.stop(dict(reversed(fleet.children.items())), grace=1.0)
         raise
+    finally:
+        if spawner is not None:
+            spawner.close()  # the agents it forked run on
     return fleet
 
 

@@ -6,8 +6,11 @@ all stop the same way: SIGCONT (a stopped process cannot act on SIGTERM), SIGTER
 grace period, then SIGKILL whatever is left, and report how each one ended.
 
 Processes are started with :mod:`subprocess` (fork and exec at once), never with a bare
-``os.fork``: a process that has a Zenoh session open must not be forked. This module imports
-only the standard library, so the benchmarks' bare Zenoh processes can use it too.
+``os.fork``: a process that has a Zenoh session open must not be forked. The one exception is
+the agents of a large fleet, forked by :mod:`agents.spawner` from a process that has imported
+their code, has no session and runs one thread; they are stopped here like any other child.
+This module imports only the standard library, so the benchmarks' bare Zenoh processes can use
+it too.
 """
 
 from __future__ import annotations
@@ -20,16 +23,33 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Literal, Protocol
 
-__all__ = ["STOP_GRACE", "Exit", "Handle", "Outcome", "alive", "start", "stop"]
+__all__ = ["STOP_GRACE", "Child", "Exit", "Handle", "Outcome", "alive", "start", "stop"]
 
 #: Seconds a process gets to exit after SIGTERM before it is killed.
 STOP_GRACE = 5.0
 
+class Child(Protocol):
+    """A process this one can wait for: a :class:`subprocess.Popen`, or an agent forked by
+    the fork server and re-parented here (:class:`agents.spawner.Forked`)."""
+
+    @property
+    def pid(self) -> int: ...
+
+    @property
+    def returncode(self) -> int | None: ...
+
+    def poll(self) -> int | None: ...
+
+    def wait(self, timeout: float | None = None) -> int: ...
+
+    def send_signal(self, sig: int) -> None: ...
+
+
 #: A process to stop: a child we started (its exit code can be read) or a bare pid (a
 #: process started by another command, e.g. ``fleet start``; its exit code cannot).
-Handle = subprocess.Popen[bytes] | int
+Handle = Child | int
 
 #: How a process ended under :func:`stop`: it ``"exited"`` within the grace period, was
 #: ``"killed"`` after it, or was ``"not running"`` already.

@@ -345,6 +345,8 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
     except KeyboardInterrupt:  # start_fleet stopped what it had started
         out.write("[run] interrupted while starting the fleet\n")
         return 130, run_dir
+    out.write(f"[run] processes: {fleet.spawn_reason}\n")
+    out.flush()
     if view_port is not None:
         out.write(f"[run] {viewer_line(view_port, run_dir)}\n")
         out.flush()

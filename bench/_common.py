@@ -16,7 +16,6 @@ import os
 import platform
 import signal
 import socket
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -25,6 +24,7 @@ from pathlib import Path
 from types import FrameType
 
 from agents import procs as _procs
+from agents.spawner import Spawner
 
 REPO = Path(__file__).resolve().parent.parent
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -141,7 +141,7 @@ class Proc:
     """One started process and its log file."""
 
     name: str
-    popen: subprocess.Popen[bytes]
+    popen: _procs.Child
     log: Path
     started: float  # time.time() right after Popen returned
 
@@ -167,11 +167,19 @@ class ProcGroup:
     procs: list[Proc] = field(default_factory=list)
     stragglers: list[str] = field(default_factory=list)
     codes: dict[str, int] = field(default_factory=dict)
+    #: agents (``agent_cli() agent ...``) are forked by it when set, as a large fleet's are
+    spawner: Spawner | None = None
 
     def spawn(self, name: str, argv: list[str], env: dict[str, str] | None = None) -> Proc:
-        """Start ``argv`` with stdout and stderr in ``<log_dir>/<name>.log``."""
+        """Start ``argv`` with stdout and stderr in ``<log_dir>/<name>.log`` (forked by
+        :attr:`spawner` if it is an agent and there is one)."""
         log = self.log_dir / f"{name}.log"
-        p = _procs.start(argv, log, env=env, cwd=REPO)
+        cli = agent_cli()
+        p: _procs.Child
+        if self.spawner is not None and argv[:len(cli) + 1] == [*cli, "agent"]:
+            p = self.spawner.start(argv[len(cli):], log, env=env)
+        else:
+            p = _procs.start(argv, log, env=env, cwd=REPO)
         proc = Proc(name, p, log, time.time())
         self.procs.append(proc)
         return proc

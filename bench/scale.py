@@ -79,6 +79,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import zenoh
 
 from agents.scenario import resolve_scenario
+from agents.spawner import FORK_THRESHOLD, Spawner
 from bench._common import (
     REPO,
     Proc,
@@ -310,10 +311,20 @@ def run_config(n: int, topology: str, fleet: str, args: argparse.Namespace,
                 mode_args = ["--connect", endpoint]
             observer = Observer(settings, keys)
             robots: dict[int, Proc] = {}
-            for i, rid in enumerate(sc.ids):
-                follow = [sc.ids[j] for j in sorted(deps[i] - {i})]
-                robots[rid] = group.spawn(f"{fleet}{rid}", fleet_argv(
-                    fleet, sc, ref, rid, follow, mode_args, args), env=env)
+            if fleet == "agents" and (args.spawn == "fork"
+                                      or (args.spawn == "auto" and n > FORK_THRESHOLD)):
+                # as clusterspace run and start_fleet.sh start a fleet this large
+                group.spawner = Spawner(group.log_dir / "spawner.log", cwd=REPO)
+                out.notes.append("agents forked by the fork server (agents/spawner.py)")
+            try:
+                for i, rid in enumerate(sc.ids):
+                    follow = [sc.ids[j] for j in sorted(deps[i] - {i})]
+                    robots[rid] = group.spawn(f"{fleet}{rid}", fleet_argv(
+                        fleet, sc, ref, rid, follow, mode_args, args), env=env)
+            finally:
+                if group.spawner is not None:
+                    group.spawner.close()  # the agents run on
+                    group.spawner = None
             fleet_procs = list(robots.values())
             t_last = fleet_procs[-1].started
             out.phases["spawn"] = time.monotonic() - t_begin
@@ -780,6 +791,10 @@ def main() -> int:
     ap.add_argument("--zenoh-runtime", default="", metavar="RON",
                     help="ZENOH_RUNTIME for every process of both fleets, e.g. "
                     "'(app: (worker_threads: 1), tx: (max_blocking_threads: 1))'")
+    ap.add_argument("--spawn", choices=["auto", "fork", "exec"], default="auto",
+                    help="how agents start: forked by the fork server (agents/spawner.py), "
+                    f"exec'd one by one, or auto: forked above {FORK_THRESHOLD} robots, as "
+                    "clusterspace run does (default auto)")
     ap.add_argument("--keep-logs", type=Path, default=None,
                     help="keep process logs in this folder (default: a temporary folder)")
     args = ap.parse_args()
