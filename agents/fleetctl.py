@@ -358,10 +358,13 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
     def spawn(name: str, cmd: list[str], own_session: bool = detached) -> None:
         log = log_path(run_dir, name)
         cli = _cli()
+        child: procs.Child | None = None
         if spawner is not None and cmd[len(cli):len(cli) + 1] == ["agent"]:
-            fleet.children[name] = spawner.start(cmd[len(cli):], log, session=own_session)
-        else:
-            fleet.children[name] = procs.start(cmd, log, detached=own_session)
+            try:
+                child = spawner.start(cmd[len(cli):], log, session=own_session)
+            except SpawnError as exc:  # (it says why) this one starts on its own instead
+                fleet.spawn_reason += f"; {name} started on its own: {exc}"
+        fleet.children[name] = child or procs.start(cmd, log, detached=own_session)
         # the command line is the exec one even for a forked agent: a restart execs it
         record.procs[name] = ProcEntry(pid=fleet.children[name].pid, cmd=cmd,
                                        log=str(log.relative_to(run_dir)))

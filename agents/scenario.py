@@ -56,6 +56,7 @@ __all__ = [
     "Scenario",
     "ScenarioError",
     "generated_scenario",
+    "keep_resolved",
     "load_scenario",
     "parse_scenario_text",
     "resolve_scenario",
@@ -576,9 +577,27 @@ def generated_scenario(kind: GeneratedKind, n: int, **overrides: Any) -> Scenari
     return _parse(doc, f"generated:{kind}:{n}")
 
 
+#: Scenarios :func:`keep_resolved` resolved in this process, by reference.
+_KEPT: dict[str, Scenario] = {}
+
+
+def keep_resolved(ref: str) -> Scenario:
+    """Resolve ``ref`` now, and have :func:`resolve_scenario` return this same scenario for it
+    from now on in this process and in the processes forked from it: the fork server
+    (:mod:`agents.spawner`) does this once for the agents of a fleet, which would otherwise
+    each parse or generate it again (about 0.05 s of CPU for ``chain:100``)."""
+    sc = _KEPT.get(ref)
+    if sc is None:
+        sc = _KEPT[ref] = resolve_scenario(ref)
+    return sc
+
+
 def resolve_scenario(ref: str) -> Scenario:
     """A scenario from a path, a shipped name (``paper_chain``) or ``chain:N``/``star:N``/
     ``potential:N``."""
+    kept = _KEPT.get(ref)
+    if kept is not None:
+        return kept
     if ":" in ref and not Path(ref).exists():
         text, _, num = ref.partition(":")
         try:

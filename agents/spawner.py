@@ -12,7 +12,9 @@ process with a session must not be forked (Zenoh's threads would not survive it)
 checks before each fork that it still has only its own thread. It reads requests on stdin,
 one JSON object per line, ``{"argv": [...], "log": "...", "session": bool, "env": {...}}``
 (the ``clusterspace`` arguments of one agent, its log file, whether it gets a session of its
-own, variables added to its environment)
+own, variables added to its environment). It resolves each request's scenario once
+(:func:`agents.scenario.keep_resolved`) before it forks, so the agents inherit it instead of
+each generating or parsing it again.
 and answers each on stdout with ``{"pid": N}`` or ``{"error": "..."}``. It forks twice, so
 the agent is not its child: the intermediate exits at once and the agent is re-parented to the
 nearest subreaper, the process that started the server (:class:`Spawner` makes it one), which
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import gc
 import json
 import os
 import signal
@@ -284,6 +287,17 @@ def _child(argv: list[str], log: str, session: bool, env: dict[str, str]) -> Non
             os._exit(code)
 
 
+def _settle() -> None:
+    """Leave the preloaded heap as the agents will share it: collect what is garbage, move
+    every object left into the collector's permanent generation (an agent's collections then
+    neither scan them nor write to their pages, which would copy those pages), and give the
+    freed memory back to the system (glibc) so no agent inherits it."""
+    gc.collect()
+    gc.freeze()
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).malloc_trim(0)
+
+
 def _fork(request: dict[str, Any]) -> dict[str, Any]:
     argv, log, session = request.get("argv"), request.get("log"), request.get("session", False)
     env = request.get("env", {})
@@ -296,6 +310,12 @@ def _fork(request: dict[str, Any]) -> dict[str, Any]:
         return {"error": f"only agents are forked, not {argv[:1]}"}
     if _threads() != 1:
         return {"error": f"the server runs {_threads()} threads: it must not fork"}
+    if "--scenario" in argv[:-1]:  # resolved once here, inherited by every agent
+        from agents.scenario import keep_resolved
+
+        with contextlib.suppress(Exception):  # a bad scenario: the agent itself says why
+            keep_resolved(argv[argv.index("--scenario") + 1])
+            gc.freeze()  # (what it built is shared too)
     read_end, write_end = os.pipe()
     mid = os.fork()
     if mid == 0:  # the intermediate: fork the agent, tell its pid, go
@@ -327,6 +347,7 @@ def serve() -> int:
 
     for name in PRELOAD:
         importlib.import_module(name)
+    _settle()
     out = sys.stdout
     out.write(json.dumps({"ready": True, "threads": _threads()}) + "\n")
     out.flush()

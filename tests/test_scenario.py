@@ -180,3 +180,17 @@ def test_command_line_exits_2_with_the_message(tmp_path):
                          cwd=REPO, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "paper_chain" in res.stderr  # lists the shipped ones
     assert not Path(REPO / "runs" / "no_such_scenario").exists()
+
+
+def test_keep_resolved_hands_out_the_scenario_it_resolved(monkeypatch):
+    """What the fork server does before forking agents: after keep_resolved(ref),
+    resolve_scenario(ref) is that same object (nothing parsed or generated again); other
+    references still resolve afresh."""
+    import agents.scenario as scenario
+
+    monkeypatch.setattr(scenario, "_KEPT", {})
+    kept = scenario.keep_resolved("chain:4")
+    assert scenario.resolve_scenario("chain:4") is kept
+    assert scenario.keep_resolved("chain:4") is kept
+    assert scenario.resolve_scenario("chain:5") is not scenario.resolve_scenario("chain:5")
+    assert scenario.resolve_scenario("chain:5").n == 5
