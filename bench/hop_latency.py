@@ -60,6 +60,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from agents.spawner import FORK_THRESHOLD, Spawner
 from bench._common import (
     REPO,
     ProcGroup,
@@ -227,11 +228,19 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
             await node.open()
             node.subscribe(keys.all_states, on_state)
             node.subscribe(keys.events, on_event)
-            for rid in range(n, 0, -1):
-                group.spawn(f"agent{rid}", [*agent_cli(), "agent", "--scenario", ref,
-                                            "--id", str(rid), "--connect", seed,
-                                            "--control", mode, "--rate", str(args.rate),
-                                            *lease, *extra])
+            if args.spawn == "fork" or (args.spawn == "auto" and n > FORK_THRESHOLD):
+                # as clusterspace run starts a fleet this large
+                group.spawner = Spawner(group.log_dir / "spawner.log", cwd=REPO)
+            try:
+                for rid in range(n, 0, -1):
+                    group.spawn(f"agent{rid}", [*agent_cli(), "agent", "--scenario", ref,
+                                                "--id", str(rid), "--connect", seed,
+                                                "--control", mode, "--rate", str(args.rate),
+                                                *lease, *extra])
+            finally:
+                if group.spawner is not None:
+                    group.spawner.close()  # the agents run on
+                    group.spawner = None
 
             def ready() -> bool:
                 tail = [s for _, s in states[-4 * n:] if s.id == tail_id and s.src is not None]
@@ -535,6 +544,10 @@ def main() -> int:
                     help="longest wait for a chain to start delivering, s")
     ap.add_argument("--no-supervisor", dest="supervisor", action="store_false",
                     help="run the agent chains without a supervisor (the leader holds still)")
+    ap.add_argument("--spawn", choices=["auto", "fork", "exec"], default="auto",
+                    help="how agents start: forked by the fork server (agents/spawner.py), "
+                    f"exec'd one by one, or auto: forked above {FORK_THRESHOLD} robots, as "
+                    "clusterspace run does (default auto)")
     ap.add_argument("--keep-logs", type=Path, default=None,
                     help="keep process logs in this folder (default: a temporary folder)")
     args = ap.parse_args()
