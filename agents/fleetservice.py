@@ -94,6 +94,8 @@ class FleetService(Service):
         #: robot id (or None) of each key seen, so a state stream parses its key once; at
         #: most RID_CACHE keys (a wildcard subscriber could be sent any number of them)
         self._rid_of: dict[str, int | None] = {}
+        #: the last well-formed trajectory payload taken or found not newer
+        self._traj_seen: bytes | None = None
 
     # ------------------------------------------------------------------ what a process adds
     @property
@@ -242,9 +244,20 @@ class FleetService(Service):
         node.subscribe(self.keys.shape, self.on_shape_message)
 
     def on_trajectory_message(self, key: str, payload: bytes, t_recv: float) -> None:
-        """Take a newer trajectory revision, or count and report why not."""
+        """Take a newer trajectory revision, or count and report why not.
+
+        The supervisor sends the current trajectory again every second: a payload equal to
+        the last well-formed one taken or found not newer is skipped without decoding (it
+        would decode to the same revision, which is not newer). Anything else is decoded, so
+        every malformed or refused copy is still counted.
+        """
+        if payload == self._traj_seen:
+            return
         msg = self.decode_or_reject(key, payload, TrajectoryMsg)
-        if msg is None or msg.rev <= self.track.rev:
+        if msg is None:
+            return
+        if msg.rev <= self.track.rev:
+            self._traj_seen = payload
             return
         first = not self.track.started
         try:
@@ -255,6 +268,7 @@ class FleetService(Service):
             self.reject("value", key, str(exc))
             self.event("refused", {"what": "trajectory", "rev": msg.rev, "reason": str(exc)})
             return
+        self._traj_seen = payload
         if first:
             self.shape.anchor(msg.t0)
         self.event("trajectory", {"rev": msg.rev, "t0": msg.t0})

@@ -238,6 +238,9 @@ _MISSING: Final = object()
 
 
 def _is_number(value: object) -> bool:
+    t = type(value)
+    if t is float or t is int:  # the common case, without the slow abstract-class check
+        return True
     return isinstance(value, numbers.Real) and not isinstance(value, bool)
 
 
