@@ -33,6 +33,13 @@ The aims of issue #8 are printed with "met" / "not met": an event-mode hop p50 a
 bare relay's at each K, and a periodic hop p50 (age / K) of at most 5 ms at 20 Hz (which needs
 phase locking; ``free`` is not expected to meet it).
 
+How many processes receive each state matters on two cores: in the bare chain a hop's stream
+has one subscriber (the next relay), while by default an agent's state has three (its
+follower, the supervisor, which records every state, and the observer). ``--no-supervisor
+--observer tail`` gives the agent chain the bare chain's fan-out: the observer starts the
+trajectory itself and subscribes to the last robot only (no "direct" column then).
+BENCHMARKS.md quotes both.
+
 All processes are Zenoh peers on 127.0.0.1 with multicast scouting off and the same lease;
 everyone connects to one seed (relay process 0, or the supervisor) and gossip forms the mesh.
 The first ``--warmup`` seconds after the chain delivers (``--periodic-warmup`` in periodic
@@ -226,7 +233,10 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                 settings = SessionSettings(listen=(seed,), lease_ms=args.lease_ms)
             node = Node(settings, name="observer")
             await node.open()
-            node.subscribe(keys.all_states, on_state)
+            # "tail": only the last robot's states, as the bare chain's last relay records
+            # only its stream (every other hop then has one subscriber, the next robot)
+            node.subscribe(keys.state(tail_id) if args.observer == "tail" else keys.all_states,
+                           on_state)
             node.subscribe(keys.events, on_event)
             if args.spawn == "fork" or (args.spawn == "auto" and n > FORK_THRESHOLD):
                 # as clusterspace run starts a fleet this large
@@ -256,6 +266,15 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                             f"{len(group.alive())}/{len(group.procs)} processes running)")
                 _tell_logs(group)
                 return res
+            if not args.supervisor:  # the observer starts the trajectory, as a supervisor
+                from agents.scenario import resolve_scenario
+                from transport.codec import Trajectory, encode
+
+                spec = resolve_scenario(ref).trajectory.to_spec()
+                traj = encode(Trajectory(rev=1, t0=time.time() + 0.2, spec=spec))
+                for _ in range(2):  # (again, for an agent that missed the first)
+                    node.publish(keys.trajectory, traj)
+                    await asyncio.sleep(0.5)
             await asyncio.sleep(args.warmup if mode == "event" else args.periodic_warmup)
             busy = Busy()
             busy.start()
@@ -497,6 +516,10 @@ def print_tables(args: argparse.Namespace, pairs: list[tuple[Result, Result]],
           "src.origin of the last robot) / K; direct = follower State.t - send time of the "
           "leader state it used, all followers pooled; busy = whole-machine CPU in the window.")
     print("\nAims (issue #8):\n")
+    sup = ("with a supervisor recording every state" if args.supervisor
+           else "without a supervisor")
+    obs = "every robot" if args.observer == "all" else "the last robot only"
+    print(f"(agent chains {sup}; the observer subscribed to {obs})\n")
     for bare, ag in pairs:
         r = _ratio(ag.p(50), bare.p(50))
         print(f"- K = {ag.hops}: event-mode hop p50 {fmt(ag.p(50), 3)} ms <= "
@@ -543,7 +566,13 @@ def main() -> int:
     ap.add_argument("--start-timeout", type=_positive, default=40.0,
                     help="longest wait for a chain to start delivering, s")
     ap.add_argument("--no-supervisor", dest="supervisor", action="store_false",
-                    help="run the agent chains without a supervisor (the leader holds still)")
+                    help="run the agent chains without a supervisor (the observer starts the "
+                    "trajectory; nothing records every state)")
+    ap.add_argument("--observer", choices=["all", "tail"], default="all",
+                    help="the observer subscribes to every robot's states (all; the direct "
+                    "per-follower hop needs them) or to the last robot's only (tail: each "
+                    "other state then has one subscriber, its follower, as in the bare "
+                    "chain) (default all)")
     ap.add_argument("--spawn", choices=["auto", "fork", "exec"], default="auto",
                     help="how agents start: forked by the fork server (agents/spawner.py), "
                     f"exec'd one by one, or auto: forked above {FORK_THRESHOLD} robots, as "
