@@ -32,6 +32,7 @@ import ctypes
 import gc
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -49,12 +50,18 @@ FORK_THRESHOLD = 25
 
 #: prctl option: orphaned descendants are re-parented to this process instead of init.
 _PR_SET_CHILD_SUBREAPER = 36
+#: prctl option: the calling thread's name (the process's ``comm``).
+_PR_SET_NAME = 15
 
 #: What the server imports before it serves: everything an agent process runs.
-PRELOAD = ("numpy", "msgpack", "zenoh", "agents.cli", "agents.robot", "agents.service")
+PRELOAD = ("numpy", "msgpack", "transport.bridge", "agents.cli", "agents.robot",
+           "agents.service")
 
 #: Seconds the starting side waits for the server to answer one request.
 ANSWER_TIMEOUT = 10.0
+
+#: Seconds a given-up request's answer is still waited for (to kill what it forked).
+LATE_ANSWER = 1.0
 
 
 class SpawnError(RuntimeError):
@@ -118,13 +125,18 @@ class Forked:
 
 
 def _gone(pid: int) -> bool:
+    """Whether ``pid`` has ended (a zombie, dead but another's to reap, has)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return True
     except PermissionError:
         return False
-    return False
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True
+    return stat.rsplit(") ", 1)[-1][:1] == "Z"
 
 
 def _make_subreaper() -> bool:
@@ -168,6 +180,7 @@ class Spawner:
                 [sys.executable, "-m", "agents.spawner"], stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE, stderr=fh, env=env, cwd=cwd)
         self._lock = threading.Lock()
+        self._dead = False
         try:
             ready = self._answer()
         except SpawnError:
@@ -188,21 +201,38 @@ class Spawner:
         """The server's process id."""
         return self._proc.pid
 
-    def _answer(self) -> dict[str, Any]:
+    def _answer(self, timeout: float | None = None) -> dict[str, Any]:
+        timeout = ANSWER_TIMEOUT if timeout is None else timeout
         out = self._proc.stdout
         if out is None:  # pragma: no cover - started with a pipe
             raise SpawnError("no pipe from the fork server")
-        import select
-
-        ready, _, _ = select.select([out], [], [], ANSWER_TIMEOUT)
-        line = out.readline() if ready else b""
-        if not line:
+        try:
+            ready, _, _ = select.select([out], [], [], timeout)
+            line = out.readline() if ready else b""
+            answer = json.loads(line) if line else None
+        except (OSError, ValueError) as exc:
+            raise SpawnError(f"the fork server (pid {self._proc.pid}) answered badly: "
+                             f"{type(exc).__name__}: {exc}") from None
+        if answer is None:
             raise SpawnError(f"the fork server (pid {self._proc.pid}) did not answer "
-                             f"within {ANSWER_TIMEOUT:g} s (status {self._proc.poll()})")
-        answer = json.loads(line)
+                             f"within {timeout:g} s (status {self._proc.poll()})")
         if not isinstance(answer, dict):
             raise SpawnError(f"the fork server answered {answer!r}")
         return answer
+
+    def _abandon(self) -> None:
+        """Stop using the server after a request went wrong half-way (a late answer would
+        pair with the next request): close it, and kill the agent it may still have forked
+        for that request, which nobody would know of."""
+        self._dead = True
+        with contextlib.suppress(SpawnError):
+            late = self._answer(timeout=LATE_ANSWER)
+            if isinstance(late.get("pid"), int):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(late["pid"], signal.SIGKILL)
+                with contextlib.suppress(ChildProcessError):
+                    os.waitpid(late["pid"], 0)
+        self.close()
 
     def start(self, argv: Sequence[str], log: Path, *, session: bool = False,
               env: Mapping[str, str] | None = None) -> Forked:
@@ -220,19 +250,29 @@ class Spawner:
         request = json.dumps({"argv": list(argv), "log": str(log.resolve()),
                               "session": bool(session), "env": dict(env or {})}) + "\n"
         with self._lock:
+            if self._dead:
+                raise SpawnError("the fork server was closed after a failed request")
             if self._proc.stdin is None or self._proc.poll() is not None:
                 raise SpawnError(f"the fork server has exited (status {self._proc.poll()})")
-            self._proc.stdin.write(request.encode())
-            self._proc.stdin.flush()
-            answer = self._answer()
+            try:
+                self._proc.stdin.write(request.encode())
+                self._proc.stdin.flush()
+                answer = self._answer()
+            except BaseException as exc:  # a timeout, a broken pipe, Ctrl-C: give it up
+                self._abandon()
+                if isinstance(exc, OSError):
+                    raise SpawnError(f"the fork server went away: {exc}") from None
+                raise
         if "pid" not in answer:
             raise SpawnError(f"the fork server could not start {list(argv)}: "
                              f"{answer.get('error', answer)}")
         return Forked(int(answer["pid"]))
 
     def close(self) -> None:
-        """End the server (its stdin closes); the agents it started run on."""
+        """End the server (its stdin closes); the agents it started run on. Idempotent."""
         proc = self._proc
+        if proc.stdout is not None and proc.stdout.closed:
+            return
         if proc.stdin is not None and not proc.stdin.closed:
             with contextlib.suppress(OSError):
                 proc.stdin.close()
@@ -253,6 +293,16 @@ def _threads() -> int:
         return threading.active_count()
 
 
+def _name_process(argv: list[str]) -> None:
+    """Name the forked process ``agent<ID>`` where ``ps -o comm`` and ``top`` look (its
+    command line stays the server's: ``python -m agents.spawner``)."""
+    name = "agent"
+    if "--id" in argv[:-1]:
+        name += argv[argv.index("--id") + 1]
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).prctl(_PR_SET_NAME, name.encode()[:15], 0, 0, 0)
+
+
 def _child(argv: list[str], log: str, session: bool, env: dict[str, str]) -> None:
     """In the forked agent: its own files, session and environment, then the agent's main;
     never returns."""
@@ -261,6 +311,7 @@ def _child(argv: list[str], log: str, session: bool, env: dict[str, str]) -> Non
         if session:
             os.setsid()
         os.environ.update(env)
+        _name_process(argv)
         fd = os.open(log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
@@ -273,8 +324,11 @@ def _child(argv: list[str], log: str, session: bool, env: dict[str, str]) -> Non
         from agents.cli import main
 
         code = main(argv)
-    except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
+    except SystemExit as exc:  # as the interpreter ends on it
+        if exc.code is None or isinstance(exc.code, int):
+            code = exc.code or 0
+        else:
+            print(exc.code, file=sys.stderr)
     except BaseException:
         import traceback
 
@@ -308,14 +362,14 @@ def _fork(request: dict[str, Any]) -> dict[str, Any]:
                          '"env": {str: str}}'}
     if argv[:1] != ["agent"]:
         return {"error": f"only agents are forked, not {argv[:1]}"}
-    if _threads() != 1:
-        return {"error": f"the server runs {_threads()} threads: it must not fork"}
     if "--scenario" in argv[:-1]:  # resolved once here, inherited by every agent
         from agents.scenario import keep_resolved
 
         with contextlib.suppress(Exception):  # a bad scenario: the agent itself says why
             keep_resolved(argv[argv.index("--scenario") + 1])
             gc.freeze()  # (what it built is shared too)
+    if _threads() != 1:  # (checked last: nothing may start a thread before the fork)
+        return {"error": f"the server runs {_threads()} threads: it must not fork"}
     read_end, write_end = os.pipe()
     mid = os.fork()
     if mid == 0:  # the intermediate: fork the agent, tell its pid, go

@@ -5,6 +5,7 @@ force is taken once, and every malformed or refused copy is still counted."""
 from __future__ import annotations
 
 import time
+from typing import Any
 
 from agents.robot import RobotAgent
 from agents.scenario import resolve_scenario
@@ -20,12 +21,21 @@ def _agent() -> RobotAgent:
 
 def test_a_repeated_trajectory_is_taken_once() -> None:
     a = _agent()
+    decoded: list[bytes] = []
+    real = a.decode_or_reject
+
+    def counting(key: str, payload: bytes, *args: Any, **kwargs: Any) -> Any:
+        decoded.append(payload)
+        return real(key, payload, *args, **kwargs)
+
+    a.decode_or_reject = counting  # type: ignore[method-assign]
     t0 = time.time() + 1.0
     good = encode(Trajectory(rev=1, t0=t0, spec=a.track.spec))
     for _ in range(4):
         a.on_trajectory_message(KEY, good, time.time())
     assert (a.track.rev, a.track.t0) == (1, t0)
     assert a.rejects.total == 0
+    assert decoded == [good]  # the three copies after the first were not decoded again
     newer = encode(Trajectory(rev=2, t0=t0 + 5.0, spec=a.track.spec))
     a.on_trajectory_message(KEY, newer, time.time())
     assert (a.track.rev, a.track.t0) == (2, t0 + 5.0)

@@ -22,6 +22,7 @@ integration = pytest.mark.integration
 
 _PROBE = """
 import json, os, sys
+from tests.waiting import until
 from pathlib import Path
 from agents.spawner import Spawner, SpawnError
 out, tmp = {}, Path(sys.argv[1])
@@ -38,6 +39,37 @@ with Spawner(tmp / "spawner.log") as sp:
     out["bad_parent"] = int(open(f"/proc/{bad.pid}/status").read()
                             .split("PPid:")[1].split()[0]) == os.getpid()
     out["bad_code"] = bad.wait(30)
+    comm = sp.start(["agent", "--scenario", "chain:3", "--id", "98"], tmp / "comm.log")
+    # it names itself first thing after the fork (a zombie keeps its name until reaped)
+    def name():
+        return open(f"/proc/{comm.pid}/comm").read().strip()
+    try:
+        until(lambda: name() == "agent98", 20, "the agent's name")
+    except TimeoutError:
+        pass
+    out["comm"] = name()
+    comm.wait(30)
+# a request given up half-way (no answer in time): the server is closed, the agent it forked
+# late is killed and reaped, and no later request pairs with that late answer
+import agents.spawner as spawner
+with Spawner(tmp / "spawner2.log") as sp:
+    spawner.ANSWER_TIMEOUT = 0.0
+    try:
+        sp.start(["agent", "--scenario", "chain:3", "--id", "2"], tmp / "late.log")
+        out["late"] = "started"
+    except SpawnError as exc:
+        out["late"] = str(exc)
+    spawner.ANSWER_TIMEOUT = 10.0
+    try:
+        sp.start(["agent", "--scenario", "chain:3", "--id", "3"], tmp / "after.log")
+        out["after"] = "started"
+    except SpawnError as exc:
+        out["after"] = str(exc)
+try:
+    os.waitpid(-1, os.WNOHANG)
+    out["children_left"] = True
+except ChildProcessError:
+    out["children_left"] = False
 print(json.dumps(out))
 """
 
@@ -45,7 +77,8 @@ print(json.dumps(out))
 def test_the_fork_server_forks_only_agents_and_reports_their_exit(tmp_path: Path) -> None:
     """It refuses what is not an agent, naming it; a forked agent's parent is the starting
     process, which reads its exit status (a bad robot id exits 2 with the usual message in
-    its own log)."""
+    its own log), and its process name is agent<ID>. A request given up half-way closes the
+    server and kills the agent it forked late, so no answer pairs with the wrong request."""
     res = subprocess.run([sys.executable, "-c", _PROBE, str(tmp_path)], cwd=REPO,
                          capture_output=True, text=True, timeout=60)
     assert res.returncode == 0, res.stderr
@@ -55,6 +88,10 @@ def test_the_fork_server_forks_only_agents_and_reports_their_exit(tmp_path: Path
     assert out["bad_parent"] is True
     assert out["bad_code"] == 2
     assert "robot id 99 is not in robots.ids" in (tmp_path / "bad.log").read_text()
+    assert out["comm"] == "agent98"
+    assert "did not answer" in out["late"]
+    assert "closed after a failed request" in out["after"]
+    assert out["children_left"] is False  # the late agent was killed and reaped
 
 
 @integration
