@@ -32,7 +32,7 @@ from agents.ordering import newer
 from agents.repair import Membership, Rejoin
 from agents.roles import Follower, Leader, Member, PotentialMember, Role
 from agents.scenario import CONTROL_MODES, ControlMode, Scenario, ScenarioError
-from agents.timing import TIMINGS, Ticker, Timing
+from agents.timing import TIMINGS, Ticker, Timing, late_wait
 from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
 from cluster.potential import PotentialField
@@ -47,6 +47,9 @@ _log = logging.getLogger(__name__)
 
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
+
+#: Seconds between two looks at the mailbox while waiting for a late leader state.
+LATE_POLL = 0.0005
 
 
 class RobotAgent(FleetService):
@@ -426,6 +429,19 @@ class RobotAgent(FleetService):
                 if self.pause(2 * self.period - (time.time() - self.last_step)):
                     return
                 continue
+            if following and self.mode == "periodic":
+                # phase-locked and the leader's state is late: wait a little for it rather
+                # than step on the previous one (which would cost the hop a whole period)
+                box = self._mail.get(self.current_leader) if self.current_leader is not None \
+                    else None
+                arrival = self._arrival
+                wait = late_wait(self.period, self.timing, arrival is not None
+                                 and time.monotonic() - arrival <= 2 * self.period)
+                if box is not None and wait > 0 and not box.waiting:
+                    end = time.monotonic() + wait
+                    while not box.waiting and time.monotonic() < end:
+                        if self.pause(min(LATE_POLL, end - time.monotonic())):
+                            return
             with node.lock:
                 if self.threads_stopping:
                     return  # finish() may have stopped the base: no step after it

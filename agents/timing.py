@@ -3,15 +3,16 @@
 A free-running 20 Hz follower keeps a fixed, random phase to its leader's loop, so every hop
 waits a random 0-50 ms that holds for the whole run. A phase-locked follower ticks
 :data:`LOCK_MARGIN` s after its leader's next state is due (the last one's arrival plus whole
-periods), so a hop costs transport plus compute. It falls back to its free-running schedule
-while the leader is silent. :class:`Ticker` is that rule, without I/O (tests/test_timing.py).
+periods), so a hop costs transport plus compute; a state that is later than that is waited
+for a little longer (:func:`late_wait`). It falls back to its free-running schedule while the
+leader is silent. :class:`Ticker` is that rule, without I/O (tests/test_timing.py).
 """
 
 from __future__ import annotations
 
 from typing import Literal, get_args
 
-__all__ = ["LOCK_MARGIN", "TIMINGS", "Ticker", "Timing"]
+__all__ = ["LATE_SHARE", "LOCK_MARGIN", "TIMINGS", "Ticker", "Timing", "late_wait"]
 
 #: How a periodic follower places its ticks.
 Timing = Literal["locked", "free"]
@@ -21,6 +22,18 @@ TIMINGS: tuple[Timing, ...] = get_args(Timing)
 #: A phase-locked follower ticks this long (s) after its leader's state is due: enough for
 #: the arrival jitter seen on loopback (p99 under 1 ms), far below a period.
 LOCK_MARGIN = 0.002
+
+#: Share of a period a phase-locked follower waits past its tick for a leader state that is
+#: late (on a loaded machine the leader's own wake can slip past :data:`LOCK_MARGIN`);
+#: stepping without it would use the previous state and cost the hop a whole period.
+LATE_SHARE = 0.2
+
+
+def late_wait(period: float, timing: Timing, locked: bool) -> float:
+    """How long (s) a follower whose tick finds no new leader state waits for one: a share
+    :data:`LATE_SHARE` of the period when it is phase-locked to a leader that is not silent,
+    else 0 (a free-running loop, or one that lost its leader, steps on time)."""
+    return LATE_SHARE * period if timing == "locked" and locked else 0.0
 
 
 class Ticker:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.timing import LOCK_MARGIN, Ticker
+from agents.timing import LATE_SHARE, LOCK_MARGIN, Ticker, late_wait
 
 PERIOD = 0.05
 
@@ -72,3 +72,17 @@ def test_late_and_early_states_never_make_two_ticks_a_period_nor_run_the_schedul
     silent = now + 3 * PERIOD
     after = t.next(silent, arrivals[-1])
     assert silent <= after <= silent + PERIOD + 1e-9, (after - silent)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(1e-3, 1.0), st.sampled_from(["locked", "free"]), st.booleans())
+def test_only_a_locked_follower_waits_for_a_late_state_and_never_long(period, timing, locked):
+    """A phase-locked follower with a live leader waits a share of a period for a late
+    state (well inside the period, so the next tick is not lost); a free-running one, or
+    one whose leader is silent, does not wait."""
+    wait = late_wait(period, timing, locked)  # type: ignore[arg-type]
+    if timing == "locked" and locked:
+        assert wait == LATE_SHARE * period
+        assert wait < period / 2
+    else:
+        assert wait == 0.0

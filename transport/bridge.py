@@ -165,6 +165,11 @@ class Mailbox:
                 stats.coalesced += 1
             self._items.append((key, payload, t_recv))
 
+    @property
+    def waiting(self) -> bool:
+        """Whether a sample arrived that was not taken yet (thread-safe, without the lock)."""
+        return bool(self._items)
+
     def take(self) -> list[tuple[str, bytes, float]]:
         """``(key, payload, receive time)`` of every sample not taken yet, oldest first."""
         if not self._items:  # (the common empty case without the lock)
