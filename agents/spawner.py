@@ -42,6 +42,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from agents.procs import alive
+
 __all__ = ["FORK_THRESHOLD", "Forked", "SpawnError", "Spawner", "serve"]
 
 #: A fleet of more than this many robots has its agents forked by the fork server
@@ -91,7 +93,7 @@ class Forked:
         try:
             pid, status = os.waitpid(self.pid, flags)
         except ChildProcessError:  # not (or no longer) our child: look it up instead
-            if _gone(self.pid):
+            if not alive(self.pid):  # (a zombie of another parent has ended too)
                 self.returncode = -1  # ended, status unknown (it was not re-parented here)
             return self.returncode
         if pid == 0:
@@ -122,21 +124,6 @@ class Forked:
 
     def kill(self) -> None:
         self.send_signal(signal.SIGKILL)
-
-
-def _gone(pid: int) -> bool:
-    """Whether ``pid`` has ended (a zombie, dead but another's to reap, has)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:
-        return False
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return True
-    return stat.rsplit(") ", 1)[-1][:1] == "Z"
 
 
 def _make_subreaper() -> bool:

@@ -52,19 +52,17 @@ with Spawner(tmp / "spawner.log") as sp:
 # a request given up half-way (no answer in time): the server is closed, the agent it forked
 # late is killed and reaped, and no later request pairs with that late answer
 import agents.spawner as spawner
+def attempt(sp, what, rid):
+    try:
+        sp.start(["agent", "--scenario", "chain:3", "--id", rid], tmp / f"{what}.log")
+        out[what] = "started"
+    except SpawnError as exc:
+        out[what] = str(exc)
 with Spawner(tmp / "spawner2.log") as sp:
     spawner.ANSWER_TIMEOUT = 0.0
-    try:
-        sp.start(["agent", "--scenario", "chain:3", "--id", "2"], tmp / "late.log")
-        out["late"] = "started"
-    except SpawnError as exc:
-        out["late"] = str(exc)
+    attempt(sp, "late", "2")
     spawner.ANSWER_TIMEOUT = 10.0
-    try:
-        sp.start(["agent", "--scenario", "chain:3", "--id", "3"], tmp / "after.log")
-        out["after"] = "started"
-    except SpawnError as exc:
-        out["after"] = str(exc)
+    attempt(sp, "after", "3")
 try:
     os.waitpid(-1, os.WNOHANG)
     out["children_left"] = True
