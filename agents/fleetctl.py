@@ -363,7 +363,8 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
             try:
                 child = spawner.start(cmd[len(cli):], log, session=own_session)
             except SpawnError as exc:  # (it says why) this one starts on its own instead
-                fleet.spawn_reason += f"; {name} started on its own: {exc}"
+                if "on their own, first" not in fleet.spawn_reason:  # (said once)
+                    fleet.spawn_reason += f"; some started on their own, first {name}: {exc}"
         fleet.children[name] = child or procs.start(cmd, log, detached=own_session)
         # the command line is the exec one even for a forked agent: a restart execs it
         record.procs[name] = ProcEntry(pid=fleet.children[name].pid, cmd=cmd,
