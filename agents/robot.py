@@ -434,9 +434,8 @@ class RobotAgent(FleetService):
                 # than step on the previous one (which would cost the hop a whole period)
                 box = self._mail.get(self.current_leader) if self.current_leader is not None \
                     else None
-                arrival = self._arrival
-                wait = late_wait(self.period, self.timing, arrival is not None
-                                 and time.monotonic() - arrival <= 2 * self.period)
+                wait = late_wait(self.period, self.timing,
+                                 ticker.locked(time.monotonic(), self._arrival))
                 if box is not None and wait > 0 and not box.waiting:
                     end = time.monotonic() + wait
                     while not box.waiting and time.monotonic() < end:

@@ -57,6 +57,12 @@ class Ticker:
         self.margin = margin
         self.scheduled = start
 
+    def locked(self, now: float, arrival: float | None) -> bool:
+        """Whether a tick at ``now`` is phase-locked: timing ``"locked"`` and the leader's
+        latest state (arrived at ``arrival``) at most two periods old."""
+        return (self.timing == "locked" and arrival is not None
+                and now - arrival <= 2 * self.period)
+
     def next(self, now: float, arrival: float | None) -> float:
         """The next tick after one at ``now``; ``arrival``: when the latest state of the
         leader arrived (None when there is no leader to lock to).
@@ -64,7 +70,7 @@ class Ticker:
         A locked tick is at least half a period after ``now``: the state just used is never
         ticked for twice, and the free-running schedule goes on from the locked phase.
         """
-        if self.timing == "free" or arrival is None or now - arrival > 2 * self.period:
+        if arrival is None or not self.locked(now, arrival):
             self.scheduled += self.period  # free-running (no leader, or it is silent)
             if self.scheduled < now - self.period:  # fell behind (busy or stopped): resync
                 self.scheduled = now

@@ -112,20 +112,18 @@ class HolonomicPlant:
         lim = self.limits
         if n < 1 or h <= 0:
             return False
-        if lim.tau > 0:
+        if lim.tau > 0:  # r = exp(-h / tau); geo = sum_{j=1..n} r^j = r (1 - r^n) / (1 - r)
             first = -math.expm1(-h / lim.tau)  # 1 - r, without cancellation for h << tau
-            r = 1.0 - first
             rn = math.exp(-n * h / lim.tau)
-            geo = r * math.expm1(-n * h / lim.tau) / math.expm1(-h / lim.tau)
+            geo = (1.0 - first) * math.expm1(-n * h / lim.tau) / -first
         else:
-            first, r, rn, geo = 1.0, 0.0, 0.0, 0.0
+            first, rn, geo = 1.0, 0.0, 0.0
         ex, ey, ew = self.vx - u[0], self.vy - u[1], self.w - u[2]
         if (math.hypot(ex, ey) * first > lim.a_max * h
                 or abs(ew) * first > lim.alpha_max * h
                 or math.hypot(u[0], u[1]) > lim.v_max or math.hypot(self.vx, self.vy) > lim.v_max
                 or abs(u[2]) > lim.w_max or abs(self.w) > lim.w_max):
             return False
-        # geo = sum_{j=1..n} r^j = r (1 - r^n) / (1 - r)
         t = h * n
         self.x += u[0] * t + ex * h * geo
         self.y += u[1] * t + ey * h * geo
