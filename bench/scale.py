@@ -8,9 +8,12 @@ Run from the repository root::
     .venv/bin/python bench/scale.py --sizes 10 --window 4 --topologies router
     .venv/bin/python bench/scale.py --sizes 100,150,200 --topologies router --keep-logs /tmp/s
     .venv/bin/python bench/scale.py --zenoh-runtime '(app: (worker_threads: 1))'
+    .venv/bin/python bench/scale.py --sizes 50 --together     # one window for both fleets
 
 For each N (sizes in order), each topology and each fleet (the bare fleet first, then the
-agents, back to back):
+agents, back to back; with ``--together`` both fleets run at the same time, each through its
+own router, and are measured over one shared window, so that the machine's speed, which drifts
+between two windows a minute apart, is the same for both):
 
 - **peer**: every process ``--connect``s to the seed, which is the observer in this process
   (a Zenoh peer listening on a loopback port); gossip forms the mesh.
@@ -277,177 +280,277 @@ def fleet_argv(fleet: str, sc: Any, ref: str, rid: int, follow: list[int],
             "--rate", str(args.rate), *mode_args, *lease]
 
 
+class FleetRun:
+    """One fleet of one configuration, run in phases, so that two fleets can share one
+    measurement window (``--together``): :meth:`start` (router, observer, robots, start-up),
+    :meth:`announce` (the trajectory, once a second), :meth:`begin` and :meth:`end` (the
+    window), :meth:`stop` (timed shutdown) and :meth:`close` (whatever is left, always)."""
+
+    def __init__(self, n: int, topology: str, fleet: str, args: argparse.Namespace,
+                 logs: Path) -> None:
+        self.t_begin = time.monotonic()
+        self.out = Outcome(n, topology, fleet)
+        self.args = args
+        self.ref = f"{args.scenario}:{n}"
+        self.sc = resolve_scenario(self.ref)
+        self.keys = FleetKeys(self.sc.fleet)
+        self.env = {"ZENOH_RUNTIME": args.zenoh_runtime} if args.zenoh_runtime else None
+        self.group = ProcGroup(logs / f"{fleet}-{topology}{n}")
+        self.observer: Observer | None = None
+        self.router: Proc | None = None
+        self.robots: dict[int, Proc] = {}
+        self.window_s = args.window
+        self.samples: list[tuple[float, bytes]] = []
+        self.w0 = self.w1 = 0.0
+        self._stop_pub = threading.Event()
+        self._announcer: threading.Thread | None = None
+        self._cpu0: dict[str, tuple[float, float | None]] = {}
+        self._m0: tuple[float, float] = (0.0, 0.0)
+        self._first = 0
+
+    @property
+    def ready(self) -> bool:
+        """Whether the fleet started far enough to be measured."""
+        return self.observer is not None and bool(self.robots)
+
+    def start(self) -> None:
+        """Start the router (router topology), the observer and every robot, then wait until
+        every token and a first state of every robot are seen (or the start-up times out)."""
+        args, out, n, group = self.args, self.out, self.out.n, self.group
+        port = free_port()
+        endpoint = f"tcp/127.0.0.1:{port}"
+        lease = ["--lease-ms", str(args.lease_ms)]
+        if out.topology == "router":
+            argv = ([*agent_cli(), "router", "--listen", endpoint] if out.fleet == "agents" else
+                    [sys.executable, str(BARE), "--role", "router", "--listen", endpoint])
+            self.router = group.spawn("router", [*argv, *lease], env=self.env)
+            if not wait_port(port, 20.0):
+                out.notes.append("router never listened")
+                return
+            settings = SessionSettings(mode="client", connect=(endpoint,),
+                                       lease_ms=args.lease_ms)
+            mode_args = ["--mode", "client", "--connect", endpoint]
+        else:
+            settings = SessionSettings(listen=(endpoint,), lease_ms=args.lease_ms)
+            mode_args = ["--connect", endpoint]
+        self.observer = observer = Observer(settings, self.keys)
+        if out.fleet == "agents" and (args.spawn == "fork"
+                                      or (args.spawn == "auto" and n > FORK_THRESHOLD)):
+            # as clusterspace run and start_fleet.sh start a fleet this large
+            group.spawner = Spawner(group.log_dir / "spawner.log", cwd=REPO)
+            out.notes.append("agents forked by the fork server (agents/spawner.py)")
+        deps = self.sc.definition.dependencies()
+        try:
+            for i, rid in enumerate(self.sc.ids):
+                follow = [self.sc.ids[j] for j in sorted(deps[i] - {i})]
+                self.robots[rid] = group.spawn(f"{out.fleet}{rid}", fleet_argv(
+                    out.fleet, self.sc, self.ref, rid, follow, mode_args, args), env=self.env)
+        finally:
+            if group.spawner is not None:
+                group.spawner.close()  # the agents run on
+                group.spawner = None
+        t_last = list(self.robots.values())[-1].started
+        out.phases["spawn"] = time.monotonic() - self.t_begin
+        t_phase = time.monotonic()
+        # ---- start-up: all tokens, and a first state of every robot
+        seen: set[int] = set()
+        scanned = 0
+        deadline = time.time() + args.start_timeout + 0.3 * n
+        while time.time() < deadline:
+            with observer.lock:
+                n_tok = len(observer.alive_first)
+                if n_tok >= n and math.isnan(out.t_tokens):
+                    out.t_tokens = max(observer.alive_first.values()) - t_last
+            samples = observer.samples
+            for t_recv, payload in samples[scanned:len(samples)]:
+                try:
+                    s = decode(payload, State)
+                except ValueError:
+                    continue
+                if s.id not in seen:
+                    seen.add(s.id)
+                    if len(seen) == n:
+                        out.t_states = t_recv - t_last
+            scanned = len(samples)
+            if not math.isnan(out.t_tokens) and not math.isnan(out.t_states):
+                break
+            if len(group.alive()) < len(group.procs):
+                out.notes.append(f"{len(group.procs) - len(group.alive())} processes exited "
+                                 "during start-up")
+                break
+            time.sleep(0.1)
+        out.tokens_seen = len(observer.alive_first)
+        out.phases["start-up"] = time.monotonic() - t_phase
+        if math.isnan(out.t_tokens) or math.isnan(out.t_states):
+            self.window_s = min(args.window, 5.0)
+            out.notes.append(f"start-up incomplete after {time.time() - t_last:.0f} s: "
+                             f"{out.tokens_seen}/{n} tokens, states of {len(seen)}/{n}; "
+                             f"measured over {self.window_s:g} s only")
+
+    def announce(self) -> None:
+        """Publish the scenario's trajectory once a second from now on (a supervisor's job)."""
+        if self.observer is None:
+            return
+        traj = encode(Trajectory(rev=1, t0=time.time() + 0.5,
+                                 spec=self.sc.trajectory.to_spec()))
+
+        def loop(obs: Observer = self.observer) -> None:
+            while not self._stop_pub.is_set():
+                with contextlib.suppress(Exception):
+                    obs.pub.put(traj)
+                self._stop_pub.wait(1.0)
+
+        self._announcer = threading.Thread(target=loop, daemon=True)
+        self._announcer.start()
+
+    def _pids(self) -> dict[str, int]:
+        pids = {p.name: p.pid for p in self.group.procs}
+        pids["observer"] = os.getpid()
+        return pids
+
+    def begin(self) -> None:
+        """Open the measurement window: CPU readings, machine counters, first sample."""
+        if self.observer is None:
+            return
+        # each reading carries its own time: under overload, reading /proc for 100
+        # processes takes a while, and a shared wall time would overcount
+        self._cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in self._pids().items()}
+        self._m0 = machine_cpu()
+        self.w0 = time.time()
+        self._first = len(self.observer.samples)
+
+    def end(self) -> None:
+        """Close the window: CPU shares, memory and threads, the states it received."""
+        out = self.out
+        if self.observer is None:
+            return
+        self.w1 = time.time()
+        m1 = machine_cpu()
+        cpu1 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in self._pids().items()}
+        fleet_procs = list(self.robots.values())
+        for p in fleet_procs:
+            r, q, th = rss_mb(p.pid), pss_mb(p.pid), threads_of(p.pid)
+            if th is not None:
+                out.threads.append(th)
+            if r is not None:
+                out.rss.append(r)
+            if q is not None:
+                out.pss.append(q)
+        if self.router is not None:
+            out.router_rss = rss_mb(self.router.pid) or math.nan
+        self._stop_pub.set()
+        if self._announcer is not None:
+            self._announcer.join(timeout=2.0)
+        cores = os.cpu_count() or 1
+        cpu0 = self._cpu0
+
+        def rate_of(name: str) -> float:
+            (ta, a), (tb, b) = cpu0.get(name, (0.0, None)), cpu1.get(name, (0.0, None))
+            if a is None or b is None or tb <= ta:
+                return math.nan
+            return (b - a) / (tb - ta)
+
+        def used(names: list[str]) -> float:
+            return sum(x for x in map(rate_of, names) if not math.isnan(x)) / cores
+
+        out.cpu_fleet = used([p.name for p in fleet_procs])
+        for rid, p in self.robots.items():
+            r = rate_of(p.name)
+            if not math.isnan(r):
+                out.cpu_s[rid] = r * (self.w1 - self.w0)
+        if self.router is not None:
+            out.cpu_router = used(["router"])
+        out.cpu_observer = used(["observer"])
+        out.machine_busy = (m1[0] - self._m0[0]) / max(m1[1] - self._m0[1], 1e-9)
+        self.samples = list(self.observer.samples[self._first:])
+
+    def stop(self) -> None:
+        """SIGTERM the fleet (its router and the observer stay up) and time the exits, then
+        the router's."""
+        out = self.out
+        t_phase = time.monotonic()
+        fleet_procs = list(self.robots.values())
+        exited, out.alive_after_grace = sigterm_and_time(fleet_procs, self.args.stop_timeout)
+        out.terminated = len(fleet_procs)
+        out.exit_s = sorted(exited.values())
+        if self.router is not None:
+            r_exit, _ = sigterm_and_time([self.router], self.args.stop_timeout)
+            out.router_exit_s = r_exit.get("router", math.inf)
+        out.phases["stop"] = time.monotonic() - t_phase
+
+    def close(self) -> Outcome:
+        """Stop whatever still runs (on every exit path), then analyse the window."""
+        out = self.out
+        self._stop_pub.set()
+        try:
+            if self.observer is not None:
+                t_phase = time.monotonic()
+                self.observer.close()
+                out.phases["observer close"] = time.monotonic() - t_phase
+        finally:
+            # the fleet and the router had their --stop-timeout in stop() (unless something
+            # failed before): kill what is left at once
+            self.group.stop_all(timeout=1.0 if out.terminated else self.args.stop_timeout)
+            out.stragglers = list(self.group.stragglers)
+            out.bad_exits = self.group.bad_exits()
+        analyse(out, self.sc.ids, self.samples, self.w0, self.w1)
+        out.elapsed = time.monotonic() - self.t_begin
+        return out
+
+
 def run_config(n: int, topology: str, fleet: str, args: argparse.Namespace,
                logs: Path) -> Outcome:
     """Start N robots of ``fleet`` (and a router), measure, stop everything."""
-    t_begin = time.monotonic()
-    out = Outcome(n, topology, fleet)
-    ref = f"{args.scenario}:{n}"
-    sc = resolve_scenario(ref)
-    keys = FleetKeys(sc.fleet)
-    deps = sc.definition.dependencies()
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    lease = ["--lease-ms", str(args.lease_ms)]
-    env = {"ZENOH_RUNTIME": args.zenoh_runtime} if args.zenoh_runtime else None
-    observer: Observer | None = None
-    w0 = w1 = 0.0
-    window: list[tuple[float, bytes]] = []
-    with ProcGroup(logs / f"{fleet}-{topology}{n}") as group:
-        try:
-            router = None
-            if topology == "router":
-                argv = ([*agent_cli(), "router", "--listen", endpoint] if fleet == "agents" else
-                        [sys.executable, str(BARE), "--role", "router", "--listen", endpoint])
-                router = group.spawn("router", [*argv, *lease], env=env)
-                if not wait_port(port, 20.0):
-                    out.notes.append("router never listened")
-                    return out
-                settings = SessionSettings(mode="client", connect=(endpoint,),
-                                           lease_ms=args.lease_ms)
-                mode_args = ["--mode", "client", "--connect", endpoint]
-            else:
-                settings = SessionSettings(listen=(endpoint,), lease_ms=args.lease_ms)
-                mode_args = ["--connect", endpoint]
-            observer = Observer(settings, keys)
-            robots: dict[int, Proc] = {}
-            if fleet == "agents" and (args.spawn == "fork"
-                                      or (args.spawn == "auto" and n > FORK_THRESHOLD)):
-                # as clusterspace run and start_fleet.sh start a fleet this large
-                group.spawner = Spawner(group.log_dir / "spawner.log", cwd=REPO)
-                out.notes.append("agents forked by the fork server (agents/spawner.py)")
-            try:
-                for i, rid in enumerate(sc.ids):
-                    follow = [sc.ids[j] for j in sorted(deps[i] - {i})]
-                    robots[rid] = group.spawn(f"{fleet}{rid}", fleet_argv(
-                        fleet, sc, ref, rid, follow, mode_args, args), env=env)
-            finally:
-                if group.spawner is not None:
-                    group.spawner.close()  # the agents run on
-                    group.spawner = None
-            fleet_procs = list(robots.values())
-            t_last = fleet_procs[-1].started
-            out.phases["spawn"] = time.monotonic() - t_begin
-            t_phase = time.monotonic()
-            # ---- start-up: all tokens, and a first state of every robot
-            seen: set[int] = set()
-            scanned = 0
-            deadline = time.time() + args.start_timeout + 0.3 * n
-            while time.time() < deadline:
-                with observer.lock:
-                    n_tok = len(observer.alive_first)
-                    if n_tok >= n and math.isnan(out.t_tokens):
-                        out.t_tokens = max(observer.alive_first.values()) - t_last
-                samples = observer.samples
-                for t_recv, payload in samples[scanned:len(samples)]:
-                    try:
-                        s = decode(payload, State)
-                    except ValueError:
-                        continue
-                    if s.id not in seen:
-                        seen.add(s.id)
-                        if len(seen) == n:
-                            out.t_states = t_recv - t_last
-                scanned = len(samples)
-                if not math.isnan(out.t_tokens) and not math.isnan(out.t_states):
-                    break
-                if len(group.alive()) < len(group.procs):
-                    out.notes.append(f"{len(group.procs) - len(group.alive())} processes exited "
-                                     "during start-up")
-                    break
-                time.sleep(0.1)
-            out.tokens_seen = len(observer.alive_first)
-            out.phases["start-up"] = time.monotonic() - t_phase
-            window_s = args.window
-            if math.isnan(out.t_tokens) or math.isnan(out.t_states):
-                window_s = min(args.window, 5.0)
-                out.notes.append(f"start-up incomplete after {time.time() - t_last:.0f} s: "
-                                 f"{out.tokens_seen}/{n} tokens, states of {len(seen)}/{n}; "
-                                 f"measured over {window_s:g} s only")
-            # ---- the trajectory, once a second from now on (a supervisor's job)
-            t0_traj = time.time() + 0.5
-            traj = encode(Trajectory(rev=1, t0=t0_traj, spec=sc.trajectory.to_spec()))
-            stop_pub = threading.Event()
-
-            def announce(obs: Observer = observer) -> None:
-                while not stop_pub.is_set():
-                    with contextlib.suppress(Exception):
-                        obs.pub.put(traj)
-                    stop_pub.wait(1.0)
-
-            announcer = threading.Thread(target=announce, daemon=True)
-            announcer.start()
-            try:
-                time.sleep(args.settle)
-                # ---- measurement window
-                pids = {p.name: p.pid for p in group.procs}
-                pids["observer"] = os.getpid()
-                # each reading carries its own time: under overload, reading /proc for 100
-                # processes takes a while, and a shared wall time would overcount
-                cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
-                m0 = machine_cpu()
-                w0 = time.time()
-                first_index = len(observer.samples)
-                time.sleep(window_s)
-                w1 = time.time()
-                m1 = machine_cpu()
-                cpu1 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
-                for p in fleet_procs:
-                    r, q, th = rss_mb(p.pid), pss_mb(p.pid), threads_of(p.pid)
-                    if th is not None:
-                        out.threads.append(th)
-                    if r is not None:
-                        out.rss.append(r)
-                    if q is not None:
-                        out.pss.append(q)
-                if router is not None:
-                    out.router_rss = rss_mb(router.pid) or math.nan
-            finally:
-                stop_pub.set()
-                announcer.join(timeout=2.0)
-            cores = os.cpu_count() or 1
-
-            def rate_of(name: str) -> float:
-                (ta, a), (tb, b) = cpu0[name], cpu1[name]
-                if a is None or b is None or tb <= ta:
-                    return math.nan
-                return (b - a) / (tb - ta)
-
-            def used(names: list[str]) -> float:
-                return sum(x for x in map(rate_of, names) if not math.isnan(x)) / cores
-
-            out.cpu_fleet = used([p.name for p in fleet_procs])
-            for rid, p in robots.items():
-                r = rate_of(p.name)
-                if not math.isnan(r):
-                    out.cpu_s[rid] = r * (w1 - w0)
-            if router is not None:
-                out.cpu_router = used(["router"])
-            out.cpu_observer = used(["observer"])
-            out.machine_busy = (m1[0] - m0[0]) / max(m1[1] - m0[1], 1e-9)
-            window = list(observer.samples[first_index:])
-            # ---- shutdown: the fleet first (its router and the observer stay up), timed
-            t_phase = time.monotonic()
-            exited, out.alive_after_grace = sigterm_and_time(fleet_procs, args.stop_timeout)
-            out.terminated = len(fleet_procs)
-            out.exit_s = sorted(exited.values())
-            if router is not None:
-                r_exit, _ = sigterm_and_time([router], args.stop_timeout)
-                out.router_exit_s = r_exit.get("router", math.inf)
-            out.phases["stop"] = time.monotonic() - t_phase
-        finally:
-            if observer is not None:
-                t_phase = time.monotonic()
-                observer.close()
-                out.phases["observer close"] = time.monotonic() - t_phase
-            # the fleet and the router had their --stop-timeout above (unless something failed
-            # before): kill what is left at once
-            group.stop_all(timeout=1.0 if out.terminated else args.stop_timeout)
-            out.stragglers = list(group.stragglers)
-            out.bad_exits = group.bad_exits()
-    analyse(out, sc.ids, window, w0, w1)
-    out.elapsed = time.monotonic() - t_begin
+    run = FleetRun(n, topology, fleet, args, logs)
+    try:
+        run.start()
+        if run.ready:
+            run.announce()
+            time.sleep(args.settle)
+            run.begin()
+            time.sleep(run.window_s)
+            run.end()
+            run.stop()
+    finally:
+        out = run.close()
     return out
+
+
+def run_together(n: int, args: argparse.Namespace, logs: Path) -> list[Outcome]:
+    """Both fleets at once, each through its own router, measured over the same window: the
+    machine's speed, which drifts between two windows run one after the other, is then the
+    same for both. The bare fleet starts first; both are stopped one after the other."""
+    runs = [FleetRun(n, "router", fleet, args, logs) for fleet in ("bare", "agents")]
+    try:
+        for run in runs:
+            run.start()
+        live = [run for run in runs if run.ready]
+        if len(live) == len(runs):
+            for run in live:
+                run.announce()
+            time.sleep(args.settle)
+            for run in live:
+                run.begin()
+            time.sleep(min(run.window_s for run in live))
+            for run in live:
+                run.end()
+            for run in live:
+                run.stop()
+    finally:
+        outs: list[Outcome] = []
+        try:
+            for run in runs:
+                run.out.notes.append("measured in one window with the other fleet "
+                                     "(--together)")
+        finally:
+            def closer(r: FleetRun) -> Callable[[], None]:
+                return lambda: outs.append(r.close())
+
+            with contextlib.ExitStack() as stack:  # every run is closed, even if one fails
+                for run in runs:
+                    stack.callback(closer(run))
+    outs.sort(key=lambda o: o.fleet != "bare")
+    return outs
 
 
 def analyse(out: Outcome, ids: tuple[int, ...] | list[int],
@@ -797,7 +900,15 @@ def main() -> int:
                     "clusterspace run does (default auto)")
     ap.add_argument("--keep-logs", type=Path, default=None,
                     help="keep process logs in this folder (default: a temporary folder)")
+    ap.add_argument("--together", action="store_true",
+                    help="run the bare fleet and the agents at the same time, each through "
+                    "its own router, and measure both over one window (router topology, both "
+                    "fleets)")
     args = ap.parse_args()
+    if args.together:
+        if set(args.fleets) != set(FLEETS):
+            ap.error("--together runs both fleets: leave out --fleets")
+        args.topologies = ["router"]
     if args.stop_timeout < EXIT_GRACE_S:
         ap.error(f"--stop-timeout must be at least {EXIT_GRACE_S:g} s")
     if args.zenoh_runtime:
@@ -815,6 +926,13 @@ def main() -> int:
     results: list[Outcome] = []
     try:
         for n in args.sizes:
+            if args.together:
+                print(f"bare and agents together, router N={n} ...", file=sys.stderr,
+                      flush=True)
+                for o in run_together(n, args, logs):
+                    print(progress_line(o), file=sys.stderr, flush=True)
+                    results.append(o)
+                continue
             for topology in args.topologies:
                 for fleet in sorted(args.fleets, key=lambda f: f != "bare"):
                     print(f"{fleet} {topology} N={n} ...", file=sys.stderr, flush=True)
