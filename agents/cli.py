@@ -143,7 +143,9 @@ def _own_settings(ns: argparse.Namespace, identity: str, sc: Scenario | None = N
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every subcommand."""
-    ap = argparse.ArgumentParser(prog="clusterspace", description=__doc__.split("\n\n")[0])
+    # (no docstrings in an agent forked by the fork server, which runs python -OO)
+    ap = argparse.ArgumentParser(prog="clusterspace",
+                                 description=(__doc__ or "clusterspace").split("\n\n")[0])
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="run a whole fleet on this machine and write its report")

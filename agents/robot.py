@@ -28,6 +28,7 @@ from typing import Any
 from agents.base import make_base
 from agents.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.link import Link, LinkImpairment
+from agents.memory import TRIM_AFTER, trim
 from agents.ordering import newer
 from agents.repair import Membership, Rejoin
 from agents.roles import Follower, Leader, Member, PotentialMember, Role
@@ -420,6 +421,7 @@ class RobotAgent(FleetService):
             return
         ticker = Ticker(self.period, self.timing, time.monotonic())
         self.last_step = time.time()  # start-up (setup, history) is not a stall
+        trim_at: float | None = time.monotonic() + TRIM_AFTER
         while True:
             following = self.role is self.follower_role and self.current_leader is not None
             if self.mode == "event" and following and \
@@ -450,6 +452,9 @@ class RobotAgent(FleetService):
                         and time.time() - self.last_step < 2 * self.period):
                     self._step()  # (an event step may have come while waiting for the lock)
             now = time.monotonic()
+            if trim_at is not None and now >= trim_at:
+                trim()  # what start-up freed goes back to the system, once (agents.memory)
+                trim_at = None
             due = ticker.next(now, self._arrival if following else None)
             if self.pause(due - time.monotonic()):
                 return

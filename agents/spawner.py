@@ -7,7 +7,7 @@ Forked from one process that has imported everything, they start in milliseconds
 pages of that code stay shared between them (copy-on-write), which the kernel's PSS counts
 once for the fleet instead of once per agent.
 
-The server (``python -m agents.spawner``) never opens a Zenoh session and runs one thread: a
+The server (``python -OO -m agents.spawner``) never opens a Zenoh session and runs one thread: a
 process with a session must not be forked (Zenoh's threads would not survive it), and it
 checks before each fork that it still has only its own thread. It reads requests on stdin,
 one JSON object per line, ``{"argv": [...], "log": "...", "session": bool, "env": {...}}``
@@ -42,6 +42,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from agents.memory import trim
 from agents.procs import alive
 
 __all__ = ["FORK_THRESHOLD", "Forked", "SpawnError", "Spawner", "serve"]
@@ -55,12 +56,18 @@ _PR_SET_CHILD_SUBREAPER = 36
 #: prctl option: the calling thread's name (the process's ``comm``).
 _PR_SET_NAME = 15
 
-#: What the server imports before it serves: everything an agent process runs.
+#: What the server imports before it serves: everything an agent process runs. The server runs
+#: it with ``python -OO``, so that the agents hold no docstrings (about 1.9 MB of a forked
+#: agent's RSS, BENCHMARKS.md, "Memory"); ``launch_scripts/_venv.sh`` compiles it so once.
 PRELOAD = ("numpy", "msgpack", "transport.bridge", "agents.cli", "agents.robot",
            "agents.service")
 
 #: Seconds the starting side waits for the server to answer one request.
 ANSWER_TIMEOUT = 10.0
+
+#: Seconds the starting side waits for the server to be ready (it compiles what it imports
+#: on its first start in a checkout not prepared by ``launch_scripts/_venv.sh``).
+READY_TIMEOUT = 60.0
 
 #: Seconds a given-up request's answer is still waited for (to kill what it forked).
 LATE_ANSWER = 1.0
@@ -164,12 +171,12 @@ class Spawner:
                    OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
         with open(log, "ab") as fh:
             self._proc = subprocess.Popen(
-                [sys.executable, "-m", "agents.spawner"], stdin=subprocess.PIPE,
+                [sys.executable, "-OO", "-m", "agents.spawner"], stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE, stderr=fh, env=env, cwd=cwd)
         self._lock = threading.Lock()
         self._dead = False
         try:
-            ready = self._answer()
+            ready = self._answer(READY_TIMEOUT)
         except SpawnError:
             self.close()
             raise
@@ -282,7 +289,7 @@ def _threads() -> int:
 
 def _name_process(argv: list[str]) -> None:
     """Name the forked process ``agent<ID>`` where ``ps -o comm`` and ``top`` look (its
-    command line stays the server's: ``python -m agents.spawner``)."""
+    command line stays the server's: ``python -OO -m agents.spawner``)."""
     name = "agent"
     if "--id" in argv[:-1]:
         name += argv[argv.index("--id") + 1]
@@ -335,8 +342,7 @@ def _settle() -> None:
     freed memory back to the system (glibc) so no agent inherits it."""
     gc.collect()
     gc.freeze()
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None).malloc_trim(0)
+    trim()
 
 
 def _fork(request: dict[str, Any]) -> dict[str, Any]:

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cluster.angles import wrap
-from cluster.base import ClusterDefinition, as_cluster_vector, as_robot_vector
+from cluster.base import ClusterDefinition, Sparsity, as_cluster_vector, as_robot_vector
 from cluster.exceptions import SingularityError, SpecificationError
 from cluster.options import BEARINGS, PSI_DIRECTIONS, Bearing, PsiDirection, check_option
 
@@ -411,6 +411,16 @@ class LeadFollower(ClusterDefinition):
 
     def row_groups(self) -> tuple[tuple[int, ...], ...]:
         return tuple(self.block_rows(i) for i in range(self.n))
+
+    def dependencies(self, sparsity: Sparsity | None = None) -> dict[int, frozenset[int]]:
+        """For each robot index, the robots its block needs: itself and its leader (the root:
+        itself). Without ``sparsity`` this is the closed form, which the tests hold equal to
+        the rule derived from sampled Jacobians (the base class's) on random trees; an agent
+        then neither samples Jacobians nor imports ``numpy.random`` to start."""
+        if sparsity is not None:
+            return super().dependencies(sparsity)
+        return {i: frozenset({i} if p < 0 else {i, p})
+                for i, p in enumerate(int(x) for x in self.parents)}
 
     def leader_of(self, i: int) -> int | None:
         """Index of robot i's local leader, None for the root."""

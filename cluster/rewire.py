@@ -26,6 +26,7 @@ keeps its desired value.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass
 
@@ -39,7 +40,13 @@ __all__ = ["Rewired", "is_rigid", "rewire"]
 
 FloatArray = NDArray[np.float64]
 
-_GENERIC = np.random.default_rng(20261217).uniform(-1.0, 1.0, size=(4096, 2))
+
+@functools.cache
+def _generic() -> FloatArray:
+    """4096 generic points in [-1, 1]^2, shape (4096, 2), made on first use: an agent that
+    never re-wires never imports ``numpy.random`` (about 7 MB of an agent's RSS)."""
+    points: FloatArray = np.random.default_rng(20261217).uniform(-1.0, 1.0, size=(4096, 2))
+    return points
 
 
 @dataclass(frozen=True)
@@ -82,7 +89,8 @@ def _rank(nodes: Sequence[int], edges: Collection[tuple[int, int]], metric: Metr
         for r, (a, b) in enumerate(es):
             M[r, a], M[r, b] = -1.0, 1.0
     else:
-        P = _GENERIC[np.asarray(nodes) % len(_GENERIC)]
+        generic = _generic()
+        P = generic[np.asarray(nodes) % len(generic)]
         M = np.zeros((len(es), 2 * len(nodes)))
         for r, (a, b) in enumerate(es):
             d = P[b] - P[a]

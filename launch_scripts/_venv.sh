@@ -12,6 +12,10 @@ STAMP="$VENV/.clusterspace-installed"
 if [ ! -f "$STAMP" ] || [ "$ROOT/pyproject.toml" -nt "$STAMP" ]; then
     echo "clusterspace: installing the project into $VENV" >&2
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e "$ROOT[test,plot,viz,ros2]"
+    # the fork server (agents/spawner.py) runs python -OO: compile what it imports so, once
+    (cd "$ROOT" && "$VENV/bin/python" -OO -c "import importlib; from agents.spawner import PRELOAD
+for m in PRELOAD: importlib.import_module(m)") \
+        || echo "clusterspace: could not precompile the fork server's modules (it will on first use)" >&2
     touch "$STAMP"
 fi
 # shellcheck disable=SC1091

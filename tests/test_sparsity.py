@@ -15,6 +15,8 @@ from collections.abc import Callable
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cluster.base import ClusterDefinition
 from cluster.leadfollower import LeadFollower, lf_local_inverse
@@ -102,6 +104,31 @@ def test_dependencies_do_not_depend_on_the_sampled_configurations(
     D = make()
     for seed in (1, 2, 3):
         assert D.dependencies(D.sparsity(samples=3, seed=seed)) == expected
+
+
+@st.composite
+def lead_follower_trees(draw: st.DrawFn) -> LeadFollower:
+    """A lead-follower cluster over a random tree (any root, any labels order), either bearing
+    frame and either psi direction."""
+    n = draw(st.integers(1, 12))
+    order = draw(st.permutations(range(n)))
+    parents = [-1] * n
+    for k in range(1, n):  # each robot after the first leads from one placed before it
+        parents[order[k]] = order[draw(st.integers(0, k - 1))]
+    return LeadFollower(parents, bearing=draw(st.sampled_from(["global", "body"])),
+                        psi_direction=draw(st.sampled_from(["leader_to_follower",
+                                                            "follower_to_leader"])))
+
+
+@settings(max_examples=60, deadline=None)
+@given(lead_follower_trees(), st.integers(0, 2**31))
+def test_lead_follower_closed_form_dependencies_equal_the_sampled_rule(
+    D: LeadFollower, seed: int
+) -> None:
+    # an agent uses the closed form (no Jacobians sampled at start-up); the base class derives
+    # the same sets from the nonzero pattern of sampled Jacobians
+    assert D.dependencies() == D.dependencies(D.sparsity(samples=3, seed=seed))
+    assert D.dependencies() == leader_and_self([int(p) for p in D.parents])
 
 
 def test_potential_field_dependencies_match_its_neighbour_sets() -> None:
