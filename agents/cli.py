@@ -26,7 +26,12 @@ from typing import Any
 from agents.rundir import RunDirError
 from agents.scenario import Scenario, ScenarioError, resolve_scenario, scenario_names
 from cluster.exceptions import SpecificationError
-from transport.config import SessionSettings, add_session_args, settings_from_args
+from transport.config import (
+    SessionSettings,
+    add_session_args,
+    settings_from_args,
+    use_small_runtime,
+)
 from transport.exceptions import ConfigError
 from transport.security import KeysError, robot_identity
 
@@ -548,6 +553,7 @@ def _dispatch(ns: argparse.Namespace) -> int:
         from agents.service import run_service
 
         sc.index_of(ns.id)
+        use_small_runtime()  # a robot is a small process (before its session opens)
         return run_service(RobotAgent(sc, ns.id, settings, control_mode=ns.control,
                                       rate=ns.rate, link=_link(ns), rejoin=ns.rejoin,
                                       timing=ns.timing), fast_exit=True)

@@ -892,7 +892,9 @@ def main() -> int:
     ap.add_argument("--lease-ms", type=_lease, default=500,
                     help="zenoh link lease of every process, 100..60000 (default 500)")
     ap.add_argument("--zenoh-runtime", default="", metavar="RON",
-                    help="ZENOH_RUNTIME for every process of both fleets, e.g. "
+                    help="ZENOH_RUNTIME for every process of both fleets (the agents "
+                    "otherwise set their own, transport.config.SMALL_RUNTIME; '()' is Zenoh's "
+                    "default), e.g. "
                     "'(app: (worker_threads: 1), tx: (max_blocking_threads: 1))'")
     ap.add_argument("--spawn", choices=["auto", "fork", "exec"], default="auto",
                     help="how agents start: forked by the fork server (agents/spawner.py), "

@@ -489,3 +489,38 @@ async def test_client_without_router_fails(tmp_path: Path) -> None:
     assert time.monotonic() - start < TIMEOUT
     assert not node.is_open
     node.close_sync()
+
+
+_THREADS_OF_A_SESSION = """
+import os, sys, zenoh
+from transport.config import use_small_runtime
+if sys.argv[1] == "small":
+    print(use_small_runtime())
+s = zenoh.open(zenoh.Config())
+print(len(os.listdir("/proc/self/task")))
+s.close()
+"""
+
+
+def _session_threads(kind: str, env: dict[str, str]) -> tuple[str, int]:
+    import subprocess
+
+    res = subprocess.run([sys.executable, "-c", _THREADS_OF_A_SESSION, kind],
+                         capture_output=True, text=True, timeout=60,
+                         cwd=Path(__file__).resolve().parents[1], env=env)
+    assert res.returncode == 0, res.stderr[-800:]
+    lines = res.stdout.split()
+    return (lines[0] if kind == "small" else ""), int(lines[-1])
+
+
+@pytest.mark.integration
+def test_a_small_runtime_opens_a_session_with_fewer_threads_and_yields_to_the_user() -> None:
+    env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
+    _, default = _session_threads("default", env)
+    told, small = _session_threads("small", env)
+    assert told == "True"
+    assert small < default
+    # a ZENOH_RUNTIME the user set stands: the same threads as with no setting at all
+    told, mine = _session_threads("small", {**env, "ZENOH_RUNTIME": "()"})
+    assert told == "False"
+    assert mine == default

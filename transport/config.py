@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import random
 import re
 import socket
@@ -42,14 +43,33 @@ __all__ = [
     "DEFAULT_LISTEN",
     "DEFAULT_SECURE_LISTEN",
     "MODES",
+    "SMALL_RUNTIME",
     "Mode",
     "SessionSettings",
     "add_session_args",
     "build_config",
     "free_port",
     "settings_from_args",
+    "use_small_runtime",
     "validate_endpoint",
 ]
+
+#: Zenoh's thread pools for a small process (a robot agent), as ``ZENOH_RUNTIME``: one worker
+#: thread for the application pool and one for the network pool, with the accept, receive and
+#: transmit work handed over to the application pool (BENCHMARKS.md, "Zenoh's thread pools").
+SMALL_RUNTIME: Final = ("(app: (worker_threads: 1), net: (worker_threads: 1), "
+                        "acc: (handover: app), rx: (handover: app), tx: (handover: app))")
+
+
+def use_small_runtime() -> bool:
+    """Size Zenoh's thread pools for a small process (:data:`SMALL_RUNTIME`), unless
+    ``ZENOH_RUNTIME`` is set already (the user's choice stands). Zenoh reads it when the
+    process's first session opens, so this must come before that. True if it set it."""
+    if "ZENOH_RUNTIME" in os.environ:
+        return False
+    os.environ["ZENOH_RUNTIME"] = SMALL_RUNTIME
+    return True
+
 
 #: A Zenoh session mode.
 Mode = Literal["peer", "client", "router"]
