@@ -135,6 +135,15 @@ def machine_cpu() -> tuple[float, float]:
     return total - idle, total
 
 
+def machine_steal() -> tuple[float, float]:
+    """(steal, total) CPU seconds of the whole machine since boot, from /proc/stat: time this
+    virtual machine's CPUs wanted to run but the host ran something else (counted as busy by
+    :func:`machine_cpu`)."""
+    parts = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    vals = [int(x) / CLK_TCK for x in parts[:8]]
+    return vals[7], sum(vals)
+
+
 # -------------------------------------------------------------------------------- processes
 @dataclass
 class Proc:

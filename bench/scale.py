@@ -93,6 +93,7 @@ from bench._common import (
     fmt,
     free_port,
     machine_cpu,
+    machine_steal,
     percentile,
     print_machine,
     rss_mb,
@@ -146,6 +147,7 @@ class Outcome:
     cpu_router: float = math.nan
     cpu_observer: float = math.nan
     machine_busy: float = math.nan
+    steal: float = math.nan
     cpu_s: dict[int, float] = field(default_factory=dict)  # robot id -> CPU s in the window
     steps: dict[int, int] = field(default_factory=dict)  # robot id -> states published
     rss: list[float] = field(default_factory=list)
@@ -306,6 +308,7 @@ class FleetRun:
         self._announcer: threading.Thread | None = None
         self._cpu0: dict[str, tuple[float, float | None]] = {}
         self._m0: tuple[float, float] = (0.0, 0.0)
+        self._s0: tuple[float, float] = (0.0, 0.0)
         self._first = 0
 
     @property
@@ -416,6 +419,7 @@ class FleetRun:
         # processes takes a while, and a shared wall time would overcount
         self._cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in self._pids().items()}
         self._m0 = machine_cpu()
+        self._s0 = machine_steal()
         self.w0 = time.time()
         self._first = len(self.observer.samples)
 
@@ -426,6 +430,7 @@ class FleetRun:
             return
         self.w1 = time.time()
         m1 = machine_cpu()
+        s1 = machine_steal()
         cpu1 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in self._pids().items()}
         fleet_procs = list(self.robots.values())
         for p in fleet_procs:
@@ -462,6 +467,7 @@ class FleetRun:
             out.cpu_router = used(["router"])
         out.cpu_observer = used(["observer"])
         out.machine_busy = (m1[0] - self._m0[0]) / max(m1[1] - self._m0[1], 1e-9)
+        out.steal = (s1[0] - self._s0[0]) / max(s1[1] - self._s0[1], 1e-9)
         self.samples = list(self.observer.samples[self._first:])
 
     def stop(self) -> None:
@@ -719,6 +725,7 @@ ROWS: list[tuple[str, Callable[[Outcome], float], int, bool]] = [
     ("CPU router, %", lambda o: o.cpu_router * 100, 1, True),
     ("CPU observer, %", lambda o: o.cpu_observer * 100, 1, False),
     ("machine busy, %", lambda o: o.machine_busy * 100, 0, False),
+    ("of which host steal, %", lambda o: o.steal * 100, 1, False),
     ("threads per process p50", lambda o: _median([float(t) for t in o.threads]), 0, True),
     ("RSS per process p50, MB", lambda o: _median(o.rss), 1, True),
     ("RSS per process max, MB", lambda o: _max(o.rss), 1, True),
