@@ -3,8 +3,8 @@ until it is trimmed.
 
 An agent frees most of what its start-up built (parsing, the first tree, the session's
 set-up) within its first second; :func:`trim` then hands those pages back (about 1.2 MB of a
-forked agent's RSS, BENCHMARKS.md, "Memory"). The fork server trims once before it forks, so
-no agent inherits freed pages either.
+forked agent's RSS; BENCHMARKS.md, "Memory of a forked agent"). The fork server trims
+before it forks, so no agent inherits freed pages either.
 """
 
 from __future__ import annotations

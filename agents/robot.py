@@ -135,6 +135,8 @@ class RobotAgent(FleetService):
         self._arrival: float | None = None  # monotonic time the current leader's state came
         self.seq = self.stale = 0
         self.last_step = time.time()
+        #: Whether the control loop has trimmed the heap after start-up (agents.memory).
+        self.heap_trimmed = False
 
     @property
     def token(self) -> str:
@@ -423,6 +425,11 @@ class RobotAgent(FleetService):
         self.last_step = time.time()  # start-up (setup, history) is not a stall
         trim_at: float | None = time.monotonic() + TRIM_AFTER
         while True:
+            if trim_at is not None and time.monotonic() >= trim_at:
+                # what start-up freed goes back to the system, once (agents.memory); here at
+                # the top, as an event-mode follower's loop below goes round without stepping
+                self.heap_trimmed = trim()
+                trim_at = None
             following = self.role is self.follower_role and self.current_leader is not None
             if self.mode == "event" and following and \
                     time.time() - self.last_step < 2 * self.period:
@@ -452,9 +459,6 @@ class RobotAgent(FleetService):
                         and time.time() - self.last_step < 2 * self.period):
                     self._step()  # (an event step may have come while waiting for the lock)
             now = time.monotonic()
-            if trim_at is not None and now >= trim_at:
-                trim()  # what start-up freed goes back to the system, once (agents.memory)
-                trim_at = None
             due = ticker.next(now, self._arrival if following else None)
             if self.pause(due - time.monotonic()):
                 return
@@ -467,7 +471,7 @@ class RobotAgent(FleetService):
             "role": self.role.name, "leader": None if lead is None else self.sc.ids[lead],
             "traj_rev": self.track.rev, "traj_t0": self.track.t0, "shape_rev": self.shape.rev,
             "traj_spec": self.track.spec if self.track.rev else None, "timing": self.timing,
-            "mode": self.mode, "rate": self.rate,
+            "mode": self.mode, "rate": self.rate, "heap_trimmed": self.heap_trimmed,
             "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
             "subscriptions": list(self.node.subscriptions) if self.node else [],
             **self.base.stats()}

@@ -58,7 +58,8 @@ _PR_SET_NAME = 15
 
 #: What the server imports before it serves: everything an agent process runs. The server runs
 #: it with ``python -OO``, so that the agents hold no docstrings (about 1.9 MB of a forked
-#: agent's RSS, BENCHMARKS.md, "Memory"); ``launch_scripts/_venv.sh`` compiles it so once.
+#: agent's RSS; BENCHMARKS.md, "Memory of a forked agent"); ``launch_scripts/_venv.sh``
+#: compiles the agents' code so once.
 PRELOAD = ("numpy", "msgpack", "transport.bridge", "agents.cli", "agents.robot",
            "agents.service")
 
@@ -361,6 +362,7 @@ def _fork(request: dict[str, Any]) -> dict[str, Any]:
         with contextlib.suppress(Exception):  # a bad scenario: the agent itself says why
             keep_resolved(argv[argv.index("--scenario") + 1])
             gc.freeze()  # (what it built is shared too)
+            trim()  # (and what resolving it freed is not inherited)
     if _threads() != 1:  # (checked last: nothing may start a thread before the fork)
         return {"error": f"the server runs {_threads()} threads: it must not fork"}
     read_end, write_end = os.pipe()

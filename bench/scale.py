@@ -40,7 +40,8 @@ Measured, per configuration:
 - over a ``--window`` s window (after ``--settle`` s): CPU share = sum of the processes' CPU
   time (``/proc/<pid>/stat``) / (wall time x cores), for the fleet, its router and this
   observer process, and the whole machine's busy share from ``/proc/stat`` (other work on a
-  shared VM shows up there); CPU per control step = a process's CPU time / the states it
+  shared VM shows up there), with the host's steal time in it (the VM's CPUs ready to run while
+  the host ran something else); CPU per control step = a process's CPU time / the states it
   published in the window (median over the fleet);
 - threads, RSS (``VmRSS``) and PSS (``Pss`` from ``smaps_rollup``: shared library pages split
   between the processes that map them) per process at the end of the window;
@@ -336,13 +337,13 @@ class FleetRun:
         else:
             settings = SessionSettings(listen=(endpoint,), lease_ms=args.lease_ms)
             mode_args = ["--connect", endpoint]
+        deps = self.sc.definition.dependencies()
         self.observer = observer = Observer(settings, self.keys)
         if out.fleet == "agents" and (args.spawn == "fork"
                                       or (args.spawn == "auto" and n > FORK_THRESHOLD)):
             # as clusterspace run and start_fleet.sh start a fleet this large
             group.spawner = Spawner(group.log_dir / "spawner.log", cwd=REPO)
             out.notes.append("agents forked by the fork server (agents/spawner.py)")
-        deps = self.sc.definition.dependencies()
         try:
             for i, rid in enumerate(self.sc.ids):
                 follow = [self.sc.ids[j] for j in sorted(deps[i] - {i})]
@@ -488,7 +489,12 @@ class FleetRun:
         """Stop whatever still runs (on every exit path), then analyse the window."""
         out = self.out
         self._stop_pub.set()
+        if self._announcer is not None:
+            self._announcer.join(timeout=2.0)
         try:
+            if self.group.spawner is not None:  # start() was cut short while spawning
+                self.group.spawner.close()
+                self.group.spawner = None
             if self.observer is not None:
                 t_phase = time.monotonic()
                 self.observer.close()
@@ -542,12 +548,18 @@ def run_together(n: int, args: argparse.Namespace, logs: Path) -> list[Outcome]:
                 run.end()
             for run in live:
                 run.stop()
+        else:
+            for run in live:
+                run.out.notes.append("not measured: the other fleet did not start")
     finally:
         outs: list[Outcome] = []
         try:
-            for run in runs:
-                run.out.notes.append("measured in one window with the other fleet "
-                                     "(--together)")
+            if all(run.w1 > 0 for run in runs):
+                short = min(run.window_s for run in runs)
+                for run in runs:
+                    run.out.notes.append(
+                        f"measured in one {short:g} s window with the other fleet "
+                        "(--together); 'CPU observer' is this process's, both observers'")
         finally:
             def closer(r: FleetRun) -> Callable[[], None]:
                 return lambda: outs.append(r.close())
@@ -917,6 +929,8 @@ def main() -> int:
     if args.together:
         if set(args.fleets) != set(FLEETS):
             ap.error("--together runs both fleets: leave out --fleets")
+        if args.topologies not in (list(TOPOLOGIES), ["router"]):
+            ap.error("--together runs the router topology only (each fleet its own router)")
         args.topologies = ["router"]
     if args.stop_timeout < EXIT_GRACE_S:
         ap.error(f"--stop-timeout must be at least {EXIT_GRACE_S:g} s")

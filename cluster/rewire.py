@@ -43,9 +43,11 @@ FloatArray = NDArray[np.float64]
 
 @functools.cache
 def _generic() -> FloatArray:
-    """4096 generic points in [-1, 1]^2, shape (4096, 2), made on first use: an agent that
-    never re-wires never imports ``numpy.random`` (about 7 MB of an agent's RSS)."""
+    """4096 generic points in [-1, 1]^2, shape (4096, 2), read-only, made on first use rather
+    than at import: a lead-follower agent (which imports this module but never re-wires a
+    distance graph) then never imports ``numpy.random``, about 7 MB of a process's RSS."""
     points: FloatArray = np.random.default_rng(20261217).uniform(-1.0, 1.0, size=(4096, 2))
+    points.flags.writeable = False
     return points
 
 

@@ -12,10 +12,13 @@ STAMP="$VENV/.clusterspace-installed"
 if [ ! -f "$STAMP" ] || [ "$ROOT/pyproject.toml" -nt "$STAMP" ]; then
     echo "clusterspace: installing the project into $VENV" >&2
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e "$ROOT[test,plot,viz,ros2]"
-    # the fork server (agents/spawner.py) runs python -OO: compile what it imports so, once
-    (cd "$ROOT" && "$VENV/bin/python" -OO -c "import importlib; from agents.spawner import PRELOAD
-for m in PRELOAD: importlib.import_module(m)") \
-        || echo "clusterspace: could not precompile the fork server's modules (it will on first use)" >&2
+    # the fork server (agents/spawner.py) runs python -OO: compile the agents' code so, once
+    # (compileall writes even where PYTHONDONTWRITEBYTECODE is set; the project's own modules
+    # are compiled again whenever they change)
+    SITE="$("$VENV/bin/python" -c 'import numpy, pathlib; print(pathlib.Path(numpy.__file__).parents[1])')"
+    "$VENV/bin/python" -OO -m compileall -q -j 0 "$SITE/numpy" "$SITE/msgpack" "$SITE/zenoh" \
+        "$ROOT/agents" "$ROOT/cluster" "$ROOT/transport" > /dev/null \
+        || echo "clusterspace: could not precompile for the fork server (it compiles on start)" >&2
     touch "$STAMP"
 fi
 # shellcheck disable=SC1091

@@ -22,6 +22,11 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
         start = {r: len(h.states.get(r, [])) for r in h.sc.ids}
         await h.wait_for(lambda: all(len(h.states.get(r, [])) - start[r] >= 60
                                      for r in h.sc.ids), 30, "60 more states from each robot")
+        # every robot gave back what its start-up freed (agents.memory), the event-mode
+        # followers too, whose control loop goes round without stepping
+        await h.wait_for(lambda: all(any(e.detail.get("heap_trimmed")
+                                         for e in h.events_of("stats", r))
+                                     for r in h.sc.ids), 15, "every robot to trim its heap")
     finally:
         codes = await h.close()
     assert all(c == 0 for c in codes.values()), codes

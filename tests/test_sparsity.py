@@ -108,8 +108,9 @@ def test_dependencies_do_not_depend_on_the_sampled_configurations(
 
 @st.composite
 def lead_follower_trees(draw: st.DrawFn) -> LeadFollower:
-    """A lead-follower cluster over a random tree (any root, any labels order), either bearing
-    frame and either psi direction."""
+    """A lead-follower cluster over a random tree (any robot the root, any shape), either
+    bearing frame and either psi direction (the default labels and ``min_distance``: the
+    sampled rule draws leader distances from [0.5, 5] m)."""
     n = draw(st.integers(1, 12))
     order = draw(st.permutations(range(n)))
     parents = [-1] * n

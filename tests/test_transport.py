@@ -493,16 +493,18 @@ async def test_client_without_router_fails(tmp_path: Path) -> None:
 
 _THREADS_OF_A_SESSION = """
 import os, sys, zenoh
-from transport.config import use_small_runtime
+from transport.config import SessionSettings, build_config, use_small_runtime
 if sys.argv[1] == "small":
     print(use_small_runtime())
-s = zenoh.open(zenoh.Config())
+print(os.environ.get("ZENOH_RUNTIME", "-").replace(" ", ""))
+s = zenoh.open(build_config(SessionSettings()))  # a loopback peer, no multicast scouting
 print(len(os.listdir("/proc/self/task")))
 s.close()
 """
 
 
-def _session_threads(kind: str, env: dict[str, str]) -> tuple[str, int]:
+def _session_threads(kind: str, env: dict[str, str]) -> tuple[str, str, int]:
+    """(what use_small_runtime said, ZENOH_RUNTIME as the session saw it, its threads)."""
     import subprocess
 
     res = subprocess.run([sys.executable, "-c", _THREADS_OF_A_SESSION, kind],
@@ -510,17 +512,19 @@ def _session_threads(kind: str, env: dict[str, str]) -> tuple[str, int]:
                          cwd=Path(__file__).resolve().parents[1], env=env)
     assert res.returncode == 0, res.stderr[-800:]
     lines = res.stdout.split()
-    return (lines[0] if kind == "small" else ""), int(lines[-1])
+    return (lines[0] if kind == "small" else ""), lines[-2], int(lines[-1])
 
 
 @pytest.mark.integration
 def test_a_small_runtime_opens_a_session_with_fewer_threads_and_yields_to_the_user() -> None:
+    from transport.config import SMALL_RUNTIME
+
     env = {k: v for k, v in os.environ.items() if k != "ZENOH_RUNTIME"}
-    _, default = _session_threads("default", env)
-    told, small = _session_threads("small", env)
-    assert told == "True"
+    _, _, default = _session_threads("default", env)
+    told, seen, small = _session_threads("small", env)
+    assert (told, seen) == ("True", SMALL_RUNTIME.replace(" ", ""))
     assert small < default
-    # a ZENOH_RUNTIME the user set stands: the same threads as with no setting at all
-    told, mine = _session_threads("small", {**env, "ZENOH_RUNTIME": "()"})
-    assert told == "False"
-    assert mine == default
+    # a ZENOH_RUNTIME the user set stands, and its (default) pools are larger
+    told, seen, mine = _session_threads("small", {**env, "ZENOH_RUNTIME": "()"})
+    assert (told, seen) == ("False", "()")
+    assert mine > small

@@ -56,7 +56,10 @@ __all__ = [
 
 #: Zenoh's thread pools for a small process (a robot agent), as ``ZENOH_RUNTIME``: one worker
 #: thread for the application pool and one for the network pool, with the accept, receive and
-#: transmit work handed over to the application pool (BENCHMARKS.md, "Zenoh's thread pools").
+#: transmit work handed over to the application pool (BENCHMARKS.md, 2026-12-21). Receiving
+#: and sending then share one thread: a handler that waits (for ``Node.lock``, say) holds up
+#: the session's sending and keep-alives too, which is why a handler must never block for
+#: long and why a put under the lock must not use ``congestion="block"`` (no agent does).
 SMALL_RUNTIME: Final = ("(app: (worker_threads: 1), net: (worker_threads: 1), "
                         "acc: (handover: app), rx: (handover: app), tx: (handover: app))")
 
@@ -64,7 +67,8 @@ SMALL_RUNTIME: Final = ("(app: (worker_threads: 1), net: (worker_threads: 1), "
 def use_small_runtime() -> bool:
     """Size Zenoh's thread pools for a small process (:data:`SMALL_RUNTIME`), unless
     ``ZENOH_RUNTIME`` is set already (the user's choice stands). Zenoh reads it when the
-    process's first session opens, so this must come before that. True if it set it."""
+    process's first session opens, so this must come before that: later it has no effect on
+    this process (only on the processes it starts). True if it set it."""
     if "ZENOH_RUNTIME" in os.environ:
         return False
     os.environ["ZENOH_RUNTIME"] = SMALL_RUNTIME
