@@ -167,6 +167,14 @@ class Service(ABC):
                     await asyncio.sleep(PAUSE_SLICE / 5)
             raise
 
+    def _signal_handler(self, loop: asyncio.AbstractEventLoop,
+                        sig: signal.Signals) -> Callable[[int, object], None]:
+        def handler(signum: int, frame: object) -> None:
+            with contextlib.suppress(RuntimeError):  # the loop has closed
+                loop.call_soon_threadsafe(self.stop, f"signal {sig.name}")
+
+        return handler
+
     async def wait_stopped(self) -> None:
         """Wait until a stop is requested."""
         await self.stop_event.wait()
@@ -192,14 +200,23 @@ class Service(ABC):
         """The service's body; returns once the service is stopping."""
 
     async def run(self) -> int:
-        """Run :meth:`main` with SIGTERM/SIGINT wired to :meth:`stop`; return the exit code."""
+        """Run :meth:`main` with SIGTERM/SIGINT wired to :meth:`stop`; return the exit code.
+
+        asyncio learns of a signal from a byte its C handler writes to the loop's self-pipe,
+        the pipe that every ``call_soon_threadsafe`` from Zenoh's threads also writes to. A
+        busy loop lets that pipe fill, and then the byte, and the signal, is lost: a loaded
+        supervisor went on running after its SIGTERM until it was killed, without writing its
+        report. So the Python-level handler, which runs in the main thread whether or not the
+        byte got through, also asks for the stop (:meth:`stop` is idempotent).
+        """
         loop = asyncio.get_running_loop()
         installed: list[signal.Signals] = []
         for sig in (signal.SIGTERM, signal.SIGINT):
             try:
                 loop.add_signal_handler(sig, self.stop, f"signal {sig.name}")
+                signal.signal(sig, self._signal_handler(loop, sig))
                 installed.append(sig)
-            except (NotImplementedError, RuntimeError):  # not the main thread
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
                 pass
         try:
             await self.main()

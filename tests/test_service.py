@@ -84,3 +84,58 @@ async def test_pause_returns_at_once_when_stopping_and_waits_otherwise():
     assert svc.pause(10.0) is True
     assert time.monotonic() - t0 < 0.1
     assert svc.pause(-1.0) is True  # a stop is reported even for a sleep already over
+
+
+_FULL_PIPE = """
+import asyncio, sys, threading, time
+from agents.service import Service, run_service
+
+class Busy(Service):
+    name = "busy"
+
+    async def main(self) -> None:
+        loop = asyncio.get_running_loop()
+        filled = threading.Event()
+
+        def spam() -> None:  # as Zenoh's threads do, while the loop is busy: the pipe fills
+            for _ in range(400_000):
+                loop.call_soon_threadsafe(int)
+            filled.set()
+
+        threading.Thread(target=spam, daemon=True).start()
+        while not filled.wait(0.05):  # the loop is blocked: nothing reads the self-pipe
+            pass
+        print("full", flush=True)
+        time.sleep(1.5)  # still blocked when the SIGTERM comes
+        try:
+            await asyncio.wait_for(self.wait_stopped(), 20)
+        except TimeoutError:
+            print("signal lost", flush=True)
+            sys.exit(3)
+        print("stopped", self.stop_reason, flush=True)
+
+sys.exit(run_service(Busy()))
+"""
+
+
+@pytest.mark.integration
+def test_a_sigterm_stops_a_service_whose_self_pipe_is_full() -> None:
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    proc = subprocess.Popen([sys.executable, "-c", _FULL_PIPE], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parents[1])
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "full"
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, (out, err[-600:])
+    assert "stopped signal SIGTERM" in out
