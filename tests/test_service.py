@@ -87,7 +87,7 @@ async def test_pause_returns_at_once_when_stopping_and_waits_otherwise():
 
 
 _FULL_PIPE = """
-import asyncio, sys, threading, time
+import asyncio, sys, threading
 from agents.service import Service, run_service
 
 class Busy(Service):
@@ -106,7 +106,7 @@ class Busy(Service):
         while not filled.wait(0.05):  # the loop is blocked: nothing reads the self-pipe
             pass
         print("full", flush=True)
-        time.sleep(1.5)  # still blocked when the SIGTERM comes
+        sys.stdin.readline()  # still blocked until the parent has sent its SIGTERM
         try:
             await asyncio.wait_for(self.wait_stopped(), 20)
         except TimeoutError:
@@ -125,14 +125,14 @@ def test_a_sigterm_stops_a_service_whose_self_pipe_is_full() -> None:
     import sys
     from pathlib import Path
 
-    proc = subprocess.Popen([sys.executable, "-c", _FULL_PIPE], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
+    proc = subprocess.Popen([sys.executable, "-c", _FULL_PIPE], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             cwd=Path(__file__).resolve().parents[1])
     try:
         assert proc.stdout is not None
         assert proc.stdout.readline().strip() == "full"
         proc.send_signal(signal.SIGTERM)
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate("sent\n", timeout=60)  # (unblocks the loop)
     finally:
         if proc.poll() is None:
             proc.kill()
