@@ -33,6 +33,7 @@ from agents.ordering import newer
 from agents.repair import Membership, Rejoin
 from agents.roles import Follower, Leader, Member, PotentialMember, Role
 from agents.scenario import CONTROL_MODES, ControlMode, Scenario, ScenarioError
+from agents.service import PAUSE_SLICE
 from agents.timing import TIMINGS, Ticker, Timing, late_wait
 from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
@@ -48,9 +49,6 @@ _log = logging.getLogger(__name__)
 
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
-
-#: Seconds between two looks at the mailbox while waiting for a late leader state.
-LATE_POLL = 0.0005
 
 
 class RobotAgent(FleetService):
@@ -446,10 +444,14 @@ class RobotAgent(FleetService):
                 wait = late_wait(self.period, self.timing,
                                  ticker.locked(time.monotonic(), self._arrival))
                 if box is not None and wait > 0 and not box.waiting:
+                    # woken by the state's arrival (one wake, not a poll), in stop-aware
+                    # slices
                     end = time.monotonic() + wait
-                    while not box.waiting and time.monotonic() < end:
-                        if self.pause(min(LATE_POLL, end - time.monotonic())):
+                    while not box.wait(min(end - time.monotonic(), PAUSE_SLICE)):
+                        if self.threads_stopping:
                             return
+                        if time.monotonic() >= end:
+                            break
             with node.lock:
                 if self.threads_stopping:
                     return  # finish() may have stopped the base: no step after it

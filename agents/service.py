@@ -27,7 +27,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Coroutine
 from typing import Any
 
-__all__ = ["Service", "run_service"]
+__all__ = ["PAUSE_SLICE", "Service", "run_service"]
 
 _log = logging.getLogger(__name__)
 

@@ -1,18 +1,22 @@
 """The state mailbox's accounting (transport/bridge.py, :class:`transport.bridge.Mailbox`), as
 a property over any interleaving of arrivals and takes: every sample is counted exactly once
-(taken, or dropped for a newer one), takes come oldest first, and at most ``size`` wait. The
-pure part only; a real Zenoh session feeds mailboxes in tests/test_fuzz_agent.py and the fleet
-tests."""
+(taken, or dropped for a newer one), takes come oldest first, and at most ``size`` wait. A
+reader blocked in :meth:`~transport.bridge.Mailbox.wait` is woken by the next sample and never
+misses one. The pure part only; a real Zenoh session feeds mailboxes in
+tests/test_fuzz_agent.py and the fleet tests."""
 
 from __future__ import annotations
 
 import itertools
+import os
 import threading
+import time
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tests.waiting import until
 from transport.bridge import Mailbox, NodeStats
 from transport.exceptions import ConfigError
 
@@ -72,3 +76,63 @@ def test_two_threads_lose_nothing():
 def test_a_size_that_is_not_a_positive_int_is_refused(size):
     with pytest.raises(ConfigError, match="size must be an int >= 1"):
         Mailbox("k", NodeStats(), size)
+
+
+def test_wait_returns_at_once_when_a_sample_waits_and_times_out_when_none_comes():
+    box = Mailbox("k", NodeStats())
+    box.keep("k", b"x", 0.0)
+    assert box.wait(30.0)  # (would block 30 s if it did not look first)
+    box.take()
+    t = time.monotonic()
+    assert not box.wait(0.05)
+    assert time.monotonic() - t >= 0.045  # it waited its timeout, not less
+    assert not box.wait(0.0) and not box.wait(-1.0)
+
+
+def test_a_blocked_reader_is_woken_by_the_next_sample():
+    box = Mailbox("k", NodeStats())
+    box.wait(0.0)  # (makes the eventfd)
+    got: list[bool] = []
+    reader = threading.Thread(target=lambda: got.append(box.wait(60.0)))
+    reader.start()
+    until(lambda: box._armed, 10, "the reader blocks in wait()")
+    box.keep("k", b"x", 0.0)
+    reader.join(30)  # woken by the sample, long before its 60 s timeout
+    assert not reader.is_alive() and got == [True]
+
+
+def test_a_wake_left_from_an_earlier_wait_does_not_end_the_next_one_early():
+    box = Mailbox("k", NodeStats())
+    assert not box.wait(0.0)
+    os.eventfd_write(box._fd, 1)  # a sample's write that came after its reader timed out
+    t = time.monotonic()
+    assert not box.wait(0.05)
+    assert time.monotonic() - t >= 0.045
+
+
+def test_no_wake_up_is_lost_over_many_handovers():
+    """Writer and reader race on every round; a lost wake-up would leave the reader blocked
+    until its timeout, which is far longer than the whole test."""
+    box = Mailbox("k", NodeStats(), 1)
+    rounds = 2_000
+    timeout = 60.0
+    next_round = threading.Event()
+
+    def feed() -> None:
+        for i in range(rounds):
+            next_round.wait(30)
+            next_round.clear()
+            if i % 3:
+                os.sched_yield()  # (vary who gets there first)
+            box.keep("k", b"x", float(i))
+
+    writer = threading.Thread(target=feed, daemon=True)
+    writer.start()
+    for _ in range(rounds):
+        next_round.set()
+        t = time.monotonic()
+        assert box.wait(timeout)
+        assert time.monotonic() - t < timeout / 2
+        assert len(box.take()) == 1
+    writer.join(30)
+    assert not writer.is_alive()

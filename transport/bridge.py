@@ -33,6 +33,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
+import select
 import threading
 import time
 from collections.abc import Callable
@@ -126,7 +128,8 @@ class Mailbox:
     reader that polls (see :meth:`Node.mailbox`).
 
     The Zenoh callback runs on Zenoh's receiving thread and only stores the payload bytes
-    and the receive time, waking nobody; :meth:`take` hands over what arrived, oldest first.
+    and the receive time, waking nobody unless a reader is blocked in :meth:`wait`;
+    :meth:`take` hands over what arrived, oldest first.
     At most ``size`` samples wait: when more arrive the oldest is dropped. Both ends are safe
     from any thread, and every sample is counted exactly once: taken (``stats.delivered``)
     or dropped for a newer one (``stats.coalesced``).
@@ -139,9 +142,10 @@ class Mailbox:
         How many samples wait at most.
     """
 
-    __slots__ = ("_items", "_lock", "_stats", "key_expr", "size")
+    __slots__ = ("_armed", "_fd", "_items", "_lock", "_stats", "key_expr", "size")
 
     def __init__(self, key_expr: str, stats: NodeStats, size: int = 32) -> None:
+        self._fd = -1  # an eventfd, made by the first wait() (set first: __del__ reads it)
         if isinstance(size, bool) or not isinstance(size, int) or size < 1:
             raise ConfigError(f"mailbox {key_expr!r}: size must be an int >= 1, got {size!r}")
         self.key_expr = key_expr
@@ -149,6 +153,13 @@ class Mailbox:
         self._stats = stats
         self._items: list[tuple[str, bytes, float]] = []
         self._lock = threading.Lock()
+        self._armed = False  # a reader is blocked in wait(): keep() writes to _fd
+
+    def __del__(self) -> None:
+        # only once nothing refers to the box, so no callback can write to a reused fd
+        if self._fd >= 0:
+            os.close(self._fd)
+            self._fd = -1
 
     def put(self, sample: Any) -> None:
         """Zenoh callback: keep this sample (dropping the oldest one when full)."""
@@ -164,6 +175,39 @@ class Mailbox:
                 del self._items[0]
                 stats.coalesced += 1
             self._items.append((key, payload, t_recv))
+        if self._armed:  # (after the append: a reader that saw no item is woken)
+            os.eventfd_write(self._fd, 1)
+
+    def wait(self, timeout: float) -> bool:
+        """Block the calling thread until a sample is waiting, or for ``timeout`` s.
+
+        One reader at a time. The timeout is relative (``select``), as in
+        ``Service.pause``, so a clock shifted by libfaketime does not break it. A reader
+        that polls instead would wake many times per sample.
+
+        Returns
+        -------
+        bool
+            Whether a sample is waiting.
+        """
+        if self._items:
+            return True
+        if self._fd < 0:
+            self._fd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+        end = time.monotonic() + timeout
+        self._armed = True
+        try:
+            while not self._items:  # (one may have come before the flag was set)
+                left = end - time.monotonic()
+                if left <= 0:
+                    break
+                ready, _, _ = select.select([self._fd], [], [], left)
+                if ready:  # (a write may be left from an earlier wait: go round)
+                    with contextlib.suppress(BlockingIOError):
+                        os.eventfd_read(self._fd)
+        finally:
+            self._armed = False
+        return bool(self._items)
 
     @property
     def waiting(self) -> bool:
