@@ -132,6 +132,7 @@ class RobotAgent(FleetService):
         self._tree_known = False
         self._arrival: float | None = None  # monotonic time the current leader's state came
         self.seq = self.stale = 0
+        self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
         self.last_step = time.time()
         #: Whether the control loop has trimmed the heap after start-up (agents.memory).
         self.heap_trimmed = False
@@ -142,7 +143,7 @@ class RobotAgent(FleetService):
 
     def setup(self, node: Node) -> None:
         self.base.attach(node, self.event)
-        node.declare_publisher(self.keys.state(self.id))
+        node.declare_publisher(self.state_key)
         self.follow_plan(node)
         self.answer_clock(node)
         if self.member is not None:
@@ -395,7 +396,7 @@ class RobotAgent(FleetService):
         node = self.node
         try:
             if node is not None:
-                node.publish(self.keys.state(self.id), encode_state(state))
+                node.publish(self.state_key, encode_state(state))
                 self.sent += 1
         finally:  # a state that cannot be sent must not leave the base on an old command
             self.base.command(self.role.command(now, pose, max(dt, 1e-3)))
