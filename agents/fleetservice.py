@@ -40,7 +40,8 @@ from transport.config import SessionSettings
 from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 
-__all__ = ["CLOSE_TIMEOUT", "RID_CACHE", "STATS_PERIOD", "FleetService"]
+__all__ = ["CLOSE_TIMEOUT", "MIN_CLOSE", "RID_CACHE", "STATS_PERIOD", "STOP_BUDGET",
+           "FleetService", "close_budget"]
 
 _log = logging.getLogger(__name__)
 
@@ -50,9 +51,24 @@ _M = TypeVar("_M", State, Command, TrajectoryMsg, Shape, Event)
 STATS_PERIOD = 2.0
 #: How long a process that exits right after stopping waits for its session to close (s).
 CLOSE_TIMEOUT = 1.5
+#: Such a process spends at most this long (s) from its stop request to the end of its
+#: session's close: the close waits for what the stop left of it, capped by
+#: :data:`CLOSE_TIMEOUT` and at least :data:`MIN_CLOSE`. A fleet asked to stop exits within
+#: 2 s even when its sessions are slow to close (a 100-robot peer mesh: BENCHMARKS.md).
+STOP_BUDGET = 1.7
+#: The least time (s) a session is given to close.
+MIN_CLOSE = 0.2
 
 #: How many distinct keys :meth:`FleetService.robot_of` remembers the robot id of.
 RID_CACHE = 4096
+
+
+def close_budget(cap: float, since_stop: float | None) -> float:
+    """How long (s) a session may take to close, ``since_stop`` s after the stop request
+    (None: the service ended without one): what is left of :data:`STOP_BUDGET`, at most
+    ``cap`` and at least :data:`MIN_CLOSE`."""
+    left = STOP_BUDGET - (since_stop if since_stop is not None else 0.0)
+    return max(MIN_CLOSE, min(cap, left))
 
 
 class FleetService(Service):
@@ -138,8 +154,21 @@ class FleetService(Service):
                     self.finish()
                     if self.stats_period is not None:
                         self.publish_stats(final=True)
+                t_close = time.monotonic()
+                if self.close_timeout is not None:
+                    node.close_timeout = close_budget(self.close_timeout,
+                                                      self._since_stop(t_close))
         with node.lock:  # a direct handler still running sees either the node or None
             self.node = None
+        done = time.monotonic()
+        since = self._since_stop(done)
+        if since is not None:
+            _log.info("%s: stopped (%s) %.2f s after the request: tasks and finish %.2f s, "
+                      "session close %.2f s", self.name, self.stop_reason, since,
+                      since - (done - t_close), done - t_close)
+
+    def _since_stop(self, now: float) -> float | None:
+        return None if self.stop_requested is None else now - self.stop_requested
 
     async def every(self, period: float, fn: Callable[[], None], *,
                     first: float = 0.0) -> None:

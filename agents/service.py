@@ -58,6 +58,8 @@ class Service(ABC):
         self._threads_stop = threading.Event()
         self.stop_reason = ""
         self.exit_code = 0
+        #: ``time.monotonic()`` of the first stop request (None: still running)
+        self.stop_requested: float | None = None
 
     @property
     def stop_event(self) -> asyncio.Event:
@@ -74,6 +76,7 @@ class Service(ABC):
     def stop(self, reason: str = "requested", exit_code: int | None = None) -> None:
         """Ask the service to stop (idempotent; the first reason wins)."""
         if not self.stop_event.is_set():
+            self.stop_requested = time.monotonic()
             self.stop_reason = reason
             if exit_code is not None:
                 self.exit_code = exit_code

@@ -237,6 +237,47 @@ class Observer:
             self.session.close()
 
 
+def wait_startup(out: Outcome, observer: Observer, group: ProcGroup, t_last: float,
+                 timeout: float) -> set[int]:
+    """Wait up to ``timeout`` s until ``observer`` has seen all ``out.n`` liveliness tokens
+    and a state of every robot; fill ``out.t_tokens``, ``out.t_states`` (s after ``t_last``,
+    the last spawn) and ``out.tokens_seen``, and note processes that exited meanwhile.
+
+    Returns
+    -------
+    set of int
+        The robots a state was seen from.
+    """
+    seen: set[int] = set()
+    scanned = 0
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        with observer.lock:
+            if len(observer.alive_first) >= out.n and math.isnan(out.t_tokens):
+                out.t_tokens = max(observer.alive_first.values()) - t_last
+        samples = observer.samples
+        end = len(samples)
+        for t_recv, payload in samples[scanned:end]:
+            try:
+                s = decode(payload, State)
+            except ValueError:
+                continue
+            if s.id not in seen:
+                seen.add(s.id)
+                if len(seen) == out.n:
+                    out.t_states = t_recv - t_last
+        scanned = end
+        if not math.isnan(out.t_tokens) and not math.isnan(out.t_states):
+            break
+        if len(group.alive()) < len(group.procs):
+            out.notes.append(f"{len(group.procs) - len(group.alive())} processes exited "
+                             "during start-up")
+            break
+        time.sleep(0.1)
+    out.tokens_seen = len(observer.alive_first)
+    return seen
+
+
 def sigterm_and_time(procs: list[Proc], limit: float) -> tuple[dict[str, float], int]:
     """SIGTERM every process of ``procs`` at once and poll until all exit or ``limit`` s pass.
 
@@ -357,33 +398,7 @@ class FleetRun:
         out.phases["spawn"] = time.monotonic() - self.t_begin
         t_phase = time.monotonic()
         # ---- start-up: all tokens, and a first state of every robot
-        seen: set[int] = set()
-        scanned = 0
-        deadline = time.time() + args.start_timeout + 0.3 * n
-        while time.time() < deadline:
-            with observer.lock:
-                n_tok = len(observer.alive_first)
-                if n_tok >= n and math.isnan(out.t_tokens):
-                    out.t_tokens = max(observer.alive_first.values()) - t_last
-            samples = observer.samples
-            for t_recv, payload in samples[scanned:len(samples)]:
-                try:
-                    s = decode(payload, State)
-                except ValueError:
-                    continue
-                if s.id not in seen:
-                    seen.add(s.id)
-                    if len(seen) == n:
-                        out.t_states = t_recv - t_last
-            scanned = len(samples)
-            if not math.isnan(out.t_tokens) and not math.isnan(out.t_states):
-                break
-            if len(group.alive()) < len(group.procs):
-                out.notes.append(f"{len(group.procs) - len(group.alive())} processes exited "
-                                 "during start-up")
-                break
-            time.sleep(0.1)
-        out.tokens_seen = len(observer.alive_first)
+        seen = wait_startup(out, observer, group, t_last, args.start_timeout + 0.3 * n)
         out.phases["start-up"] = time.monotonic() - t_phase
         if math.isnan(out.t_tokens) or math.isnan(out.t_states):
             self.window_s = min(args.window, 5.0)

@@ -96,8 +96,9 @@ from bench.scale import (
     _positive,
     _ranges,
     analyse,
+    wait_startup,
 )
-from transport.codec import State, Trajectory, decode, encode
+from transport.codec import Trajectory, encode
 from transport.config import SessionSettings, build_config
 from transport.keys import FleetKeys
 from transport.security import router_config, tls_files, write_router_config
@@ -134,40 +135,6 @@ def _router_files(fleet: str, sc: Any, keys_dir: Path | None, endpoint: str,
     acl = scenario_access(sc) if fleet == "secure" else {"enabled": False}
     conf = router_config(acl, tls_files(keys_dir, "router"), [endpoint])
     return write_router_config(logs / f"router-{fleet}{sc.n}.json5", conf)
-
-
-def _wait_startup(run: Run, observer: Observer, group: ProcGroup, t_last: float,
-                  timeout: float) -> set[int]:
-    """Fill ``t_tokens`` and ``t_states`` of ``run.o``; the robots a state was seen from."""
-    out = run.o
-    seen: set[int] = set()
-    scanned = 0
-    deadline = time.time() + timeout
-    while time.time() < deadline:
-        with observer.lock:
-            if len(observer.alive_first) >= out.n and math.isnan(out.t_tokens):
-                out.t_tokens = max(observer.alive_first.values()) - t_last
-        samples = observer.samples
-        end = len(samples)
-        for t_recv, payload in samples[scanned:end]:
-            try:
-                s = decode(payload, State)
-            except ValueError:
-                continue
-            if s.id not in seen:
-                seen.add(s.id)
-                if len(seen) == out.n:
-                    out.t_states = t_recv - t_last
-        scanned = end
-        if not math.isnan(out.t_tokens) and not math.isnan(out.t_states):
-            break
-        if len(group.alive()) < len(group.procs):
-            out.notes.append(f"{len(group.procs) - len(group.alive())} processes exited "
-                             "during start-up")
-            break
-        time.sleep(0.05)
-    out.tokens_seen = len(observer.alive_first)
-    return seen
 
 
 def run_config(n: int, fleet: str, mode: str, keys_dir: Path | None,
@@ -211,7 +178,7 @@ def run_config(n: int, fleet: str, mode: str, keys_dir: Path | None,
                     *agent_cli(), "agent", "--scenario", ref, "--id", str(rid), "--control",
                     mode, "--rate", str(args.rate), *member.to_argv()])
             t_last = max(p.started for p in agents.values())
-            seen = _wait_startup(run, observer, group, t_last, args.start_timeout + 0.3 * n)
+            seen = wait_startup(run.o, observer, group, t_last, args.start_timeout + 0.3 * n)
             window_s = args.window
             if math.isnan(out.t_tokens) or math.isnan(out.t_states):
                 window_s = min(args.window, 4.0)

@@ -4,6 +4,7 @@ talking over real Zenoh sessions on loopback (no mocked transport)."""
 from __future__ import annotations
 
 import math
+import re
 import signal
 import subprocess
 import sys
@@ -212,6 +213,10 @@ async def test_every_process_exits_cleanly_on_sigterm_within_2s(tmp_path):
     for name, (dt, code) in times.items():
         assert code == 0, (name, code)
         assert dt < 2.0, (name, dt)
+    for name in ("controller", "agent1", "agent2", "agent3"):  # each says how its stop went
+        text = h.procs[name].text()
+        assert re.search(r"stopped \(signal SIGTERM\) [0-9.]+ s after the request: tasks and "
+                         r"finish [0-9.]+ s, session close [0-9.]+ s", text), (name, text[-800:])
 
 
 async def test_fleet_through_a_router_with_clients(tmp_path):

@@ -1,6 +1,8 @@
 """The service skeleton's thread bodies (agents/service.py): a body run by ``in_thread`` ends
 when the service stops, what it raises reaches the awaiting task, and a cancelled task tells
-its body to stop. No Zenoh, no processes: the skeleton's own logic."""
+its body to stop; a stopping process's session close gets what its stop left of the stop
+budget (:func:`agents.fleetservice.close_budget`, a property). No Zenoh: the skeleton's own
+logic."""
 
 from __future__ import annotations
 
@@ -9,7 +11,10 @@ import threading
 import time
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from agents.fleetservice import MIN_CLOSE, STOP_BUDGET, close_budget
 from agents.service import PAUSE_SLICE, Service
 from tests.waiting import until_async
 
@@ -139,3 +144,16 @@ def test_a_sigterm_stops_a_service_whose_self_pipe_is_full() -> None:
             proc.wait()
     assert proc.returncode == 0, (out, err[-600:])
     assert "stopped signal SIGTERM" in out
+
+
+@settings(max_examples=300, deadline=None)
+@given(cap=st.floats(0.0, 10.0), since=st.one_of(st.none(), st.floats(-1.0, 100.0)),
+       later=st.floats(0.0, 10.0))
+def test_a_close_gets_what_the_stop_left_of_its_budget(cap, since, later):
+    got = close_budget(cap, since)
+    assert MIN_CLOSE <= got <= max(cap, MIN_CLOSE)
+    spent = since if since is not None else 0.0
+    if MIN_CLOSE <= STOP_BUDGET - spent <= cap:  # within the bounds: exactly what is left
+        assert got == pytest.approx(STOP_BUDGET - spent)
+    if since is not None:  # a later close never gets more
+        assert close_budget(cap, since + later) <= got
