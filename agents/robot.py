@@ -437,22 +437,6 @@ class RobotAgent(FleetService):
                 if self.pause(2 * self.period - (time.time() - self.last_step)):
                     return
                 continue
-            if following and self.mode == "periodic":
-                # phase-locked and the leader's state is late: wait a little for it rather
-                # than step on the previous one (which would cost the hop a whole period)
-                box = self._mail.get(self.current_leader) if self.current_leader is not None \
-                    else None
-                wait = late_wait(self.period, self.timing,
-                                 ticker.locked(time.monotonic(), self._arrival))
-                if box is not None and wait > 0 and not box.waiting:
-                    # woken by the state's arrival (one wake, not a poll), in stop-aware
-                    # slices
-                    end = time.monotonic() + wait
-                    while not box.wait(min(end - time.monotonic(), PAUSE_SLICE)):
-                        if self.threads_stopping:
-                            return
-                        if time.monotonic() >= end:
-                            break
             with node.lock:
                 if self.threads_stopping:
                     return  # finish() may have stopped the base: no step after it
@@ -463,8 +447,33 @@ class RobotAgent(FleetService):
                     self._step()  # (an event step may have come while waiting for the lock)
             now = time.monotonic()
             due = ticker.next(now, self._arrival if following else None)
-            if self.pause(due - time.monotonic()):
+            box = self._mail.get(self.current_leader) \
+                if following and self.mode == "periodic" and self.current_leader is not None \
+                else None
+            late = late_wait(self.period, self.timing, ticker.locked(now, self._arrival))
+            if box is not None and late > 0:
+                # phase-locked: step on the leader's next state as it arrives, at the latest
+                # a little after it is due (stepping on the previous one would cost the hop a
+                # whole period)
+                if self._await_leader(box, now + self.period / 2, due + late):
+                    return
+            elif self.pause(due - time.monotonic()):
                 return
+
+    def _await_leader(self, box: Mailbox, earliest: float, deadline: float) -> bool:
+        """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
+        per step, and no margin on the hop), but not before ``earliest`` (never two ticks
+        within half a period) and not after ``deadline`` (monotonic s). True once the
+        service is stopping."""
+        while True:
+            now = time.monotonic()
+            if box.waiting:
+                return self.pause(earliest - now)
+            if now >= deadline:
+                return False
+            box.wait(min(deadline - now, PAUSE_SLICE))  # (stop-aware slices)
+            if self.threads_stopping:
+                return True
 
     def stats_detail(self) -> dict[str, object]:
         lead = self.current_leader
