@@ -33,7 +33,6 @@ from agents.ordering import newer
 from agents.repair import Membership, Rejoin
 from agents.roles import Follower, Leader, Member, PotentialMember, Role
 from agents.scenario import CONTROL_MODES, ControlMode, Scenario, ScenarioError
-from agents.service import PAUSE_SLICE
 from agents.timing import TIMINGS, Ticker, Timing, late_wait
 from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
@@ -49,6 +48,11 @@ _log = logging.getLogger(__name__)
 
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
+
+#: The longest (s) a phase-locked follower sleeps on its leader's mailbox before it looks
+#: whether it must stop: longer than a 20 Hz period plus its late wait, so the state's
+#: arrival, not the slice, ends the sleep (a slice of a period woke it twice a step).
+ARRIVAL_SLICE = 0.1
 
 
 class RobotAgent(FleetService):
@@ -471,7 +475,7 @@ class RobotAgent(FleetService):
                 return self.pause(earliest - now)
             if now >= deadline:
                 return False
-            box.wait(min(deadline - now, PAUSE_SLICE))  # (stop-aware slices)
+            box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
             if self.threads_stopping:
                 return True
 

@@ -1,11 +1,13 @@
 """When a periodic follower ticks: phase-locked to its leader's states, or free-running.
 
 A free-running 20 Hz follower keeps a fixed, random phase to its leader's loop, so every hop
-waits a random 0-50 ms that holds for the whole run. A phase-locked follower ticks
+waits a random 0-50 ms that holds for the whole run. A phase-locked follower's tick is due
 :data:`LOCK_MARGIN` s after its leader's next state is due (the last one's arrival plus whole
-periods), so a hop costs transport plus compute; a state that is later than that is waited
-for a little longer (:func:`late_wait`). It falls back to its free-running schedule while the
-leader is silent. :class:`Ticker` is that rule, without I/O (tests/test_timing.py).
+periods), so a hop costs transport plus compute. The robot agent steps as soon as that state
+arrives, woken by it, never within half a period of its last tick, and waits for a state
+that is late for :func:`late_wait` past the tick (``RobotAgent._await_leader``). It falls
+back to its free-running schedule while the leader is silent. :class:`Ticker` is the rule
+for the ticks, without I/O (tests/test_timing.py).
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ TIMINGS: tuple[Timing, ...] = get_args(Timing)
 LOCK_MARGIN = 0.002
 
 #: Share of a period a phase-locked follower waits past its tick for a leader state that is
-#: late (on a loaded machine the leader's own wake can slip past :data:`LOCK_MARGIN`);
-#: stepping without it would use the previous state and cost the hop a whole period.
-LATE_SHARE = 0.2
+#: late (on a loaded machine the leader's own wake can slip, and a chain adds up its
+#: leaders' slips); stepping without it would use the previous state, cost the hop a whole
+#: period, and make a second step when the late state comes.
+LATE_SHARE = 0.5
 
 
 def late_wait(period: float, timing: Timing, locked: bool) -> float:
