@@ -50,8 +50,8 @@ _log = logging.getLogger(__name__)
 STALE_PERIODS = 10
 
 #: The longest (s) a phase-locked follower sleeps on its leader's mailbox before it looks
-#: whether it must stop: longer than a 20 Hz period plus its late wait, so the state's
-#: arrival, not the slice, ends the sleep (a slice of a period woke it twice a step).
+#: whether it must stop: longer than a 20 Hz period, so the state's arrival, not the slice,
+#: ends the sleep (a slice of one period woke it twice a step).
 ARRIVAL_SLICE = 0.1
 
 
@@ -457,8 +457,7 @@ class RobotAgent(FleetService):
             late = late_wait(self.period, self.timing, ticker.locked(now, self._arrival))
             if box is not None and late > 0:
                 # phase-locked: step on the leader's next state as it arrives, at the latest
-                # a little after it is due (stepping on the previous one would cost the hop a
-                # whole period)
+                # when the lock would be lost (agents.timing.LATE_SHARE)
                 if self._await_leader(box, now + self.period / 2, due + late):
                     return
             elif self.pause(due - time.monotonic()):

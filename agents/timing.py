@@ -27,9 +27,11 @@ LOCK_MARGIN = 0.002
 
 #: Share of a period a phase-locked follower waits past its tick for a leader state that is
 #: late (on a loaded machine the leader's own wake can slip, and a chain adds up its
-#: leaders' slips); stepping without it would use the previous state, cost the hop a whole
-#: period, and make a second step when the late state comes.
-LATE_SHARE = 0.5
+#: leaders' slips): one period, until the lock would be lost. A step without the state
+#: would use the previous one, cost the hop a whole period, and make a second step when the
+#: late state comes; its followers step on both, and down a chain of 50 such extra steps
+#: added up to 25-27 Hz instead of 20 on a loaded machine.
+LATE_SHARE = 1.0
 
 
 def late_wait(period: float, timing: Timing, locked: bool) -> float:

@@ -78,11 +78,11 @@ def test_late_and_early_states_never_make_two_ticks_a_period_nor_run_the_schedul
 @given(st.floats(1e-3, 1.0), st.sampled_from(["locked", "free"]), st.booleans())
 def test_only_a_locked_follower_waits_for_a_late_state_and_never_long(period, timing, locked):
     """A phase-locked follower with a live leader waits a share of a period for a late
-    state (at most half a period, so it never waits into the next one); a free-running one, or
+    state (at most a period, until its lock would be lost); a free-running one, or
     one whose leader is silent, does not wait."""
     wait = late_wait(period, timing, locked)  # type: ignore[arg-type]
     if timing == "locked" and locked:
         assert wait == LATE_SHARE * period
-        assert wait <= period / 2  # (the next state is not waited for)
+        assert wait <= period  # (until the lock would be lost, two periods after the state)
     else:
         assert wait == 0.0
