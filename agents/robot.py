@@ -458,23 +458,43 @@ class RobotAgent(FleetService):
             if box is not None and late > 0:
                 # phase-locked: step on the leader's next state as it arrives, at the latest
                 # when the lock would be lost (agents.timing.LATE_SHARE)
-                if self._await_leader(box, now + self.period / 2, due + late):
+                earliest = max(due - self.period / 2, now + self.period / 2)
+                if self._await_leader(box, earliest, due, due + late):
                     return
             elif self.pause(due - time.monotonic()):
                 return
 
-    def _await_leader(self, box: Mailbox, earliest: float, deadline: float) -> bool:
+    def _await_leader(self, box: Mailbox, earliest: float, due: float,
+                      deadline: float) -> bool:
         """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
-        per step, and no margin on the hop), but not before ``earliest`` (never two ticks
-        within half a period) and not after ``deadline`` (monotonic s). True once the
-        service is stopping."""
+        per step, and no margin on the hop). Times are monotonic s:
+
+        - a state that comes before ``earliest`` (half a period before the tick is ``due``)
+          is early: it waits for the next one, or for the tick, so that one step takes both
+          and a leader's extra state is not passed down a chain (where every robot would
+          add its own to it);
+        - a state that comes after ``earliest`` is stepped on at once;
+        - with none, the step is at ``deadline``.
+
+        True once the service is stopping.
+        """
+        while True:  # until the window opens; a state that comes meanwhile is early
+            now = time.monotonic()
+            if now >= earliest:
+                break
+            if box.waiting:
+                if self.pause(earliest - now):
+                    return True
+                break
+            box.wait(min(earliest - now, ARRIVAL_SLICE))  # (stop-aware slices)
+            if self.threads_stopping:
+                return True
+        early = box.count
         while True:
             now = time.monotonic()
-            if box.waiting:
-                return self.pause(earliest - now)
-            if now >= deadline:
+            if box.count > early or now >= deadline or (early and now >= due):
                 return False
-            box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
+            box.wait(min((due if early else deadline) - now, ARRIVAL_SLICE), early)
             if self.threads_stopping:
                 return True
 
