@@ -88,11 +88,18 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
             if r["hop_latency_ms"]["p50"] is not None]
     if hops:
         period = 1000.0 / rep["rate_hz"]
-        if rep["control_mode"] == "periodic":
-            expect = (f"periodic control at {rep['rate_hz']:g} Hz: a follower uses its "
-                      f"leader's newest state at its own next tick, so a hop adds between 0 and "
-                      f"one period ({period:.0f} ms), {period / 2:.0f} ms on average over "
-                      "random phases (each pair of processes keeps one phase for the run)")
+        timing = rep.get("agent_control", {}).get("timing", [])
+        if rep["control_mode"] == "periodic" and timing == ["locked"]:
+            expect = (f"periodic control at {rep['rate_hz']:g} Hz, followers phase-locked to "
+                      "their leader: a follower steps on its leader's state as it arrives, so "
+                      "a hop adds transport and compute time; a state that is late is waited "
+                      "for, and one that comes much early waits for the next")
+        elif rep["control_mode"] == "periodic":
+            expect = (f"periodic control at {rep['rate_hz']:g} Hz, free-running followers: a "
+                      "follower uses its leader's newest state at its own next tick, so a hop "
+                      f"adds between 0 and one period ({period:.0f} ms), {period / 2:.0f} ms "
+                      "on average over random phases (each pair of processes keeps one phase "
+                      "for the run)")
         else:
             expect = ("event-driven control: a follower steps as soon as its leader's state "
                       "arrives, so a hop adds transport and compute time only")

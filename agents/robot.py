@@ -478,15 +478,17 @@ class RobotAgent(FleetService):
 
         True once the service is stopping.
         """
-        while True:  # until the window opens; a state that comes meanwhile is early
+        while True:  # one wake, by the state's arrival, unless it is early
             now = time.monotonic()
-            if now >= earliest:
-                break
             if box.waiting:
-                if self.pause(earliest - now):
+                if now >= earliest:
+                    return False
+                if self.pause(earliest - now):  # early: hold it until the window opens
                     return True
                 break
-            box.wait(min(earliest - now, ARRIVAL_SLICE))  # (stop-aware slices)
+            if now >= deadline:
+                return False
+            box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
             if self.threads_stopping:
                 return True
         early = box.count
