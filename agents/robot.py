@@ -458,7 +458,9 @@ class RobotAgent(FleetService):
             if box is not None and late > 0:
                 # phase-locked: step on the leader's next state as it arrives, at the latest
                 # when the lock would be lost (agents.timing.LATE_SHARE)
-                earliest = max(due - self.period / 2, now + self.period / 2)
+                # a state half a period after the one just used is the next one; earlier,
+                # it is an extra (a leader's late state followed by its next)
+                earliest = (now if self._arrival is None else self._arrival) + self.period / 2
                 if self._await_leader(box, earliest, due, due + late):
                     return
             elif self.pause(due - time.monotonic()):
@@ -469,10 +471,10 @@ class RobotAgent(FleetService):
         """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
         per step, and no margin on the hop). Times are monotonic s:
 
-        - a state that comes before ``earliest`` (half a period before the tick is ``due``)
-          is early: it waits for the next one, or for the tick, so that one step takes both
-          and a leader's extra state is not passed down a chain (where every robot would
-          add its own to it);
+        - a state that comes before ``earliest`` (half a period after the state just used)
+          is early: it waits for the next one, or for the tick that is ``due``, so that one
+          step takes both and a leader's extra state is not passed down a chain (where every
+          robot would add its own to it);
         - a state that comes after ``earliest`` is stepped on at once;
         - with none, the step is at ``deadline``.
 
