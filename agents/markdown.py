@@ -92,8 +92,8 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
         if rep["control_mode"] == "periodic" and timing == ["locked"]:
             expect = (f"periodic control at {rep['rate_hz']:g} Hz, followers phase-locked to "
                       "their leader: a follower steps on its leader's state as it arrives, so "
-                      "a hop adds transport and compute time; a state that is late is waited "
-                      "for, and one that comes much early waits for the next")
+                      "a hop adds transport and compute time, and a state that is late is "
+                      "waited for")
         elif rep["control_mode"] == "periodic":
             expect = (f"periodic control at {rep['rate_hz']:g} Hz, free-running followers: a "
                       "follower uses its leader's newest state at its own next tick, so a hop "

@@ -458,47 +458,23 @@ class RobotAgent(FleetService):
             if box is not None and late > 0:
                 # phase-locked: step on the leader's next state as it arrives, at the latest
                 # when the lock would be lost (agents.timing.LATE_SHARE)
-                # a state half a period after the one just used is the next one; earlier,
-                # it is an extra (a leader's late state followed by its next)
-                earliest = (now if self._arrival is None else self._arrival) + self.period / 2
-                if self._await_leader(box, earliest, due, due + late):
+                if self._await_leader(box, now + self.period / 2, due + late):
                     return
             elif self.pause(due - time.monotonic()):
                 return
 
-    def _await_leader(self, box: Mailbox, earliest: float, due: float,
-                      deadline: float) -> bool:
+    def _await_leader(self, box: Mailbox, earliest: float, deadline: float) -> bool:
         """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
-        per step, and no margin on the hop). Times are monotonic s:
-
-        - a state that comes before ``earliest`` (half a period after the state just used)
-          is early: it waits for the next one, or for the tick that is ``due``, so that one
-          step takes both and a leader's extra state is not passed down a chain (where every
-          robot would add its own to it);
-        - a state that comes after ``earliest`` is stepped on at once;
-        - with none, the step is at ``deadline``.
-
-        True once the service is stopping.
-        """
-        while True:  # one wake, by the state's arrival, unless it is early
+        per step, and no margin on the hop), but not before ``earliest`` (never two ticks
+        within half a period) and not after ``deadline`` (monotonic s). True once the
+        service is stopping."""
+        while True:
             now = time.monotonic()
             if box.waiting:
-                if now >= earliest:
-                    return False
-                if self.pause(earliest - now):  # early: hold it until the window opens
-                    return True
-                break
+                return self.pause(earliest - now)
             if now >= deadline:
                 return False
             box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
-            if self.threads_stopping:
-                return True
-        early = box.count
-        while True:
-            now = time.monotonic()
-            if box.count > early or now >= deadline or (early and now >= due):
-                return False
-            box.wait(min((due if early else deadline) - now, ARRIVAL_SLICE), early)
             if self.threads_stopping:
                 return True
 

@@ -4,9 +4,8 @@ A free-running 20 Hz follower keeps a fixed, random phase to its leader's loop, 
 waits a random 0-50 ms that holds for the whole run. A phase-locked follower's tick is due
 :data:`LOCK_MARGIN` s after its leader's next state is due (the last one's arrival plus whole
 periods), so a hop costs transport plus compute. The robot agent steps as soon as that state
-arrives, woken by it; it holds a state that comes less than half a period after the last one
-for the next, and waits for a state that is late for :func:`late_wait` past the tick
-(``RobotAgent._await_leader``). It falls
+arrives, woken by it, never within half a period of its last tick, and waits for a state
+that is late for :func:`late_wait` past the tick (``RobotAgent._await_leader``). It falls
 back to its free-running schedule while the leader is silent. :class:`Ticker` is the rule
 for the ticks, without I/O (tests/test_timing.py).
 """

@@ -136,20 +136,3 @@ def test_no_wake_up_is_lost_over_many_handovers():
         assert len(box.take()) == 1
     writer.join(30)
     assert not writer.is_alive()
-
-
-def test_wait_for_more_than_the_samples_already_waiting():
-    box = Mailbox("k", NodeStats())
-    box.keep("k", b"a", 0.0)
-    assert box.count == 1
-    assert box.wait(30.0, more_than=0)  # one is waiting: at once
-    t = time.monotonic()
-    assert not box.wait(0.05, more_than=1)  # the one waiting does not count
-    assert time.monotonic() - t >= 0.045
-    got: list[bool] = []
-    reader = threading.Thread(target=lambda: got.append(box.wait(60.0, more_than=1)))
-    reader.start()
-    until(lambda: box._armed, 10, "the reader blocks in wait()")
-    box.keep("k", b"b", 1.0)
-    reader.join(30)
-    assert not reader.is_alive() and got == [True] and box.count == 2

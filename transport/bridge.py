@@ -178,14 +178,8 @@ class Mailbox:
         if self._armed:  # (after the append: a reader that saw no item is woken)
             os.eventfd_write(self._fd, 1)
 
-    @property
-    def count(self) -> int:
-        """How many samples are waiting (thread-safe, without the lock)."""
-        return len(self._items)
-
-    def wait(self, timeout: float, more_than: int = 0) -> bool:
-        """Block the calling thread until more than ``more_than`` samples are waiting, or
-        for ``timeout`` s.
+    def wait(self, timeout: float) -> bool:
+        """Block the calling thread until a sample is waiting, or for ``timeout`` s.
 
         One reader at a time. The timeout is relative (``select``), as in
         ``Service.pause``, so a clock shifted by libfaketime does not break it. A reader
@@ -194,16 +188,16 @@ class Mailbox:
         Returns
         -------
         bool
-            Whether more than ``more_than`` samples are waiting.
+            Whether a sample is waiting.
         """
-        if len(self._items) > more_than:
+        if self._items:
             return True
         if self._fd < 0:
             self._fd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
         end = time.monotonic() + timeout
         self._armed = True
         try:
-            while len(self._items) <= more_than:  # (one may have come before the flag)
+            while not self._items:  # (one may have come before the flag was set)
                 left = end - time.monotonic()
                 if left <= 0:
                     break
@@ -213,7 +207,7 @@ class Mailbox:
                         os.eventfd_read(self._fd)
         finally:
             self._armed = False
-        return len(self._items) > more_than
+        return bool(self._items)
 
     @property
     def waiting(self) -> bool:
