@@ -51,10 +51,10 @@ _M = TypeVar("_M", State, Command, TrajectoryMsg, Shape, Event)
 STATS_PERIOD = 2.0
 #: How long a process that exits right after stopping waits for its session to close (s).
 CLOSE_TIMEOUT = 1.5
-#: Such a process spends at most this long (s) from its stop request to the end of its
-#: session's close: the close waits for what the stop left of it, capped by
-#: :data:`CLOSE_TIMEOUT` and at least :data:`MIN_CLOSE`. A fleet asked to stop exits within
-#: 2 s even when its sessions are slow to close (a 100-robot peer mesh: BENCHMARKS.md).
+#: Such a process aims to end its session's close this long (s) after its stop request: the
+#: wait for the close is what the stop left of it, capped by :data:`CLOSE_TIMEOUT` and at
+#: least :data:`MIN_CLOSE`. It is a target, not a bound: a loaded machine adds its delays
+#: (a 100-robot peer mesh: BENCHMARKS.md).
 STOP_BUDGET = 1.7
 #: The least time (s) a session is given to close.
 MIN_CLOSE = 0.2
@@ -91,6 +91,9 @@ class FleetService(Service):
     #: Longest wait (s) for the Zenoh session to close when stopping (None: as long as it
     #: takes). Agents and the controller bound it: they end with ``os._exit`` right after.
     close_timeout: float | None = None
+    #: Whether the close waits only for what the stop left of :data:`STOP_BUDGET`
+    #: (``close_timeout`` in full otherwise: a real robot's last stop command must get out)
+    budget_close = True
 
     def __init__(self, scenario: Scenario, settings: SessionSettings, name: str,
                  robot: int | None = None) -> None:
@@ -155,7 +158,7 @@ class FleetService(Service):
                     if self.stats_period is not None:
                         self.publish_stats(final=True)
                 t_close = time.monotonic()
-                if self.close_timeout is not None:
+                if self.close_timeout is not None and self.budget_close:
                     node.close_timeout = close_budget(self.close_timeout,
                                                       self._since_stop(t_close))
         with node.lock:  # a direct handler still running sees either the node or None

@@ -23,9 +23,9 @@ import logging
 import math
 import time
 from collections.abc import Coroutine
-from typing import Any
+from typing import Any, Literal
 
-from agents.base import make_base
+from agents.base import SimulatedBase, make_base
 from agents.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.link import Link, LinkImpairment
 from agents.memory import TRIM_AFTER, trim
@@ -99,6 +99,8 @@ class RobotAgent(FleetService):
         #: robot indices whose state this block needs (derived from the Jacobian's sparsity)
         self.dependencies = frozenset(d.dependencies()[self.index] - {self.index})
         self.base = make_base(scenario, self.index)
+        #: a real base's zero command must get out before the session closes
+        self.budget_close = isinstance(self.base, SimulatedBase)
         self.turns = self.base.controls_heading
         self.heard: dict[int, tuple[State, float]] = {}  # index -> (state, usable since)
         self.membership: Membership | None = None
@@ -458,25 +460,29 @@ class RobotAgent(FleetService):
             if box is not None and late > 0:
                 # phase-locked: step on the leader's next state as it arrives, at the latest
                 # when the lock would be lost (agents.timing.LATE_SHARE)
-                if self._await_leader(box, now + self.period / 2, due + late):
+                got = self._await_leader(box, now + self.period / 2, due + late)
+                if got == "stop":
                     return
+                if got == "deadline":  # this step is the slot's tick: the free-running
+                    ticker.restart(time.monotonic())  # schedule must not add one at once
             elif self.pause(due - time.monotonic()):
                 return
 
-    def _await_leader(self, box: Mailbox, earliest: float, deadline: float) -> bool:
+    def _await_leader(self, box: Mailbox, earliest: float,
+                      deadline: float) -> Literal["state", "deadline", "stop"]:
         """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
         per step, and no margin on the hop), but not before ``earliest`` (never two ticks
-        within half a period) and not after ``deadline`` (monotonic s). True once the
-        service is stopping."""
+        within half a period) and not after ``deadline`` (monotonic s). Returns whether a
+        state came, the deadline passed, or the service is stopping."""
         while True:
             now = time.monotonic()
             if box.waiting:
-                return self.pause(earliest - now)
+                return "stop" if self.pause(earliest - now) else "state"
             if now >= deadline:
-                return False
+                return "deadline"
             box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
             if self.threads_stopping:
-                return True
+                return "stop"
 
     def stats_detail(self) -> dict[str, object]:
         lead = self.current_leader

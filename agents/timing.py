@@ -21,7 +21,7 @@ Timing = Literal["locked", "free"]
 #: Allowed values of :data:`Timing`.
 TIMINGS: tuple[Timing, ...] = get_args(Timing)
 
-#: A phase-locked follower ticks this long (s) after its leader's state is due: enough for
+#: A phase-locked follower's tick is due this long (s) after its leader's state is: enough for
 #: the arrival jitter seen on loopback (p99 under 1 ms), far below a period.
 LOCK_MARGIN = 0.002
 
@@ -67,6 +67,12 @@ class Ticker:
         latest state (arrived at ``arrival``) at most two periods old."""
         return (self.timing == "locked" and arrival is not None
                 and now - arrival <= 2 * self.period)
+
+    def restart(self, at: float) -> None:
+        """The robot ticked at ``at`` off the schedule (a locked follower that gave up
+        waiting for a late state): the free-running schedule goes on from there, so the
+        next free tick is a period later, not at once."""
+        self.scheduled = max(self.scheduled, at)
 
     def next(self, now: float, arrival: float | None) -> float:
         """The next tick after one at ``now``; ``arrival``: when the latest state of the

@@ -86,3 +86,17 @@ def test_only_a_locked_follower_waits_for_a_late_state_and_never_long(period, ti
         assert wait <= period  # (until the lock would be lost, two periods after the state)
     else:
         assert wait == 0.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0, 10), st.floats(0, PERIOD), st.floats(0, PERIOD))
+def test_a_tick_off_the_schedule_is_not_followed_by_another_at_once(arrival, eps, slip):
+    """Regression: a locked follower that gave up waiting for a late state stepped at its
+    deadline, after which the free-running schedule, a period behind, ticked again at once."""
+    t = Ticker(PERIOD, "locked", arrival)
+    now = arrival + eps
+    due = t.next(now, arrival)  # locked on the state that came at ``arrival``
+    deadline = due + late_wait(PERIOD, "locked", True) + slip  # no state came: step here
+    t.restart(deadline)
+    after = t.next(deadline, arrival)  # the lock is lost (more than two periods)
+    assert after - deadline >= PERIOD - 1e-9

@@ -33,6 +33,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import os
 import select
 import threading
@@ -142,7 +143,7 @@ class Mailbox:
         How many samples wait at most.
     """
 
-    __slots__ = ("_armed", "_fd", "_items", "_lock", "_stats", "key_expr", "size")
+    __slots__ = ("_armed", "_fd", "_items", "_lock", "_poll", "_stats", "key_expr", "size")
 
     def __init__(self, key_expr: str, stats: NodeStats, size: int = 32) -> None:
         self._fd = -1  # an eventfd, made by the first wait() (set first: __del__ reads it)
@@ -154,6 +155,7 @@ class Mailbox:
         self._items: list[tuple[str, bytes, float]] = []
         self._lock = threading.Lock()
         self._armed = False  # a reader is blocked in wait(): keep() writes to _fd
+        self._poll: Any = None  # select.poll on _fd (select.select fails past fd 1023)
 
     def __del__(self) -> None:
         # only once nothing refers to the box, so no callback can write to a reused fd
@@ -181,9 +183,9 @@ class Mailbox:
     def wait(self, timeout: float) -> bool:
         """Block the calling thread until a sample is waiting, or for ``timeout`` s.
 
-        One reader at a time. The timeout is relative (``select``), as in
-        ``Service.pause``, so a clock shifted by libfaketime does not break it. A reader
-        that polls instead would wake many times per sample.
+        One reader at a time. The timeout is relative (``poll``), as in ``Service.pause``,
+        so a clock shifted by libfaketime does not break it. A reader that polled the
+        mailbox instead would wake many times per sample.
 
         Returns
         -------
@@ -194,6 +196,8 @@ class Mailbox:
             return True
         if self._fd < 0:
             self._fd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+            self._poll = select.poll()
+            self._poll.register(self._fd, select.POLLIN)
         end = time.monotonic() + timeout
         self._armed = True
         try:
@@ -201,8 +205,8 @@ class Mailbox:
                 left = end - time.monotonic()
                 if left <= 0:
                     break
-                ready, _, _ = select.select([self._fd], [], [], left)
-                if ready:  # (a write may be left from an earlier wait: go round)
+                # (ms; a write may be left from an earlier wait: go round)
+                if self._poll.poll(max(1, math.ceil(left * 1000))):
                     with contextlib.suppress(BlockingIOError):
                         os.eventfd_read(self._fd)
         finally:
