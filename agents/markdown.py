@@ -89,7 +89,13 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
     if hops:
         period = 1000.0 / rep["rate_hz"]
         timing = rep.get("agent_control", {}).get("timing", [])
-        if rep["control_mode"] == "periodic" and timing == ["locked"]:
+        delayed = bool((rep.get("link") or {}).get("delay_s"))
+        if rep["control_mode"] == "periodic" and timing == ["locked"] and delayed:
+            expect = (f"periodic control at {rep['rate_hz']:g} Hz, followers phase-locked to "
+                      "their leader behind a delaying link: a follower ticks just after its "
+                      "leader's delayed state is due, so a hop adds transport, the link's "
+                      "delay and compute time")
+        elif rep["control_mode"] == "periodic" and timing == ["locked"]:
             expect = (f"periodic control at {rep['rate_hz']:g} Hz, followers phase-locked to "
                       "their leader: a follower steps on its leader's state as it arrives, so "
                       "a hop adds transport and compute time, and a state that is late is "
