@@ -138,6 +138,13 @@ class RobotAgent(FleetService):
         self._tree_known = False
         self._arrival: float | None = None  # monotonic time the current leader's state came
         self.seq = self.stale = 0
+        #: a follower's steps that took no new leader state (at its deadline, or on its
+        #: free-running schedule), and leader states taken beyond the first by one step
+        self.idle_steps = self.merged_states = 0
+        self._news = 0  # the current leader's states accepted since the last step
+        #: what ended each wait of the periodic loop: the leader's state, its deadline, or
+        #: the schedule (free-running, a root, or a leader gone silent)
+        self.ticks = {"arrival": 0, "deadline": 0, "schedule": 0}
         self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
         self.last_step = time.time()
         #: Whether the control loop has trimmed the heap after start-up (agents.memory).
@@ -240,6 +247,7 @@ class RobotAgent(FleetService):
                 return  # and do not step against a tree not applied yet
         if j == self.current_leader and self.role is self.follower_role:
             self._arrival = time.monotonic() - max(0.0, time.time() - t_recv)
+            self._news += 1
             if self.mode == "event":
                 self._step()  # event-driven: act on the new leader state right away
 
@@ -377,6 +385,12 @@ class RobotAgent(FleetService):
         now = time.time()
         dt = min(max(now - self.last_step, 0.0), 30.0)
         self.last_step = now
+        if self.role is self.follower_role:
+            news, self._news = self._news, 0
+            if news == 0:
+                self.idle_steps += 1
+            elif news > 1:
+                self.merged_states += news - 1
         if self.base.advance(dt):
             self.event("resumed", {"gap_s": dt})
             if self.membership is not None and self.track.running(now):
@@ -463,13 +477,16 @@ class RobotAgent(FleetService):
                 got = self._await_leader(box, now + self.period / 2, due + late)
                 if got == "stop":
                     return
+                self.ticks[got] += 1
                 if got == "deadline":  # this step is the slot's tick: the free-running
                     ticker.restart(time.monotonic())  # schedule must not add one at once
             elif self.pause(due - time.monotonic()):
                 return
+            elif self.mode == "periodic":
+                self.ticks["schedule"] += 1
 
     def _await_leader(self, box: Mailbox, earliest: float,
-                      deadline: float) -> Literal["state", "deadline", "stop"]:
+                      deadline: float) -> Literal["arrival", "deadline", "stop"]:
         """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
         per step, and no margin on the hop), but not before ``earliest`` (never two ticks
         within half a period) and not after ``deadline`` (monotonic s). Returns whether a
@@ -477,7 +494,7 @@ class RobotAgent(FleetService):
         while True:
             now = time.monotonic()
             if box.waiting:
-                return "stop" if self.pause(earliest - now) else "state"
+                return "stop" if self.pause(earliest - now) else "arrival"
             if now >= deadline:
                 return "deadline"
             box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
@@ -488,6 +505,8 @@ class RobotAgent(FleetService):
         lead = self.current_leader
         return {
             "dropped_link": self.link.dropped, "stale": self.stale,
+            "idle_steps": self.idle_steps, "merged_states": self.merged_states,
+            "ticks": dict(self.ticks),
             "superseded": self.node.stats.coalesced if self.node else 0,
             "role": self.role.name, "leader": None if lead is None else self.sc.ids[lead],
             "traj_rev": self.track.rev, "traj_t0": self.track.t0, "shape_rev": self.shape.rev,

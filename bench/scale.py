@@ -37,12 +37,13 @@ Measured, per configuration:
 
 - start-up: from the spawn of the last process until the observer has seen all N liveliness
   tokens, and until it has seen a first state of every robot;
-- over a ``--window`` s window (after ``--settle`` s): CPU share = sum of the processes' CPU
-  time (``/proc/<pid>/stat``) / (wall time x cores), for the fleet, its router and this
-  observer process, and the whole machine's busy share from ``/proc/stat`` (other work on a
-  shared VM shows up there), with the host's steal time in it (the VM's CPUs ready to run while
-  the host ran something else); CPU per control step = a process's CPU time / the states it
-  published in the window (median over the fleet);
+- over a ``--window`` s window (after ``--settle`` s, and once the chain's tail has caught up
+  with its root, at most ``--steady-max`` s more: :func:`settled`): CPU share = sum of the
+  processes' CPU time (``/proc/<pid>/stat``) / (wall time x cores), for the fleet, its
+  router and this observer process, and the whole machine's busy share from ``/proc/stat``
+  (other work on a shared VM shows up there), with the host's steal time in it (the VM's
+  CPUs ready to run while the host ran something else); CPU per control step = a process's
+  CPU time / the states it published in the window (median over the fleet);
 - threads, RSS (``VmRSS``) and PSS (``Pss`` from ``smaps_rollup``: shared library pages split
   between the processes that map them) per process at the end of the window;
 - share of states delivered to the observer (distinct sequence numbers received against the
@@ -110,6 +111,27 @@ FLEETS = ("agents", "bare")
 BARE = Path(__file__).resolve().parent / "_bare.py"
 #: "exits within this long of SIGTERM" (issue #8)
 EXIT_GRACE_S = 2.0
+#: After ``--settle``, the window waits until the chain's tail has caught up with its root:
+#: the median age of the tail's states (``State.t - src.origin``) over one slice of this many
+#: seconds has stopped falling (:func:`settled`). Start-up leaves a chain of agents up to a
+#: second behind, and while it catches up every follower publishes faster than its leader
+#: (still one state per leader state): a window over that would count the catch-up as
+#: extra states and extra CPU.
+STEADY_SLICE = 0.5
+#: "stopped falling": by at most this share of the slice before, or :data:`STEADY_MS`
+STEADY_SHARE = 0.1
+STEADY_MS = 10.0
+
+
+def settled(medians: list[float], share: float = STEADY_SHARE,
+            floor_ms: float = STEADY_MS) -> bool:
+    """Whether a chain's tail has caught up with its root, given the median age (ms) of its
+    states in consecutive slices, oldest first: the last is below the one before by at most
+    ``max(floor_ms, share x that one)``. Not before two slices."""
+    if len(medians) < 2:
+        return False
+    before, last = medians[-2], medians[-1]
+    return before - last <= max(floor_ms, share * before)
 
 
 def threads_of(pid: int) -> int | None:
@@ -164,6 +186,10 @@ class Outcome:
     tail_age: list[float] = field(default_factory=list)
     stale: int = 0  # follower states in the window without provenance
     followers: int = 0
+    #: follower states computed from the same leader state as the state before them, and
+    #: leader states a follower's consecutive states stepped over
+    repeats: int = 0
+    skipped: int = 0
     exit_s: list[float] = field(default_factory=list)  # SIGTERM -> exit, fleet processes
     terminated: int = 0  # fleet processes sent SIGTERM
     alive_after_grace: int = 0  # of those, still running EXIT_GRACE_S after it
@@ -352,6 +378,7 @@ class FleetRun:
         self._m0: tuple[float, float] = (0.0, 0.0)
         self._s0: tuple[float, float] = (0.0, 0.0)
         self._first = 0
+        self._scanned = 0  # observer samples looked at by tail_median
 
     @property
     def ready(self) -> bool:
@@ -421,6 +448,24 @@ class FleetRun:
 
         self._announcer = threading.Thread(target=loop, daemon=True)
         self._announcer.start()
+
+    def tail_median(self) -> float | None:
+        """The median age (ms) of the chain tail's states that arrived since the last call
+        (None: none with provenance)."""
+        if self.observer is None:
+            return None
+        samples = self.observer.samples
+        end, tail = len(samples), max(self.sc.ids)
+        ages = []
+        for _, payload in samples[self._scanned:end]:
+            try:
+                st = decode(payload, State)
+            except ValueError:
+                continue
+            if st.id == tail and st.src is not None:
+                ages.append((st.t - st.src.origin) * 1000.0)
+        self._scanned = end
+        return statistics.median(ages) if ages else None
 
     def _pids(self) -> dict[str, int]:
         pids = {p.name: p.pid for p in self.group.procs}
@@ -525,6 +570,37 @@ class FleetRun:
         return out
 
 
+def wait_steady(runs: list[FleetRun], limit: float) -> None:
+    """Wait up to ``limit`` s until the chain of every run has caught up (:func:`settled`,
+    slices of :data:`STEADY_SLICE` s); record the wait in each outcome's phases, and a note
+    for a chain still catching up when the wait ends. A fleet whose states carry no
+    provenance (no chain) is steady at once."""
+    t0 = time.monotonic()
+    medians: dict[int, list[float]] = {i: [] for i in range(len(runs))}
+    for run in runs:
+        run.tail_median()  # (start the slices now)
+    pending = set(medians)
+    while pending and time.monotonic() - t0 < limit:
+        time.sleep(STEADY_SLICE)
+        for i in sorted(pending):
+            m = runs[i].tail_median()
+            if m is None:
+                pending.discard(i)
+                continue
+            medians[i].append(m)
+            if settled(medians[i]):
+                pending.discard(i)
+    waited = time.monotonic() - t0
+    for i, run in enumerate(runs):
+        run.out.phases["steady"] = waited
+        if i in pending:
+            ages = " -> ".join(f"{m:.0f}" for m in medians[i][-4:])
+            run.out.notes.append(
+                f"the chain's tail was still catching up after {waited:.1f} s more "
+                f"(median age per {STEADY_SLICE:g} s, ms: {ages}): its rates and CPU "
+                "include the catch-up")
+
+
 def run_config(n: int, topology: str, fleet: str, args: argparse.Namespace,
                logs: Path) -> Outcome:
     """Start N robots of ``fleet`` (and a router), measure, stop everything."""
@@ -534,6 +610,7 @@ def run_config(n: int, topology: str, fleet: str, args: argparse.Namespace,
         if run.ready:
             run.announce()
             time.sleep(args.settle)
+            wait_steady([run], args.steady_max)
             run.begin()
             time.sleep(run.window_s)
             run.end()
@@ -556,6 +633,7 @@ def run_together(n: int, args: argparse.Namespace, logs: Path) -> list[Outcome]:
             for run in live:
                 run.announce()
             time.sleep(args.settle)
+            wait_steady(live, args.steady_max)
             for run in live:
                 run.begin()
             time.sleep(min(run.window_s for run in live))
@@ -620,6 +698,7 @@ def analyse(out: Outcome, ids: tuple[int, ...] | list[int],
             out.rates.append((hi - lo) / (max(ts) - min(ts)))
         if rid == root:
             continue
+        _count_provenance(out, rows)
         for s in rows:
             out.followers += 1
             if s.src is None:
@@ -630,6 +709,23 @@ def analyse(out: Outcome, ids: tuple[int, ...] | list[int],
                 out.hop_age.append((s.t - lt) * 1000.0)
             if rid == tail:
                 out.tail_age.append((s.t - s.src.origin) * 1000.0)
+
+
+def _count_provenance(out: Outcome, rows: list[State]) -> None:
+    """Add to ``out.repeats`` and ``out.skipped`` what one follower's consecutive states (by
+    ``seq``) say of the leader states they were computed from: the same one again (a step
+    without news: a deadline, or a free-running tick), or more than one newer (states merged
+    into one step, or lost)."""
+    prev: State | None = None
+    for s in sorted(rows, key=lambda r: r.seq):
+        if (prev is not None and s.seq == prev.seq + 1 and s.src is not None
+                and prev.src is not None and s.src.leader == prev.src.leader):
+            gap = s.src.leader_seq - prev.src.leader_seq
+            if gap == 0:
+                out.repeats += 1
+            elif gap > 1:
+                out.skipped += gap - 1
+        prev = s
 
 
 # --------------------------------------------------------------------------------- options
@@ -800,6 +896,8 @@ def side_by_side(group: dict[str, Outcome]) -> str:
         ("states delivered / published", lambda o: f"{o.delivered}/{o.expected}"),
         ("robots silent in the window", lambda o: f"{o.silent}/{o.n}"),
         ("follower states without provenance", lambda o: f"{o.stale}/{o.followers}"),
+        ("follower states from a leader state used before", lambda o: f"{o.repeats}/{o.followers}"),
+        ("leader states a follower stepped over", lambda o: f"{o.skipped}"),
         ("tokens seen", lambda o: f"{o.tokens_seen}/{o.n}"),
         (f"running {EXIT_GRACE_S:g} s after SIGTERM",
          lambda o: f"{o.alive_after_grace}/{o.terminated}"),
@@ -884,7 +982,8 @@ def targets(results: list[Outcome]) -> list[str]:
 def print_tables(results: list[Outcome], args: argparse.Namespace) -> None:
     rt = f"; ZENOH_RUNTIME={args.zenoh_runtime}" if args.zenoh_runtime else ""
     print(f"\n{args.scenario}:N, periodic {args.rate:g} Hz, lease {args.lease_ms} ms, window "
-          f"{args.window:g} s after {args.settle:g} s; CPU in % of all {os.cpu_count()} cores"
+          f"{args.window:g} s after {args.settle:g} s and the chain's catch-up (at most "
+          f"{args.steady_max:g} s more); CPU in % of all {os.cpu_count()} cores"
           f"{rt}")
     groups: dict[tuple[int, str], dict[str, Outcome]] = {}
     for o in results:
@@ -918,6 +1017,9 @@ def main() -> int:
                     help="measurement window per configuration, s (default 15)")
     ap.add_argument("--settle", type=_nonneg, default=2.0,
                     help="seconds between start-up and the window (default 2)")
+    ap.add_argument("--steady-max", type=_nonneg, default=10.0,
+                    help="after --settle, wait up to this many seconds more until the "
+                         "chain's tail has caught up with its root (default 10; 0: no wait)")
     ap.add_argument("--start-timeout", type=_positive, default=15.0,
                     help="start-up wait is this plus 0.3 s per robot (default 15)")
     ap.add_argument("--stop-timeout", type=_positive, default=10.0,

@@ -52,3 +52,9 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
     assert abs(ages[4] - sum(hops.values())) < 0.010, (ages, hops)
     if mode == "event":
         assert max(hops.values()) < 0.010, hops  # no control-period wait in event mode
+    else:  # phase-locked: a follower's ticks are mostly woken by its leader's state
+        for rid in h.sc.ids[1:]:
+            last = h.events_of("stats", rid)[-1].detail
+            ticks = last["ticks"]
+            assert ticks["arrival"] > ticks["deadline"] + ticks["schedule"], (rid, last)
+            assert last["idle_steps"] <= ticks["deadline"] + ticks["schedule"] + 1, (rid, last)
