@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import ctypes
 import logging
 import os
 import select
@@ -27,7 +28,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Coroutine
 from typing import Any
 
-__all__ = ["PAUSE_SLICE", "Service", "run_service"]
+__all__ = ["PAUSE_SLICE", "Service", "name_thread", "run_service"]
 
 _log = logging.getLogger(__name__)
 
@@ -35,6 +36,17 @@ _log = logging.getLogger(__name__)
 PAUSE_SLICE = 0.05
 #: How long a cancelled :meth:`Service.in_thread` waits for its body to return (s).
 THREAD_STOP_WAIT = 1.0
+
+
+#: prctl option: the calling thread's name (what ``top -H`` and ``/proc/<pid>/task`` show).
+_PR_SET_NAME = 15
+
+
+def name_thread(name: str) -> None:
+    """Give the calling OS thread ``name`` (its first 15 bytes), where ``top -H``, ``ps -L``
+    and ``/proc/<pid>/task/<tid>/comm`` look; Python's own thread names stay inside Python."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None).prctl(_PR_SET_NAME, name.encode()[:15], 0, 0, 0)
 
 
 def _wake(fut: asyncio.Future[None]) -> None:
@@ -148,6 +160,7 @@ class Service(ABC):
 
         def run() -> None:
             outcome: BaseException | None = None
+            name_thread(f"{self.name}:{name}")  # e.g. agent25:control, in top -H
             try:
                 body()
             except BaseException as exc:  # handed to the awaiting task, which re-raises it

@@ -44,6 +44,7 @@ from typing import Any
 
 from agents.memory import trim
 from agents.procs import alive
+from agents.service import name_thread
 
 __all__ = ["FORK_THRESHOLD", "Forked", "SpawnError", "Spawner", "serve"]
 
@@ -53,8 +54,6 @@ FORK_THRESHOLD = 25
 
 #: prctl option: orphaned descendants are re-parented to this process instead of init.
 _PR_SET_CHILD_SUBREAPER = 36
-#: prctl option: the calling thread's name (the process's ``comm``).
-_PR_SET_NAME = 15
 
 #: What the server imports before it serves: everything an agent process runs. The server runs
 #: it with ``python -OO``, so that the agents hold no docstrings (about 1.9 MB of a forked
@@ -294,8 +293,7 @@ def _name_process(argv: list[str]) -> None:
     name = "agent"
     if "--id" in argv[:-1]:
         name += argv[argv.index("--id") + 1]
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None).prctl(_PR_SET_NAME, name.encode()[:15], 0, 0, 0)
+    name_thread(name)  # (the main thread's name is the process's)
 
 
 def _child(argv: list[str], log: str, session: bool, env: dict[str, str]) -> None:

@@ -528,3 +528,40 @@ def test_a_small_runtime_opens_a_session_with_fewer_threads_and_yields_to_the_us
     told, seen, mine = _session_threads("small", {**env, "ZENOH_RUNTIME": "()"})
     assert (told, seen) == ("False", "()")
     assert mine > small
+
+
+async def test_direct_handlers_keep_their_python_thread_state() -> None:
+    """A direct handler runs on a Zenoh thread; its Python thread state is built once and
+    kept (transport.threadstate), not built anew for every sample: a thread-local set by the
+    first call is still there in the later ones."""
+    keys, port = FleetKeys("tstate"), free_port()
+    a = Node(SessionSettings(listen=(f"tcp/127.0.0.1:{port}",)), name="a")
+    b = Node(_client_settings(port), name="b")
+    local = threading.local()
+    calls: list[tuple[int, bool]] = []  # (thread ident, the thread-local was there)
+    enough = asyncio.Event()
+    loop = asyncio.get_running_loop()
+
+    def handler(key: str, payload: bytes, t: float) -> None:
+        calls.append((threading.get_ident(), getattr(local, "seen", False)))
+        local.seen = True
+        if len(calls) >= 40:
+            loop.call_soon_threadsafe(enough.set)
+
+    try:
+        await a.open()
+        await b.open()
+        a.subscribe(keys.state(1), handler, direct=True)
+        await _publish_until(b, keys.state(1), enough)
+    finally:
+        for node in (b, a):
+            node.close_sync()
+    assert all(ident != threading.main_thread().ident for ident, _ in calls)
+    first_on: set[int] = set()
+    fresh = 0
+    for ident, seen in calls:
+        if not seen:
+            fresh += 1
+            assert ident not in first_on, "a thread's Python state was built again"
+            first_on.add(ident)
+    assert fresh == len(first_on) < len(calls)

@@ -48,6 +48,7 @@ import zenoh
 from cluster.options import check_option
 from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError, TransportError
+from transport.threadstate import keep_thread_state
 
 __all__ = [
     "AttachedHandler", "Congestion", "DataHandler", "LivelinessHandler", "Mailbox", "Node",
@@ -165,6 +166,7 @@ class Mailbox:
 
     def put(self, sample: Any) -> None:
         """Zenoh callback: keep this sample (dropping the oldest one when full)."""
+        keep_thread_state()  # (on a Zenoh thread: no new Python thread state per sample)
         if sample.kind == zenoh.SampleKind.PUT:
             self.keep(str(sample.key_expr), sample.payload.to_bytes(), time.time())
 
@@ -726,6 +728,7 @@ class Node:
         lock = self.lock
 
         def on_sample(sample: Any) -> None:  # on a zenoh thread: handle it here
+            keep_thread_state()
             try:
                 got = _copy_out(sample)
             except Exception as exc:

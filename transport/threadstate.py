@@ -1,0 +1,31 @@
+"""Keeping a Python thread state on the Zenoh threads that run Python callbacks.
+
+zenoh-python runs a callback declared with ``indirect=False`` (a :class:`transport.bridge.
+Mailbox`, a ``direct`` subscription) on the Zenoh thread that received the sample. That
+thread is not a Python thread: each call takes the GIL with ``PyGILState_Ensure`` and gives it
+back with ``PyGILState_Release``, and since nothing else holds the thread's Python state, the
+release deletes it and the next call builds a new one. :func:`keep_thread_state`, called at
+the top of such a callback, takes one more ``PyGILState_Ensure`` reference on the calling
+thread, once, and never gives it back: the release after each call then only drops the GIL,
+and the state is reused (about 20 us less per sample across two sessions on loopback;
+BENCHMARKS.md). The states are freed with the interpreter at exit, when every session is
+closed and no callback runs any more.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import threading
+
+__all__ = ["keep_thread_state"]
+
+_kept: set[int] = set()  # idents of the threads whose state is kept (changed under the GIL)
+
+
+def keep_thread_state() -> None:
+    """Keep the calling thread's Python thread state from now on (once per thread; the
+    caller holds the GIL, as every Python callback does)."""
+    ident = threading.get_ident()
+    if ident not in _kept:
+        ctypes.pythonapi.PyGILState_Ensure()  # (returns PyGILState_LOCKED: already held)
+        _kept.add(ident)
