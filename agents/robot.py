@@ -144,7 +144,7 @@ class RobotAgent(FleetService):
         self._news = 0  # the current leader's states accepted since the last step
         #: what ended each wait of the periodic loop: the leader's state, its deadline, or
         #: the schedule (free-running, a root, or a leader gone silent)
-        self.ticks = {"arrival": 0, "deadline": 0, "schedule": 0}
+        self.ticks = {"arrival": 0, "deadline": 0, "schedule": 0, "repair": 0}
         self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
         self.last_step = time.time()
         #: Whether the control loop has trimmed the heap after start-up (agents.memory).
@@ -343,9 +343,12 @@ class RobotAgent(FleetService):
             self._prune()  # (a robot that rejoined is no longer heard)
             return
         old, self.current_leader = self.current_leader, lead
+        old_box = self._mail.get(old) if old is not None else None
         if lead is not None:
             self._listen(lead)
         self._prune()
+        if old_box is not None:
+            old_box.wake()  # a control thread asleep on it follows the new leader now
         self.role = role
         first, self._tree_known = not self._tree_known, True
         if first and lead == self.membership.definition.leader_of(self.index):
@@ -486,11 +489,17 @@ class RobotAgent(FleetService):
                 self.ticks["schedule"] += 1
 
     def _await_leader(self, box: Mailbox, earliest: float,
-                      deadline: float) -> Literal["arrival", "deadline", "stop"]:
+                      deadline: float) -> Literal["arrival", "deadline", "repair", "stop"]:
         """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
         per step, and no margin on the hop), but not before ``earliest`` (never two ticks
         within half a period) and not after ``deadline`` (monotonic s). Returns whether a
-        state came, the deadline passed, or the service is stopping."""
+        state came, the deadline passed, the robot lost its leader (it leads now: step at
+        once), or the service is stopping.
+
+        A repair that gives the robot another leader wakes it (:meth:`Mailbox.wake`): it
+        goes on waiting on the new leader's mailbox, with the whole late wait for the new
+        leader's first state.
+        """
         while True:
             now = time.monotonic()
             if box.waiting:
@@ -500,6 +509,19 @@ class RobotAgent(FleetService):
             box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
             if self.threads_stopping:
                 return "stop"
+            lead = self.current_leader
+            current = self._mail.get(lead) if lead is not None else None
+            if current is not box:  # repaired meanwhile
+                if current is None or self.role is not self.follower_role:
+                    return "repair"
+                box = current
+                deadline = max(deadline, time.monotonic()
+                               + late_wait(self.period, self.timing, True) + self.period)
+
+    def stop(self, reason: str = "requested", exit_code: int | None = None) -> None:
+        super().stop(reason, exit_code)
+        for box in list(self._mail.values()):
+            box.wake()  # the control thread sees the stop now, not at its next slice
 
     def stats_detail(self) -> dict[str, object]:
         lead = self.current_leader

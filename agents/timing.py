@@ -25,19 +25,23 @@ TIMINGS: tuple[Timing, ...] = get_args(Timing)
 #: the arrival jitter seen on loopback (p99 under 1 ms), far below a period.
 LOCK_MARGIN = 0.002
 
-#: Share of a period a phase-locked follower waits past its tick for a leader state that is
-#: late (on a loaded machine the leader's own wake can slip, and a chain adds up its
-#: leaders' slips): one period, until the lock would be lost. A step without the state
-#: would use the previous one, cost the hop a whole period, and make a second step when the
-#: late state comes; its followers step on both, and down a chain of 50 such extra steps
-#: added up to 25-27 Hz instead of 20 on a loaded machine.
+#: Periods a phase-locked follower waits past its tick for a leader state that is late (on a
+#: loaded machine the leader's own wake can slip, and a chain adds up its leaders' slips):
+#: one, until the lock would be lost. A step without the state uses the previous one, and
+#: the late state then makes one step more; its followers step on both, so down a chain the
+#: surplus adds up. With a fifth of a period a 50-robot chain on a loaded machine published
+#: 25-27 Hz instead of 20; with one period, 20.3-21.4 Hz with 9-12% host steal, and 20.0
+#: with none. Three periods removed most of the surplus under steal (15 states computed
+#: from a leader state used before, against 180), but a follower then waits for a slow
+#: leader instead of keeping its own rate, and the median robot fell to 16.6-19.4 Hz
+#: (BENCHMARKS.md).
 LATE_SHARE = 1.0
 
 
 def late_wait(period: float, timing: Timing, locked: bool) -> float:
-    """How long (s) a follower whose tick finds no new leader state waits for one: a share
-    :data:`LATE_SHARE` of the period when it is phase-locked to a leader that is not silent,
-    else 0 (a free-running loop, or one that lost its leader, steps on time)."""
+    """How long (s) a follower whose tick finds no new leader state waits for one:
+    :data:`LATE_SHARE` periods when it is phase-locked to a leader that is not silent, else 0
+    (a free-running loop, or one that lost its leader, steps on time)."""
     return LATE_SHARE * period if timing == "locked" and locked else 0.0
 
 

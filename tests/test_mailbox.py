@@ -101,6 +101,21 @@ def test_a_blocked_reader_is_woken_by_the_next_sample():
     assert not reader.is_alive() and got == [True]
 
 
+def test_wake_ends_a_blocked_wait_without_a_sample_and_not_the_next_one():
+    box = Mailbox("k", NodeStats())
+    box.wait(0.0)  # (makes the eventfd)
+    got: list[bool] = []
+    reader = threading.Thread(target=lambda: got.append(box.wait(60.0)))
+    reader.start()
+    until(lambda: box._armed, 10, "the reader blocks in wait()")
+    box.wake()
+    reader.join(30)  # ended by the wake, long before its 60 s timeout
+    assert not reader.is_alive() and got == [False]
+    t = time.monotonic()
+    assert not box.wait(0.05)  # the wake was for that wait only
+    assert time.monotonic() - t >= 0.045
+
+
 def test_a_wake_left_from_an_earlier_wait_does_not_end_the_next_one_early():
     box = Mailbox("k", NodeStats())
     assert not box.wait(0.0)

@@ -144,7 +144,8 @@ class Mailbox:
         How many samples wait at most.
     """
 
-    __slots__ = ("_armed", "_fd", "_items", "_lock", "_poll", "_stats", "key_expr", "size")
+    __slots__ = ("_armed", "_fd", "_items", "_lock", "_poll", "_stats", "_woken", "key_expr",
+                 "size")
 
     def __init__(self, key_expr: str, stats: NodeStats, size: int = 32) -> None:
         self._fd = -1  # an eventfd, made by the first wait() (set first: __del__ reads it)
@@ -156,6 +157,7 @@ class Mailbox:
         self._items: list[tuple[str, bytes, float]] = []
         self._lock = threading.Lock()
         self._armed = False  # a reader is blocked in wait(): keep() writes to _fd
+        self._woken = False  # wake() was called during the current wait()
         self._poll: Any = None  # select.poll on _fd (select.select fails past fd 1023)
 
     def __del__(self) -> None:
@@ -183,7 +185,8 @@ class Mailbox:
             os.eventfd_write(self._fd, 1)
 
     def wait(self, timeout: float) -> bool:
-        """Block the calling thread until a sample is waiting, or for ``timeout`` s.
+        """Block the calling thread until a sample is waiting, :meth:`wake` is called, or
+        for ``timeout`` s.
 
         One reader at a time. The timeout is relative (``poll``), as in ``Service.pause``,
         so a clock shifted by libfaketime does not break it. A reader that polled the
@@ -201,9 +204,10 @@ class Mailbox:
             self._poll = select.poll()
             self._poll.register(self._fd, select.POLLIN)
         end = time.monotonic() + timeout
+        self._woken = False
         self._armed = True
         try:
-            while not self._items:  # (one may have come before the flag was set)
+            while not self._items and not self._woken:  # (one may have come before)
                 left = end - time.monotonic()
                 if left <= 0:
                     break
@@ -214,6 +218,14 @@ class Mailbox:
         finally:
             self._armed = False
         return bool(self._items)
+
+    def wake(self) -> None:
+        """End the current :meth:`wait` now, sample or not (from any thread): its reader has
+        something else to look at (it follows another leader, or it stops). A wake that
+        comes just before the wait starts is lost; the reader's own timeout bounds that."""
+        self._woken = True
+        if self._armed:
+            os.eventfd_write(self._fd, 1)
 
     @property
     def waiting(self) -> bool:

@@ -1,0 +1,112 @@
+"""A phase-locked follower's wait for its leader's state (``RobotAgent._await_leader``), on
+real mailboxes fed from another thread, without Zenoh: it returns when the state comes (not
+before its earliest time), at its deadline when none comes, at once when a repair gives it
+another leader (and then waits on that leader's mailbox), and at once when the robot stops."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from agents import robot
+from agents.robot import RobotAgent
+from agents.scenario import resolve_scenario
+from tests.waiting import until
+from transport.bridge import Mailbox, NodeStats
+from transport.config import SessionSettings
+
+#: A bound far above any wake-up here, far below the deadlines the tests set (s).
+PROMPT = 2.0
+
+
+class _Node:
+    """What the agent calls on its node: real mailboxes, no session."""
+
+    def __init__(self) -> None:
+        self.lock = threading.RLock()
+        self.stats = NodeStats()
+        self.boxes: dict[str, Mailbox] = {}
+        self.subscriptions: list[str] = []
+
+    def mailbox(self, key: str, size: int = 32) -> Mailbox:
+        self.boxes[key] = Mailbox(key, self.stats, size)
+        return self.boxes[key]
+
+    def unsubscribe(self, key: str) -> bool:
+        return self.boxes.pop(key, None) is not None
+
+    def publish(self, key: str, payload: bytes) -> None:
+        pass
+
+    def call_soon(self, fn: Callable[[], Any]) -> None:
+        fn()
+
+
+@pytest.fixture
+def agent(monkeypatch: pytest.MonkeyPatch) -> RobotAgent:
+    # slices far longer than the test: only an arrival, a wake or the deadline end a wait
+    monkeypatch.setattr(robot, "ARRIVAL_SLICE", 30.0)
+    sc = resolve_scenario("chain:3")
+    a = RobotAgent(sc, sc.ids[2], SessionSettings())
+    a.node = _Node()  # type: ignore[assignment]
+    a.supervisor_seen = True  # (a quorum: it may be repaired)
+    a._refresh_tree(time.time())
+    assert a.current_leader == 1
+    return a
+
+
+def _wait_in_thread(agent: RobotAgent, earliest: float, deadline: float) -> tuple[
+        threading.Thread, list[tuple[str, float]]]:
+    out: list[tuple[str, float]] = []
+    box = agent._mail[agent.current_leader]  # type: ignore[index]
+
+    def run() -> None:
+        out.append((agent._await_leader(box, earliest, deadline), time.monotonic()))
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    until(lambda: box._armed or out, 10, "the follower to sleep on its leader's mailbox")
+    return t, out
+
+
+def test_it_steps_when_the_state_comes_not_before_its_earliest_time(agent):
+    now = time.monotonic()
+    t, out = _wait_in_thread(agent, now + 0.3, now + 60.0)
+    agent._mail[1].keep("k", b"state", time.time())
+    t.join(PROMPT + 0.3)
+    assert out and out[0][0] == "arrival"
+    assert now + 0.3 <= out[0][1] < now + 0.3 + PROMPT
+
+
+def test_it_gives_up_at_its_deadline_when_no_state_comes(agent):
+    now = time.monotonic()
+    t, out = _wait_in_thread(agent, now, now + 0.15)
+    t.join(PROMPT + 0.15)
+    assert out and out[0][0] == "deadline" and out[0][1] >= now + 0.15
+
+
+def test_a_repair_wakes_it_and_it_waits_on_the_new_leaders_mailbox(agent):
+    now = time.monotonic()
+    old = agent._mail[1]
+    t, out = _wait_in_thread(agent, now, now + 60.0)
+    agent._on_alive(agent.keys.alive(agent.sc.ids[1]), False, time.time())  # its leader died
+    assert agent.current_leader == 0 and 0 in agent._mail and 1 not in agent._mail
+    until(lambda: not old._armed, PROMPT, "the follower to leave the old leader's mailbox")
+    until(lambda: agent._mail[0]._armed, PROMPT, "the follower to sleep on the new one")
+    assert t.is_alive()  # (no state from the new leader yet: still waiting)
+    agent._mail[0].keep("k", b"state", time.time())
+    t.join(PROMPT)
+    assert out and out[0][0] == "arrival" and out[0][1] < now + PROMPT
+
+
+def test_a_stop_wakes_it_at_once(agent):
+    now = time.monotonic()
+    t, out = _wait_in_thread(agent, now, now + 60.0)
+    agent._threads_stop.set()  # (what Service.stop sets, without an event loop)
+    agent._mail[1].wake()  # (what RobotAgent.stop does to every mailbox)
+    t.join(PROMPT)
+    assert out and out[0][0] == "stop" and out[0][1] < now + PROMPT
