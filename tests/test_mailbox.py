@@ -89,13 +89,19 @@ def test_wait_returns_at_once_when_a_sample_waits_and_times_out_when_none_comes(
     assert not box.wait(0.0) and not box.wait(-1.0)
 
 
-def test_a_blocked_reader_is_woken_by_the_next_sample():
-    box = Mailbox("k", NodeStats())
+def _blocked_reader(box: Mailbox) -> tuple[threading.Thread, list[bool]]:
+    """A thread blocked in ``box.wait(60.0)``, and where its result goes."""
     box.wait(0.0)  # (makes the eventfd)
     got: list[bool] = []
     reader = threading.Thread(target=lambda: got.append(box.wait(60.0)))
     reader.start()
     until(lambda: box._armed, 10, "the reader blocks in wait()")
+    return reader, got
+
+
+def test_a_blocked_reader_is_woken_by_the_next_sample():
+    box = Mailbox("k", NodeStats())
+    reader, got = _blocked_reader(box)
     box.keep("k", b"x", 0.0)
     reader.join(30)  # woken by the sample, long before its 60 s timeout
     assert not reader.is_alive() and got == [True]
@@ -103,11 +109,7 @@ def test_a_blocked_reader_is_woken_by_the_next_sample():
 
 def test_wake_ends_a_blocked_wait_without_a_sample_and_not_the_next_one():
     box = Mailbox("k", NodeStats())
-    box.wait(0.0)  # (makes the eventfd)
-    got: list[bool] = []
-    reader = threading.Thread(target=lambda: got.append(box.wait(60.0)))
-    reader.start()
-    until(lambda: box._armed, 10, "the reader blocks in wait()")
+    reader, got = _blocked_reader(box)
     box.wake()
     reader.join(30)  # ended by the wake, long before its 60 s timeout
     assert not reader.is_alive() and got == [False]
