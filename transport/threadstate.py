@@ -8,8 +8,8 @@ release deletes it and the next call builds a new one. :func:`keep_thread_state`
 the top of such a callback, takes one more ``PyGILState_Ensure`` reference on the calling
 thread, once, and never gives it back: the release after each call then only drops the GIL,
 and the state is reused (``bench/threadstate.py``: 145-204 us of CPU per message, both
-ends, against 306-378 us, on loopback; BENCHMARKS.md). The states are freed with the interpreter at exit, when every session is
-closed and no callback runs any more.
+ends, against 306-378 us, on loopback; BENCHMARKS.md). The states are freed with the
+interpreter at exit, when every session is closed and no callback runs any more.
 """
 
 from __future__ import annotations
