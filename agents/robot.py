@@ -142,8 +142,8 @@ class RobotAgent(FleetService):
         #: free-running schedule), and leader states taken beyond the first by one step
         self.idle_steps = self.merged_states = 0
         self._news = 0  # the current leader's states accepted since the last step
-        #: what ended each wait of the periodic loop: the leader's state, its deadline, or
-        #: the schedule (free-running, a root, or a leader gone silent)
+        #: what ended each wait of the periodic loop: the leader's state, its deadline, the
+        #: schedule (free-running, a root, or a leader gone silent), or a repair
         self.ticks = {"arrival": 0, "deadline": 0, "schedule": 0, "repair": 0}
         self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
         self.last_step = time.time()
@@ -342,14 +342,16 @@ class RobotAgent(FleetService):
                 lead is None or lead in self._subscribed):
             self._prune()  # (a robot that rejoined is no longer heard)
             return
-        old, self.current_leader = self.current_leader, lead
+        old = self.current_leader
         old_box = self._mail.get(old) if old is not None else None
         if lead is not None:
-            self._listen(lead)
+            self._listen(lead)  # (its mailbox first: the control thread looks for it)
+        self.current_leader = lead
+        self._news = 0  # (counted against the leader followed)
         self._prune()
+        self.role = role
         if old_box is not None:
             old_box.wake()  # a control thread asleep on it follows the new leader now
-        self.role = role
         first, self._tree_known = not self._tree_known, True
         if first and lead == self.membership.definition.leader_of(self.index):
             return  # the tree as designed: nothing was repaired
@@ -506,6 +508,8 @@ class RobotAgent(FleetService):
                 return "stop" if self.pause(earliest - now) else "arrival"
             if now >= deadline:
                 return "deadline"
+            if self.threads_stopping:
+                return "stop"
             box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
             if self.threads_stopping:
                 return "stop"

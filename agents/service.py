@@ -160,8 +160,8 @@ class Service(ABC):
 
         def run() -> None:
             outcome: BaseException | None = None
-            name_thread(f"{self.name}:{name}")  # e.g. agent25:control, in top -H
             try:
+                name_thread(f"{self.name}:{name}")  # e.g. agent25:control, in top -H
                 body()
             except BaseException as exc:  # handed to the awaiting task, which re-raises it
                 outcome = exc
@@ -215,8 +215,12 @@ class Service(ABC):
     async def main(self) -> None:
         """The service's body; returns once the service is stopping."""
 
-    async def run(self) -> int:
+    async def run(self, process: bool = False) -> int:
         """Run :meth:`main` with SIGTERM/SIGINT wired to :meth:`stop`; return the exit code.
+
+        ``process``: the service is its process's main program (:func:`run_service`); once
+        :meth:`main` has returned, SIGTERM is ignored (a process that runs services in turn,
+        such as a test, keeps its default, and so do the children it starts later).
 
         asyncio learns of a signal from a byte its C handler writes to the loop's self-pipe,
         the pipe that every ``call_soon_threadsafe`` from Zenoh's threads also writes to. A
@@ -238,7 +242,12 @@ class Service(ABC):
             await self.main()
         finally:
             for sig in installed:
-                loop.remove_signal_handler(sig)
+                loop.remove_signal_handler(sig)  # (which puts back SIGTERM's default: death)
+            if process and signal.SIGTERM in installed:
+                # stopped: a second SIGTERM (two stoppers at once, as `fleet stop` and the
+                # run that started the fleet) must not kill the process while it tears down
+                # and make a clean exit look like a crash; SIGKILL still ends it
+                signal.signal(signal.SIGTERM, signal.SIG_IGN)
         return self.exit_code
 
 
@@ -255,7 +264,7 @@ def run_service(service: Service, *, fast_exit: bool = False) -> int:
         level=logging.INFO, stream=sys.stderr,
         format=f"%(asctime)s {service.name} %(levelname)s %(message)s",
     )
-    code = asyncio.run(service.run())
+    code = asyncio.run(service.run(process=True))
     if fast_exit:
         logging.shutdown()
         sys.stdout.flush()

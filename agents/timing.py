@@ -30,11 +30,11 @@ LOCK_MARGIN = 0.002
 #: one, until the lock would be lost. A step without the state uses the previous one, and
 #: the late state then makes one step more; its followers step on both, so down a chain the
 #: surplus adds up. With a fifth of a period a 50-robot chain on a loaded machine published
-#: 25-27 Hz instead of 20; with one period, 20.3-21.4 Hz with 9-12% host steal, and 20.0
-#: with none. Three periods removed most of the surplus under steal (15 states computed
-#: from a leader state used before, against 180), but a follower then waits for a slow
-#: leader instead of keeping its own rate, and the median robot fell to 16.6-19.4 Hz
-#: (BENCHMARKS.md).
+#: 25-27 Hz instead of 20; with one period, 20.0-21.4 Hz with 6-12% host steal (median
+#: robot), and 20.0 with none. Three periods cut the surplus under 9-12% steal (15 states
+#: computed from a leader state used before, against 180), but a follower then waits for a
+#: slow leader instead of keeping its own rate: under 26% steal the median robot fell to
+#: 16.6 Hz, against 19.5 with one period (BENCHMARKS.md).
 LATE_SHARE = 1.0
 
 

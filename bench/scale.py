@@ -573,19 +573,19 @@ class FleetRun:
 def wait_steady(runs: list[FleetRun], limit: float) -> None:
     """Wait up to ``limit`` s until the chain of every run has caught up (:func:`settled`,
     slices of :data:`STEADY_SLICE` s); record the wait in each outcome's phases, and a note
-    for a chain still catching up when the wait ends. A fleet whose states carry no
-    provenance (no chain) is steady at once."""
+    for a chain still catching up when the wait ends. A fleet that is not a chain
+    (``--scenario potential``) is not waited for; a chain whose tail sent no state with
+    provenance in a slice is not steady yet."""
     t0 = time.monotonic()
     medians: dict[int, list[float]] = {i: [] for i in range(len(runs))}
     for run in runs:
         run.tail_median()  # (start the slices now)
-    pending = set(medians)
+    pending = {i for i, run in enumerate(runs) if run.args.scenario == "chain"}
     while pending and time.monotonic() - t0 < limit:
         time.sleep(STEADY_SLICE)
         for i in sorted(pending):
             m = runs[i].tail_median()
             if m is None:
-                pending.discard(i)
                 continue
             medians[i].append(m)
             if settled(medians[i]):

@@ -106,7 +106,6 @@ def test_a_repair_wakes_it_and_it_waits_on_the_new_leaders_mailbox(agent):
 def test_a_stop_wakes_it_at_once(agent):
     now = time.monotonic()
     t, out = _wait_in_thread(agent, now, now + 60.0)
-    agent._threads_stop.set()  # (what Service.stop sets, without an event loop)
-    agent._mail[1].wake()  # (what RobotAgent.stop does to every mailbox)
+    agent.stop("test")  # (from this thread: no event loop runs here)
     t.join(PROMPT)
     assert out and out[0][0] == "stop" and out[0][1] < now + PROMPT

@@ -20,6 +20,7 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
         await h.wait_for(lambda: all(h.latest(r) is not None and h.latest(r).src is not None
                                      for r in h.sc.ids[1:]), 20, "every follower to hear")
         start = {r: len(h.states.get(r, [])) for r in h.sc.ids}
+        seen_stats = {r: len(h.events_of("stats", r)) for r in h.sc.ids}
         await h.wait_for(lambda: all(len(h.states.get(r, [])) - start[r] >= 60
                                      for r in h.sc.ids), 30, "60 more states from each robot")
         # every robot gave back what its start-up freed (agents.memory), the event-mode
@@ -54,7 +55,15 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
         assert max(hops.values()) < 0.010, hops  # no control-period wait in event mode
     else:  # phase-locked: a follower's ticks are mostly woken by its leader's state
         for rid in h.sc.ids[1:]:
-            last = h.events_of("stats", rid)[-1].detail
-            ticks = last["ticks"]
-            assert ticks["arrival"] > ticks["deadline"] + ticks["schedule"], (rid, last)
-            assert last["idle_steps"] <= ticks["deadline"] + ticks["schedule"] + 1, (rid, last)
+            # counted from the first stats after every follower heard its leader (start-up
+            # ticks, before that, are left out), or the one before if no later one is left
+            events = h.events_of("stats", rid)
+            k = seen_stats[rid] if len(events) > seen_stats[rid] + 1 else seen_stats[rid] - 1
+            last, first = events[-1].detail, events[k].detail if k >= 0 else {}
+            ticks = {k: v - first.get("ticks", {}).get(k, 0) for k, v in last["ticks"].items()}
+            idle = last["idle_steps"] - first.get("idle_steps", 0)
+            assert ticks["arrival"] > ticks["deadline"] + ticks["schedule"], (rid, ticks)
+            # a step without news follows a deadline or a schedule tick (or a state that
+            # came but was not newer: the stale count)
+            stale = last["stale"] - first.get("stale", 0)
+            assert idle <= ticks["deadline"] + ticks["schedule"] + stale + 1, (rid, last)

@@ -225,7 +225,8 @@ def test_body_twist_is_scaled_as_a_whole(ux, uy, uw, th, vmax, wmax):
     free = body_twist((ux, uy, uw), th, False, 0.2, 1e9, 1e9)
     t = body_twist((ux, uy, uw), th, False, 0.2, vmax, wmax)
     assert abs(t.vx) <= vmax * (1 + 1e-12) and abs(t.wz) <= wmax * (1 + 1e-12)
-    if free.vx and free.wz:  # the same curvature
+    # the same curvature (where both twists are normal floats: a subnormal loses its digits)
+    if min(abs(free.vx), abs(free.wz), abs(t.vx), abs(t.wz)) > 1e-300:
         assert math.isclose(t.wz / t.vx, free.wz / free.vx, rel_tol=1e-9)
 
 

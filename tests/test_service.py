@@ -7,6 +7,10 @@ logic."""
 from __future__ import annotations
 
 import asyncio
+import signal
+import socket
+import subprocess
+import sys
 import threading
 import time
 
@@ -157,3 +161,32 @@ def test_a_close_gets_what_the_stop_left_of_its_budget(cap, since, later):
         assert got == pytest.approx(STOP_BUDGET - spent)
     if since is not None:  # a later close never gets more
         assert close_budget(cap, since + later) <= got
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(60)
+async def test_sigterms_that_keep_coming_while_it_stops_do_not_make_it_a_crash(tmp_path):
+    """Two stoppers at once (``fleet stop`` and the run that started the fleet) send a
+    process more than one SIGTERM. One that came after the service stopped, while the process
+    tore down, used to kill it (status -15, reported as a crash). A real router process is
+    sent SIGTERM every 10 ms until it exits: its status is 0."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    log = (tmp_path / "router.log").open("w")
+    proc = subprocess.Popen([sys.executable, "-m", "agents.cli", "router", "--listen",
+                             f"tcp/127.0.0.1:{port}"], stdout=subprocess.PIPE, stderr=log,
+                            text=True)
+    try:
+        assert proc.stdout is not None
+        line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 30)
+        assert "listening" in line, line
+        while proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            await asyncio.sleep(0.01)
+        assert proc.wait(30) == 0, (tmp_path / "router.log").read_text()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        log.close()

@@ -8,7 +8,6 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.robot import STALE_PERIODS
 from agents.timing import LATE_SHARE, LOCK_MARGIN, Ticker, late_wait
 
 PERIOD = 0.05
@@ -78,14 +77,13 @@ def test_late_and_early_states_never_make_two_ticks_a_period_nor_run_the_schedul
 @settings(max_examples=200, deadline=None)
 @given(st.floats(1e-3, 1.0), st.sampled_from(["locked", "free"]), st.booleans())
 def test_only_a_locked_follower_waits_for_a_late_state_and_never_long(period, timing, locked):
-    """A phase-locked follower with a live leader waits some periods for a late state, and
-    gives up before that leader's last state goes stale (it then brakes); a free-running
-    one, or one whose leader is silent, does not wait."""
+    """A phase-locked follower with a live leader waits a share of a period for a late
+    state (at most a period, until its lock would be lost); a free-running one, or
+    one whose leader is silent, does not wait."""
     wait = late_wait(period, timing, locked)  # type: ignore[arg-type]
     if timing == "locked" and locked:
         assert wait == LATE_SHARE * period
-        # its deadline: a period to the tick, then the wait, all before the state is stale
-        assert period + wait < max(0.5, STALE_PERIODS * period)
+        assert wait <= period  # (until the lock would be lost, two periods after the state)
     else:
         assert wait == 0.0
 

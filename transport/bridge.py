@@ -204,7 +204,6 @@ class Mailbox:
             self._poll = select.poll()
             self._poll.register(self._fd, select.POLLIN)
         end = time.monotonic() + timeout
-        self._woken = False
         self._armed = True
         try:
             while not self._items and not self._woken:  # (one may have come before)
@@ -217,12 +216,13 @@ class Mailbox:
                         os.eventfd_read(self._fd)
         finally:
             self._armed = False
+            self._woken = False  # (a wake ends the wait it came in, or the next one)
         return bool(self._items)
 
     def wake(self) -> None:
         """End the current :meth:`wait` now, sample or not (from any thread): its reader has
         something else to look at (it follows another leader, or it stops). A wake that
-        comes just before the wait starts is lost; the reader's own timeout bounds that."""
+        comes while no one waits ends the next wait at once, so none is lost."""
         self._woken = True
         if self._armed:
             os.eventfd_write(self._fd, 1)

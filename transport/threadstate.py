@@ -7,9 +7,12 @@ back with ``PyGILState_Release``, and since nothing else holds the thread's Pyth
 release deletes it and the next call builds a new one. :func:`keep_thread_state`, called at
 the top of such a callback, takes one more ``PyGILState_Ensure`` reference on the calling
 thread, once, and never gives it back: the release after each call then only drops the GIL,
-and the state is reused (``bench/threadstate.py``: 145-204 us of CPU per message, both
-ends, against 306-378 us, on loopback; BENCHMARKS.md). The states are freed with the
-interpreter at exit, when every session is closed and no callback runs any more.
+and the state is reused (``bench/threadstate.py``: medians of 152 and 202 us of CPU per
+message, both ends, against 374 and 373 us, on loopback; BENCHMARKS.md). The states are
+freed with the interpreter at exit, when every session is closed and no callback runs any
+more; the state of a Zenoh thread that ends before that is not freed (one small object
+per such thread; whether Zenoh's runtime ever ends a thread that runs callbacks was not
+checked).
 """
 
 from __future__ import annotations
@@ -19,13 +22,14 @@ import threading
 
 __all__ = ["keep_thread_state"]
 
-_kept: set[int] = set()  # idents of the threads whose state is kept (changed under the GIL)
+#: ``kept`` is set on the thread state it was kept for (a thread-local lives in the thread
+#: state: a new state, even on a thread whose ident was used before, has not got it)
+_local = threading.local()
 
 
 def keep_thread_state() -> None:
-    """Keep the calling thread's Python thread state from now on (once per thread; the
-    caller holds the GIL, as every Python callback does)."""
-    ident = threading.get_ident()
-    if ident not in _kept:
+    """Keep the calling thread's Python thread state from now on (once per thread state;
+    the caller holds the GIL, as every Python callback does)."""
+    if not getattr(_local, "kept", False):
         ctypes.pythonapi.PyGILState_Ensure()  # (returns PyGILState_LOCKED: already held)
-        _kept.add(ident)
+        _local.kept = True
