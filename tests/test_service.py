@@ -7,6 +7,7 @@ logic."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import signal
 import socket
 import subprocess
@@ -181,10 +182,13 @@ async def test_sigterms_that_keep_coming_while_it_stops_do_not_make_it_a_crash(t
         assert proc.stdout is not None
         line = await asyncio.wait_for(asyncio.to_thread(proc.stdout.readline), 30)
         assert "listening" in line, line
-        while proc.poll() is None:
+        deadline = time.monotonic() + 30
+        code = None
+        while code is None and time.monotonic() < deadline:
             proc.send_signal(signal.SIGTERM)
-            await asyncio.sleep(0.01)
-        assert proc.wait(30) == 0, (tmp_path / "router.log").read_text()
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                code = proc.wait(timeout=0.01)  # (else the next SIGTERM, 10 ms on)
+        assert code == 0, (code, (tmp_path / "router.log").read_text())
     finally:
         if proc.poll() is None:
             proc.kill()
