@@ -503,16 +503,14 @@ class RobotAgent(FleetService):
         leader's first state.
         """
         while True:
+            if self.threads_stopping:
+                return "stop"
             now = time.monotonic()
             if box.waiting:
                 return "stop" if self.pause(earliest - now) else "arrival"
             if now >= deadline:
                 return "deadline"
-            if self.threads_stopping:
-                return "stop"
             box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
-            if self.threads_stopping:
-                return "stop"
             lead = self.current_leader
             current = self._mail.get(lead) if lead is not None else None
             if current is not box:  # repaired meanwhile

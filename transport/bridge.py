@@ -157,7 +157,7 @@ class Mailbox:
         self._items: list[tuple[str, bytes, float]] = []
         self._lock = threading.Lock()
         self._armed = False  # a reader is blocked in wait(): keep() writes to _fd
-        self._woken = False  # wake() was called during the current wait()
+        self._woken = False  # wake() was called since the last wait() ended
         self._poll: Any = None  # select.poll on _fd (select.select fails past fd 1023)
 
     def __del__(self) -> None:
