@@ -55,6 +55,11 @@ __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "recording_path",
 
 _log = logging.getLogger(__name__)
 
+#: Seconds between two deliveries of the fleet's states to the supervisor (each keeps its
+#: receive time): one period of a 20 Hz stream. A wake-up per state cost an event-mode hop of
+#: a recorded chain about 0.1 ms (BENCHMARKS.md, 2026-12-21, fourth session).
+STATE_BATCH = 0.05
+
 #: Seconds between two rounds of the recording's Foxglove channels (agents/scene.py), per
 #: robot (a round costs about 0.35 ms of CPU per robot), and at least.
 SCENE_PERIOD_PER_ROBOT = 0.01
@@ -341,9 +346,12 @@ class Supervisor(FleetService):
         return self.keys.supervisor_alive
 
     def setup(self, node: Node) -> None:
-        # states and commands: the newest per key, as the agents take them, so a flood on one
-        # key costs bounded work; everything else in order
-        node.subscribe(self.keys.all_states, self._on_any, latest_only=True)
+        # states: every 20 Hz stream of the fleet, recorded, not on any control path: in
+        # batches (no wake-up of the loop per state, which would come at the moment the
+        # state's follower needs the machine), at most BATCH_DEPTH per key and batch, so a
+        # flood on one key costs bounded work; commands: the newest per key, as the agents
+        # take them; everything else in order
+        node.subscribe(self.keys.all_states, self._on_any, batch=STATE_BATCH)
         node.subscribe(self.keys.all_cmds, self._on_any, latest_only=True)
         for key in (self.keys.trajectory, self.keys.shape, self.keys.events, self.keys.clock,
                     self.keys.inject):

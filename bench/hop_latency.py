@@ -17,7 +17,8 @@ In this order:
     the Zenoh callback; process K records receive time minus origin time. Per hop = that / K.
     **agents, event mode**: ``agent --scenario chain:{K+1} --control event`` for every robot,
     plus a supervisor that starts the (sine) trajectory, so the leader moves. An observer node
-    in this process subscribes to every state. Per hop = information age of the last robot's
+    in this process subscribes to every state, taking them in batches every 50 ms (each with
+    its arrival time) as the supervisor does. Per hop = information age of the last robot's
     states (``State.t - State.src.origin``) / K; "direct" per hop = a follower's ``State.t``
     minus the send time of the leader state it used (``src.leader``, ``src.leader_seq``),
     pooled over the K followers.
@@ -88,6 +89,9 @@ PAYLOAD_BYTES = 156
 PERIODIC_VARIANTS: dict[str, list[str]] = {"free": ["--free-run"], "locked": ["--phase-lock"]}
 #: Aims of issue #8.
 EVENT_RATIO_AIM = 2.0
+#: The observer takes the agents' states in batches, every this many seconds
+#: (``Node.subscribe(batch=...)``), as the supervisor records them
+OBSERVER_BATCH = 0.05
 PERIODIC_HOP_AIM_MS = 5.0
 
 
@@ -235,8 +239,10 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
             await node.open()
             # "tail": only the last robot's states, as the bare chain's last relay records
             # only its stream (every other hop then has one subscriber, the next robot)
+            # in batches, as the supervisor records: a wake-up of this process per state
+            # would come at the moment the state's follower needs the machine
             node.subscribe(keys.state(tail_id) if args.observer == "tail" else keys.all_states,
-                           on_state)
+                           on_state, batch=OBSERVER_BATCH)
             node.subscribe(keys.events, on_event)
             if args.spawn == "fork" or (args.spawn == "auto" and n > FORK_THRESHOLD):
                 # as clusterspace run starts a fleet this large
@@ -282,6 +288,9 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
             await asyncio.sleep(args.window)
             t1 = time.time()
             res.busy = busy.stop()
+            await asyncio.sleep(2 * OBSERVER_BATCH)  # the window's last batch is delivered
+            if node.stats.coalesced:
+                res.note = f"the observer dropped {node.stats.coalesced} states (batch full)"
         finally:
             if node is not None:
                 node.close_sync()

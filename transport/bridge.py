@@ -15,6 +15,10 @@ zenoh-python has no asyncio API and runs subscriber callbacks on its own threads
   it holds :attr:`Node.lock` too (:meth:`Node.locked`);
 - with ``latest_only=True`` only the newest sample per key is kept while the loop is busy, and
   at most one drain is scheduled per burst (for state streams, where old samples are useless);
+- with ``batch=SECONDS`` the Zenoh thread only stores the sample (each key's newest
+  :data:`BATCH_DEPTH`, in order) and a timer of the loop delivers what arrived every
+  ``batch`` s: no wake-up of the loop per sample, for a subscriber of many streams that is
+  not on any control path (the supervisor's recording);
 - a :class:`Mailbox` (:meth:`Node.mailbox`) keeps the samples of one key on Zenoh's
   receiving thread and wakes nobody: its owner takes them when it needs them (a periodic
   control tick), so a state stream costs no hand-over to the loop at all;
@@ -41,7 +45,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Literal, get_args
+from typing import Any, Final, Literal, get_args
 
 import zenoh
 
@@ -51,8 +55,8 @@ from transport.exceptions import ConfigError, TransportError
 from transport.threadstate import keep_thread_state
 
 __all__ = [
-    "AttachedHandler", "Congestion", "DataHandler", "LivelinessHandler", "Mailbox", "Node",
-    "NodeStats",
+    "BATCH_DEPTH", "AttachedHandler", "Congestion", "DataHandler", "LivelinessHandler",
+    "Mailbox", "Node", "NodeStats",
 ]
 
 _log = logging.getLogger(__name__)
@@ -61,6 +65,11 @@ _log = logging.getLogger(__name__)
 #: default, right for state streams where a newer sample follows), or ``"block"`` until it
 #: is queued (nothing is lost, for senders whose every message must arrive).
 Congestion = Literal["drop", "block"]
+
+#: How many samples per key a ``batch`` subscription keeps between two deliveries (older
+#: ones are dropped and counted in ``NodeStats.coalesced``): a 20 Hz stream brings one or
+#: two per 50 ms batch, and a flood on one key costs bounded work.
+BATCH_DEPTH: Final = 8
 
 #: A data handler: ``handler(key, payload, receive_time)``, called on the event-loop thread.
 DataHandler = Callable[[str, bytes, float], None]
@@ -117,6 +126,17 @@ def _copy_out(sample: Any) -> tuple[str, bytes, float] | None:
     if sample.kind != zenoh.SampleKind.PUT:
         return None
     return str(sample.key_expr), sample.payload.to_bytes(), time.time()
+
+
+def _copy_out_direct(sample: Any) -> tuple[str, bytes, float] | None:
+    """:func:`_copy_out` for a callback that runs on Zenoh's own receiving thread: that
+    thread keeps its Python thread state, and a sample that cannot be read is skipped."""
+    keep_thread_state()
+    try:
+        return _copy_out(sample)
+    except Exception as exc:
+        _log.debug("zenoh callback failed: %s", exc)
+        return None
 
 
 def _retrieve_exception(future: asyncio.Future[None]) -> None:
@@ -253,7 +273,8 @@ class NodeStats:
     delivered : int
         Samples handed to a handler on the event loop.
     coalesced : int
-        Samples of ``latest_only`` subscriptions replaced by a newer one before delivery.
+        Samples of ``latest_only`` (or ``batch``, or mailbox) subscriptions replaced by a
+        newer one before delivery.
     published : int
         Successful puts.
     dropped : int
@@ -574,7 +595,7 @@ class Node:
     # --- subscribing ---
 
     def subscribe(self, key_expr: str, handler: DataHandler, *, latest_only: bool = False,
-                  direct: bool = False) -> None:
+                  direct: bool = False, batch: float | None = None) -> None:
         """Subscribe ``handler`` to ``key_expr``.
 
         Parameters
@@ -594,17 +615,38 @@ class Node:
             Run ``handler`` on the Zenoh thread that received the sample, holding
             :attr:`lock`, instead of on the event loop (see the module docstring for what
             such a handler may do). ``latest_only`` does not apply: every sample is handled.
+        batch : float or None, default None
+            Deliver on a timer of the event loop, every ``batch`` s (0.001 to 10), what
+            arrived since the last delivery: each key's newest :data:`BATCH_DEPTH` samples
+            (only the newest with ``latest_only``), in order per key, keys in the order they
+            first arrived. Each sample keeps its receive time. The loop is not woken per
+            sample; on a machine whose caches go cold between wake-ups each of those costs
+            more than the handling (BENCHMARKS.md). For subscribers of many streams that are
+            not on a control path. Samples still waiting at :meth:`close` are dropped.
 
         Raises
         ------
+        ConfigError
+            If ``batch`` is not a number in range, or is given with ``direct``.
         TransportError
             If the node is not open or Zenoh refuses the key expression.
         """
+        if batch is not None:
+            if isinstance(batch, bool) or not isinstance(batch, (int, float)) \
+                    or not 0.001 <= batch <= 10.0:
+                raise ConfigError(f"subscribe {key_expr!r}: batch must be a number of seconds "
+                                  f"within 0.001..10, got {batch!r}")
+            if direct:
+                raise ConfigError(f"subscribe {key_expr!r}: batch and direct exclude each other")
         session = self._require_open("subscribe")
         loop = self._loop
         if loop is None:
             raise TransportError(f"node {self.name!r}: subscribe: no event loop")
         callback: Any
+        if batch is not None:
+            self._subscribe_batched(session, loop, key_expr, handler, float(batch),
+                                    1 if latest_only else BATCH_DEPTH)
+            return
         if direct:
             # on Zenoh's own receiving thread: no hand-over to a thread of zenoh-python's
             callback = zenoh.handlers.Callback(self._direct_callback(handler), indirect=False)
@@ -740,12 +782,7 @@ class Node:
         lock = self.lock
 
         def on_sample(sample: Any) -> None:  # on a zenoh thread: handle it here
-            keep_thread_state()
-            try:
-                got = _copy_out(sample)
-            except Exception as exc:
-                _log.debug("zenoh callback failed: %s", exc)
-                return
+            got = _copy_out_direct(sample)
             if got is None:
                 return
             key, payload, now = got
@@ -802,6 +839,46 @@ class Node:
                 _log.debug("zenoh callback failed: %s", exc)
 
         return on_sample
+
+    def _subscribe_batched(self, session: Any, loop: asyncio.AbstractEventLoop, key_expr: str,
+                           handler: DataHandler, period: float, depth: int) -> None:
+        """``subscribe(..., batch=period)``: samples wait on the Zenoh thread, and a timer of
+        the loop delivers them every ``period`` s while the subscription lasts."""
+        stats = self.stats
+        pending: dict[str, list[tuple[bytes, float]]] = {}
+        lock = threading.Lock()
+
+        def on_sample(sample: Any) -> None:  # on Zenoh's receiving thread: store, return
+            got = _copy_out_direct(sample)
+            if got is None:
+                return
+            key, payload, now = got
+            with lock:
+                stats.received += 1
+                waiting = pending.get(key)
+                if waiting is None:
+                    pending[key] = [(payload, now)]
+                    return
+                if len(waiting) >= depth:
+                    del waiting[0]
+                    stats.coalesced += 1
+                waiting.append((payload, now))
+
+        def tick() -> None:  # on the loop
+            if self._closed or subscriber not in self._subscribers:
+                return  # closed or unsubscribed: what still waits is dropped
+            with lock:
+                items = list(pending.items())
+                pending.clear()
+            for key, samples in items:
+                for payload, now in samples:
+                    self._deliver(handler, key, payload, now)
+            loop.call_later(period, tick)
+
+        self._declare_subscriber(session, key_expr,
+                                 zenoh.handlers.Callback(on_sample, indirect=False))
+        subscriber = self._subscribers[-1]
+        loop.call_later(period, tick)
 
     def _deliver(self, handler: DataHandler, key: str, payload: bytes, now: float) -> None:
         """Run a data handler on the loop, containing its exceptions."""
