@@ -52,33 +52,62 @@ class _NoNode:
         fn()
 
 
+class FollowerTick:
+    """One follower of ``scenario`` (robot ``robot``) without Zenoh: :meth:`prepare` makes
+    its leader's next state (the leader's work), :meth:`run` is the follower's tick on it
+    (decode, check, accept, then the step: plant, law, limits, State, encode).
+
+    Raises
+    ------
+    ValueError
+        If the robot is not a follower of the scenario.
+    """
+
+    def __init__(self, scenario: str, robot: int) -> None:
+        sc = resolve_scenario(scenario)
+        self.agent = agent = RobotAgent(sc, robot, SessionSettings())
+        agent.node = _NoNode()  # type: ignore[assignment]
+        agent._refresh_tree(time.time())
+        lead = agent.current_leader
+        if lead is None:
+            raise ValueError(f"robot {robot} of {scenario} is not a follower")
+        agent.track.t0 = time.time()  # the trajectory runs
+        self.lead = sc.ids[lead]
+        self.key = agent.keys.state(self.lead)
+        self.seq = 0
+        self.payload = self.prepare()
+
+    def prepare(self) -> bytes:
+        """The leader's next state, encoded (kept for :meth:`run`)."""
+        self.seq += 1
+        st = State(id=self.lead, seq=self.seq, t=time.time(), pose=(0.01 * self.seq, 1.0, 0.0),
+                   vel=(0.2, 0.0, 0.0), src=None, role="follower")
+        self.payload = encode_state(st)
+        return self.payload
+
+    def run(self) -> None:
+        """The follower's tick on the prepared state."""
+        agent = self.agent
+        agent._on_state(self.key, self.payload, time.time())
+        agent.last_step = time.time() - 0.05
+        agent._step()
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--scenario", default="chain:50")
     ap.add_argument("--robot", type=int, default=25, help="a follower's id")
     ap.add_argument("--ticks", type=int, default=2000)
     ns = ap.parse_args()
-    sc = resolve_scenario(ns.scenario)
-    agent = RobotAgent(sc, ns.robot, SessionSettings())
-    agent.node = _NoNode()  # type: ignore[assignment]
-    agent._refresh_tree(time.time())
-    lead = agent.current_leader
-    if lead is None:
-        ap.error(f"robot {ns.robot} of {ns.scenario} is not a follower")
-    agent.track.t0 = time.time()  # the trajectory runs
-    key = agent.keys.state(sc.ids[lead])
-    seq = 0
+    try:
+        follower = FollowerTick(ns.scenario, ns.robot)
+    except ValueError as exc:
+        ap.error(str(exc))
 
     def tick() -> None:
-        nonlocal seq
-        seq += 1
-        st = State(id=sc.ids[lead], seq=seq, t=time.time(), pose=(0.01 * seq, 1.0, 0.0),
-                   vel=(0.2, 0.0, 0.0), src=None, role="follower")
-        payload = encode_state(st)  # (the leader's work, outside the timing)
+        follower.prepare()  # (the leader's work, outside the timing)
         t = time.perf_counter()
-        agent._on_state(key, payload, time.time())
-        agent.last_step = time.time() - 0.05
-        agent._step()
+        follower.run()
         times.append(time.perf_counter() - t)
 
     times: list[float] = []
