@@ -365,6 +365,8 @@ class Supervisor(FleetService):
                                      lambda: self._scene.tick(time.time())))]
 
     def finish(self) -> None:
+        if self.node is not None:
+            self.node.flush()  # the states of the last batch are recorded too
         self._scene.tick(time.time())  # the last round: no event since the last tick is lost
         self._note("stopped", {"reason": self.stop_reason})
 

@@ -124,6 +124,20 @@ async def test_an_unsubscribed_batch_delivers_nothing_more() -> None:
         assert [r[1] for r in calls.rows] == [0]
 
 
+async def test_flush_delivers_what_waits_at_once() -> None:
+    keys = FleetKeys("batchflush")
+    async with Node(SessionSettings(), name="local") as node:
+        calls = _Calls(node)
+        node.subscribe(keys.state(1), calls, batch=10.0)  # (its timer will not fire here)
+        node.publish(keys.state(1), _state(1, 0))
+        await until_async(lambda: node.stats.received == 1, TIMEOUT, "the sample to arrive")
+        assert calls.rows == []
+        node.flush()
+        assert [r[1] for r in calls.rows] == [0]
+        node.flush()  # nothing more waits
+        assert len(calls.rows) == 1
+
+
 @pytest.mark.parametrize("bad", [0.0, -1.0, 11.0, True, "0.1", float("nan")])
 async def test_a_bad_batch_is_refused_naming_it(bad: object) -> None:
     async with Node(SessionSettings(), name="local") as node:

@@ -348,6 +348,7 @@ class Node:
         self._live_subscribers: list[Any] = []
         self._live_tokens: list[Any] = []
         self._lock = threading.Lock()
+        self._batch_drains: list[Callable[[], bool]] = []  # one per batch subscription
         #: Held by every handler and by loop code that shares state with direct handlers.
         self.lock = threading.RLock()
         self._opening = False
@@ -864,21 +865,34 @@ class Node:
                     stats.coalesced += 1
                 waiting.append((payload, now))
 
-        def tick() -> None:  # on the loop
+        def drain() -> bool:  # on the loop: deliver what waits; False once it has ended
             if self._closed or subscriber not in self._subscribers:
-                return  # closed or unsubscribed: what still waits is dropped
+                return False  # closed or unsubscribed: what still waits is dropped
             with lock:
                 items = list(pending.items())
                 pending.clear()
             for key, samples in items:
                 for payload, now in samples:
                     self._deliver(handler, key, payload, now)
-            loop.call_later(period, tick)
+            return True
+
+        def tick() -> None:
+            if drain():
+                loop.call_later(period, tick)
+            else:
+                self._batch_drains.remove(drain)
 
         self._declare_subscriber(session, key_expr,
                                  zenoh.handlers.Callback(on_sample, indirect=False))
         subscriber = self._subscribers[-1]
+        self._batch_drains.append(drain)
         loop.call_later(period, tick)
+
+    def flush(self) -> None:
+        """Deliver now what the ``batch`` subscriptions hold (on the event-loop thread): a
+        recorder that stops calls it first, so the last batch is not lost."""
+        for drain in list(self._batch_drains):
+            drain()
 
     def _deliver(self, handler: DataHandler, key: str, payload: bytes, now: float) -> None:
         """Run a data handler on the loop, containing its exceptions."""
