@@ -498,6 +498,11 @@ class RobotAgent(FleetService):
         state came, the deadline passed, the robot lost its leader (it leads now: step at
         once), or the service is stopping.
 
+        What arrives is checked at once (:meth:`_collect`, holding the node's lock): only a
+        state of the leader that is accepted ends the wait, so a malformed, forged-id or
+        stale sample on the leader's key is counted and the robot sleeps on; it cannot set
+        when the robot steps.
+
         A repair that gives the robot another leader wakes it (:meth:`Mailbox.wake`): it
         goes on waiting on the new leader's mailbox, with the whole late wait for the new
         leader's first state.
@@ -507,7 +512,15 @@ class RobotAgent(FleetService):
                 return "stop"
             now = time.monotonic()
             if box.waiting:
-                return "stop" if self.pause(earliest - now) else "arrival"
+                node = self.node
+                if node is None:
+                    return "stop"
+                with node.lock:
+                    self._collect()
+                    came = self._news > 0
+                if came:
+                    return "stop" if self.pause(earliest - time.monotonic()) else "arrival"
+                continue  # rejected or stale (counted): wait on
             if now >= deadline:
                 return "deadline"
             box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)

@@ -17,6 +17,7 @@ from agents.robot import RobotAgent
 from agents.scenario import resolve_scenario
 from tests.waiting import until
 from transport.bridge import Mailbox, NodeStats
+from transport.codec import State, encode_state
 from transport.config import SessionSettings
 
 #: A bound far above any wake-up here, far below the deadlines the tests set (s).
@@ -59,6 +60,18 @@ def agent(monkeypatch: pytest.MonkeyPatch) -> RobotAgent:
     return a
 
 
+def _arrive(agent: RobotAgent, index: int, seq: int, *, rid: int | None = None,
+            t: float | None = None, payload: bytes | None = None) -> None:
+    """Put robot ``index``'s state ``seq`` in its mailbox, as Zenoh's thread would (``rid``:
+    the id the state claims, ``t``: its time, ``payload``: raw bytes instead)."""
+    own = agent.sc.ids[index]
+    if payload is None:
+        payload = encode_state(State(own if rid is None else rid, seq,
+                                     time.time() if t is None else t,
+                                     (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), role="follower"))
+    agent._mail[index].keep(agent.keys.state(own), payload, time.time())
+
+
 def _wait_in_thread(agent: RobotAgent, earliest: float, deadline: float) -> tuple[
         threading.Thread, list[tuple[str, float]]]:
     out: list[tuple[str, float]] = []
@@ -76,7 +89,7 @@ def _wait_in_thread(agent: RobotAgent, earliest: float, deadline: float) -> tupl
 def test_it_steps_when_the_state_comes_not_before_its_earliest_time(agent):
     now = time.monotonic()
     t, out = _wait_in_thread(agent, now + 0.3, now + 60.0)
-    agent._mail[1].keep("k", b"state", time.time())
+    _arrive(agent, 1, 1)
     t.join(PROMPT + 0.3)
     assert out and out[0][0] == "arrival"
     assert now + 0.3 <= out[0][1] < now + 0.3 + PROMPT
@@ -98,7 +111,7 @@ def test_a_repair_wakes_it_and_it_waits_on_the_new_leaders_mailbox(agent):
     until(lambda: not old._armed, PROMPT, "the follower to leave the old leader's mailbox")
     until(lambda: agent._mail[0]._armed, PROMPT, "the follower to sleep on the new one")
     assert t.is_alive()  # (no state from the new leader yet: still waiting)
-    agent._mail[0].keep("k", b"state", time.time())
+    _arrive(agent, 0, 1)
     t.join(PROMPT)
     assert out and out[0][0] == "arrival" and out[0][1] < now + PROMPT
 
@@ -109,3 +122,28 @@ def test_a_stop_wakes_it_at_once(agent):
     agent.stop("test")  # (from this thread: no event loop runs here)
     t.join(PROMPT)
     assert out and out[0][0] == "stop" and out[0][1] < now + PROMPT
+
+
+def test_only_an_accepted_leader_state_ends_the_wait(agent):
+    """A malformed sample, one claiming another robot's id and a stale one are counted
+    and the follower sleeps on: they cannot set when it steps."""
+    _arrive(agent, 1, 5)
+    with agent.node.lock:  # (a first state, taken as a tick would)
+        agent._collect()
+    agent._news = 0  # (stepped on)
+    now = time.monotonic()
+    t, out = _wait_in_thread(agent, now, now + 60.0)
+    before = agent.rejects.total
+    _arrive(agent, 1, 0, payload=b"\x93not a state")  # malformed
+    until(lambda: agent.rejects.total == before + 1, PROMPT, "the malformed one counted")
+    _arrive(agent, 1, 6, rid=agent.sc.ids[0])  # another robot's id on the leader's key
+    until(lambda: agent.rejects.total == before + 2, PROMPT, "the forged id counted")
+    stale = agent.stale
+    _arrive(agent, 1, 4, t=time.time() - 10.0)  # older than the one held
+    until(lambda: agent.stale == stale + 1, PROMPT, "the stale one counted")
+    until(lambda: agent._mail[1]._armed, PROMPT, "the follower to sleep on")
+    assert t.is_alive() and not out
+    _arrive(agent, 1, 6)
+    t.join(PROMPT)
+    assert out and out[0][0] == "arrival"
+    assert agent.heard[1][0].seq == 6
