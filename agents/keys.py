@@ -33,6 +33,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from agents.scenario import Scenario
 from cluster.leadfollower import LeadFollower
+from cluster.potential import PotentialField
 from transport.keys import FleetKeys
 from transport.security import (
     CA_CERT,
@@ -262,8 +263,12 @@ def robot_sources(sc: Scenario) -> dict[int, frozenset[int]]:
       root: the live robot of least depth, ties to the smallest id. So robot ``i`` may need
       every robot ``j`` with ``(depth j, id j) < (depth i, id i)``: its ancestors and every
       robot that can become the root while ``i`` lives;
-    - other distributed definitions (potential fields): the dependency sets of the
-      definition (:meth:`cluster.base.ClusterDefinition.dependencies`), its neighbours.
+    - potential fields: every other robot. Re-wiring around lost robots
+      (:mod:`cluster.rewire`) can add an edge between any two survivors that had a
+      neighbour each, and with the cluster-space gradient a robot's rows of ``J^-1`` then
+      reach along the new graph, while the router's rules are fixed when it starts;
+    - other distributed definitions: the dependency sets of the definition
+      (:meth:`cluster.base.ClusterDefinition.dependencies`), its neighbours.
 
     Parameters
     ----------
@@ -284,6 +289,8 @@ def robot_sources(sc: Scenario) -> dict[int, frozenset[int]]:
         rank = {i: (depth[i], ids[i]) for i in range(len(ids))}
         return {ids[i]: frozenset(ids[j] for j in range(len(ids)) if rank[j] < rank[i])
                 for i in range(len(ids))}
+    if isinstance(d, PotentialField):
+        return {r: frozenset(ids) - {r} for r in ids}
     deps = d.dependencies()
     return {ids[i]: frozenset(ids[j] for j in deps[i] if j != i) for i in range(len(ids))}
 

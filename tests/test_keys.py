@@ -11,6 +11,7 @@ import json
 import stat
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -18,9 +19,12 @@ from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from agents.keys import KeysError, issue_fleet, issue_robot, robot_sources, scenario_access
+from agents.robot import RobotAgent
+from agents.roles import PotentialMember
 from agents.scenario import parse_scenario_text, resolve_scenario
 from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
+from cluster.potential import PotentialField
 from tests.fleet import REPO
 from transport.config import SessionSettings, add_session_args, build_config, settings_from_args
 from transport.exceptions import ConfigError
@@ -129,10 +133,27 @@ def test_robot_sources_cover_every_leader_the_repair_rule_can_pick(ref):
                     assert sc.ids[lead] in sources[sc.ids[i]], (ref, alive, i, lead)
 
 
+@pytest.mark.parametrize("ref", ["potential:4", "paper_potential_triangle", "potential_star"])
+def test_robot_sources_cover_every_neighbour_re_wiring_can_give(ref):
+    sc = resolve_scenario(ref)
+    assert isinstance(sc.definition, PotentialField)
+    sources = robot_sources(sc)
+    n = sc.n
+    for i in range(n):
+        agent = RobotAgent(sc, sc.ids[i], SessionSettings())  # (no node: events go nowhere)
+        role = agent.role
+        assert isinstance(role, PotentialMember)
+        others = [j for j in range(n) if j != i]
+        for k in range(1, n - 1):
+            for lost in itertools.combinations(others, k):
+                for j in role.rewired(frozenset(lost), time.time()):
+                    assert sc.ids[j] in sources[sc.ids[i]], (ref, lost, i, j)
+
+
 def test_robot_sources_of_a_chain_are_its_ancestors_and_of_others_their_needs():
     assert robot_sources(SC) == {1: frozenset(), 2: {1}, 3: {1, 2}}
-    pot = resolve_scenario("potential:3")
-    assert robot_sources(pot) == {1: {2}, 2: {1, 3}, 3: {2}}
+    pot = resolve_scenario("potential:3")  # (re-wiring may give any survivor: all)
+    assert robot_sources(pot) == {1: {2, 3}, 2: {1, 3}, 3: {1, 2}}
     central = resolve_scenario("paper_centralized_line")
     assert central.centralized
     assert all(not s for s in robot_sources(central).values())
