@@ -37,6 +37,7 @@ __all__ = [
     "ClockOffset",
     "LagEstimate",
     "clock_offsets",
+    "clock_shift",
     "final_error",
     "formation_error_series",
     "formation_errors",
@@ -167,6 +168,13 @@ def clock_offsets(events: Iterable[Mapping[str, Any]]) -> dict[int, ClockOffset]
                     "rtt_ms": float(np.median(rtt[best])) * 1000.0,
                     "probes": float(len(probes))}
     return out
+
+
+def clock_shift(clocks: Mapping[int, ClockOffset], rid: int) -> float:
+    """Seconds to subtract from robot ``rid``'s timestamps to read them on the supervisor's
+    clock (0 when its offset is unknown), from :func:`clock_offsets`."""
+    off = clocks.get(rid)
+    return off["offset_ms"] / 1000.0 if off is not None else 0.0
 
 
 def percentile(values: Sequence[float], q: float) -> float | None:

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from agents.metrics import GRID_HZ
+from agents.metrics import GRID_HZ, ClockOffset, clock_shift
 from agents.scenario import Scenario
 from cluster.formation import formation_poses
 from cluster.leadfollower import LeadFollower
@@ -39,17 +39,24 @@ def snapshot_links(sc: Scenario) -> list[tuple[int, int]]:
     return [(i, (i + 1) % d.n) for i in range(d.n)]
 
 
+def _clocks(rep: Mapping[str, Any]) -> dict[int, ClockOffset]:
+    """The report's clock offsets by robot id (report.json keys them by string)."""
+    return {int(k): v for k, v in rep.get("clock_offsets", {}).items()}
+
+
 def _lag_panel(ax: Any, d: LeadFollower, sc: Scenario, rep: Mapping[str, Any],
                data: RunRecord, colors: list[str]) -> None:
     """Every robot's y(t) less its place in the formation (relative to the root), so that
     the curves would coincide without lag; the lag behind the root in the legend."""
     place = formation_poses(d, np.zeros(3), sc.shape.base)
     t0 = data.t0 or 0.0
+    clocks = _clocks(rep)
     for j, (rid, r) in enumerate(zip(sc.ids, rep["robots"], strict=True)):
-        rows = [row for row in data.states.get(rid, []) if row["t"] >= t0]
+        shift = clock_shift(clocks, rid)  # (its times on the supervisor's clock)
+        rows = [row for row in data.states.get(rid, []) if row["t"] - shift >= t0]
         if not rows:
             continue
-        t = np.array([row["t"] - t0 for row in rows])
+        t = np.array([row["t"] - shift - t0 for row in rows])
         y = np.array([row["pose"][1] for row in rows]) - (place[j, 1] - place[d.root, 1])
         lag = r["motion_lag_behind_root_s"]
         label = f"robot {rid} (depth {r['depth']})"
@@ -145,10 +152,12 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
     else:
         fig, ax = plt.subplots(figsize=(10, 4.5))
     t0 = data.t0 or 0.0
+    clocks = _clocks(rep)
     for j, rid in enumerate(sc.ids):
         rows = data.states.get(rid, [])
         if rows:
-            P = np.array([r["pose"] for r in rows if r["t"] >= t0] or [[0, 0, 0]])
+            shift = clock_shift(clocks, rid)
+            P = np.array([r["pose"] for r in rows if r["t"] - shift >= t0] or [[0, 0, 0]])
             ax.plot(P[:, 0], P[:, 1], color=colors[j % len(colors)], lw=1.2,
                     label=f"robot {rid}")
         if ref:
@@ -158,7 +167,7 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
         pts = []
         for rid in sc.ids:
             rows = data.states.get(rid, [])
-            k = np.searchsorted([r["t"] for r in rows], t0 + ts)
+            k = np.searchsorted([r["t"] for r in rows], t0 + ts + clock_shift(clocks, rid))
             if rows and k < len(rows):
                 pts.append(rows[k]["pose"][:2])
         if len(pts) == sc.n:

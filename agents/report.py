@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,8 +25,10 @@ from numpy.typing import NDArray
 from agents.markdown import render_markdown
 from agents.metrics import (
     GRID_HZ,
+    ClockOffset,
     LagEstimate,
     clock_offsets,
+    clock_shift,
     final_error,
     formation_error_series,
     motion_lag,
@@ -57,19 +60,22 @@ FloatArray = NDArray[np.float64]
 RunData = RunRecord
 
 
-def _grid(data: RunRecord) -> FloatArray:
+def _grid(data: RunRecord, clocks: Mapping[int, ClockOffset]) -> FloatArray:
     """The report's time grid (s, supervisor clock): from t0 to the last state, at GRID_HZ."""
     t0 = data.t0 if data.t0 is not None else min(
-        (s[0]["t"] for s in data.states.values() if s), default=0.0)
-    end = max((s[-1]["t"] for s in data.states.values() if s), default=t0)
+        (s[0]["t"] - clock_shift(clocks, rid) for rid, s in data.states.items() if s),
+        default=0.0)
+    end = max((s[-1]["t"] - clock_shift(clocks, rid) for rid, s in data.states.items() if s),
+              default=t0)
     return time_grid(t0, end, GRID_HZ)
 
 
-def _resample_rows(rows: list[StateRow],
-                   grid: FloatArray) -> tuple[FloatArray, NDArray[np.bool_]]:
-    """A robot's recorded poses on the grid, and where it was present."""
-    return resample([r["t"] for r in rows], np.array([r["pose"] for r in rows]).reshape(-1, 3),
-                    grid)
+def _resample_rows(rows: list[StateRow], grid: FloatArray,
+                   shift: float) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """A robot's recorded poses on the grid (its times less ``shift``, on the supervisor's
+    clock), and where it was present."""
+    return resample([r["t"] - shift for r in rows],
+                    np.array([r["pose"] for r in rows]).reshape(-1, 3), grid)
 
 
 def _lag_fields(est: LagEstimate | None, prefix: str) -> dict[str, Any]:
@@ -120,25 +126,25 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     sc = data.scenario
     d = sc.definition
     n = sc.n
-    grid = _grid(data)
+    clocks = clock_offsets(data.events)
+    grid = _grid(data, clocks)
     t0 = float(grid[0]) if grid.size else (data.t0 or 0.0)
     rel = grid - t0
     poses = np.zeros((grid.size, n, 3))
     present = np.zeros((grid.size, n), dtype=bool)
     for j, rid in enumerate(sc.ids):
-        poses[:, j], present[:, j] = _resample_rows(data.states.get(rid, []), grid)
+        poses[:, j], present[:, j] = _resample_rows(data.states.get(rid, []), grid,
+                                                    clock_shift(clocks, rid))
 
     def shape_at(k: int) -> dict[str, float]:
         return sc.shape.at(float(rel[k]))[0]
 
     err = (formation_error_series(d, poses, present, shape_at) if grid.size
            else np.zeros((0, n)))
-    clocks = clock_offsets(data.events)
 
     def corrected(rid: int, t: float) -> float:
         """A robot's timestamp on the supervisor's clock."""
-        off = clocks.get(rid)
-        return t - (off["offset_ms"] / 1000.0 if off is not None else 0.0)
+        return t - clock_shift(clocks, rid)
 
     root_id = sc.ids[d.root] if isinstance(d, LeadFollower) else None
     by_seq: dict[tuple[int, int], float] = {}
@@ -157,7 +163,8 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     hop = first_order_hop(sc)
     robots = []
     for j, rid in enumerate(sc.ids):
-        rows = [r for r in data.states.get(rid, []) if data.t0 is None or r["t"] >= data.t0]
+        rows = [r for r in data.states.get(rid, [])
+                if data.t0 is None or corrected(rid, r["t"]) >= data.t0]
         ages, hops = [], []
         leaders: Counter[int] = Counter()
         for r in rows:

@@ -161,6 +161,17 @@ def test_lags_of_4_and_6_s_are_measured_not_clipped(tmp_path: Path) -> None:
         assert not r["motion_lag_at_edge"] and not r["motion_lag_behind_root_at_edge"]
 
 
+def test_motion_lags_are_measured_on_the_supervisors_clock(
+        skewed: tuple[Path, dict[str, Any]]) -> None:
+    """Robot 2's clock is 1.5 s ahead and robot 3's 0.8 s behind: read on their own clocks,
+    the paths would put robot 2 5.5 s behind robot 1 and robot 3 -0.3 s behind robot 2."""
+    _, rep = skewed
+    r1, r2, r3 = rep["robots"]
+    assert r2["motion_lag_s"] == pytest.approx(4.0, abs=0.05)
+    assert r3["motion_lag_s"] == pytest.approx(2.0, abs=0.05)
+    assert r3["motion_lag_behind_root_s"] == pytest.approx(6.0, abs=0.05)
+
+
 def test_a_lag_at_the_edge_of_the_range_is_flagged_and_said(tmp_path: Path) -> None:
     sc = _scenario(20.0)  # settled part 14 s: +- 4.67 s, so 6 s behind the root is beyond
     _record(tmp_path, sc, {1: 0.0, 2: 0.0, 3: 0.0})
