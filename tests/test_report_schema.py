@@ -166,7 +166,7 @@ def test_motion_lags_are_measured_on_the_supervisors_clock(
     """Robot 2's clock is 1.5 s ahead and robot 3's 0.8 s behind: read on their own clocks,
     the paths would put robot 2 5.5 s behind robot 1 and robot 3 -0.3 s behind robot 2."""
     _, rep = skewed
-    r1, r2, r3 = rep["robots"]
+    _, r2, r3 = rep["robots"]
     assert r2["motion_lag_s"] == pytest.approx(4.0, abs=0.05)
     assert r3["motion_lag_s"] == pytest.approx(2.0, abs=0.05)
     assert r3["motion_lag_behind_root_s"] == pytest.approx(6.0, abs=0.05)
