@@ -158,24 +158,33 @@ class ClusterController:
     angular: NDArray[np.bool_]
     gains: Gains = field(default_factory=Gains)
     integral: FloatArray = field(init=False)
+    #: Variables whose integral the next :meth:`rate` holds (does not integrate): the law
+    #: sets it after a command it had to scale down (velocity limits, or the slowing near a
+    #: singularity), so the integral does not wind up while the robot cannot follow
+    #: (conditional integration).
+    hold: NDArray[np.bool_] = field(init=False)
 
     def __post_init__(self) -> None:
         self.angular = np.asarray(self.angular, dtype=bool)
         self._angular_idx = np.flatnonzero(self.angular)
         self.integral = np.zeros(self.angular.size)
+        self.hold = np.zeros(self.angular.size, dtype=bool)
 
     def reset(self) -> None:
-        """Clear the integral state."""
+        """Clear the integral state (and the hold)."""
         self.integral[:] = 0.0
+        self.hold[:] = False
 
     def rate(self, c: ArrayLike, c_des: ArrayLike, cdot_des: ArrayLike, dt: float) -> FloatArray:
-        """Commanded cluster rates ``cdot_des + Kp e + Ki int(e)`` for one step of length dt."""
+        """Commanded cluster rates ``cdot_des + Kp e + Ki int(e)`` for one step of length dt
+        (the integral of the variables in :attr:`hold` is kept as it is)."""
         e = np.asarray(c_des, dtype=np.float64) - np.asarray(c, dtype=np.float64)
         e.put(self._angular_idx, wrap(e.take(self._angular_idx)))  # faster than a bool mask
         out = np.asarray(cdot_des, dtype=np.float64) + self.gains.kp * e
         if self.gains.ki > 0:
             lim = self.gains.i_limit
-            self.integral = np.clip(self.integral + e * dt, -lim, lim)
+            step = np.where(self.hold, 0.0, e * dt) if self.hold.any() else e * dt
+            self.integral = np.clip(self.integral + step, -lim, lim)
             out = out + self.gains.ki * self.integral
         return np.asarray(out, dtype=np.float64)
 
@@ -206,8 +215,10 @@ def centralized_command(
     c = definition.kin(r)
     cdot = controller.rate(c, c_des, cdot_des, dt)
     rdot = (definition.inverse_jacobian(c) @ cdot).reshape(-1, 3)
+    factor = 1.0
     if limits is not None:
-        rdot, _ = scale_to_limits(rdot, limits, turn=turn)
+        rdot, factor = scale_to_limits(rdot, limits, turn=turn)
+    controller.hold[:] = factor < 1.0  # (anti-windup: see ClusterController.hold)
     return rdot
 
 

@@ -105,6 +105,8 @@ class CentralizedLaw(FormationLaw):
                                 self.controller, dt, self.limits, turn=self.controls_heading)
         self.condition = self.definition.condition(poses.reshape(-1))
         self.scale = speed_scale(self.condition)
+        if self.scale < 1.0:
+            self.controller.hold[:] = True  # (anti-windup: see ClusterController.hold)
         return u * self.scale if self.scale < 1.0 else u
 
 
@@ -121,8 +123,11 @@ class LeaderBlock:
                 dt: float) -> FloatArray:
         """Command (3,) of the lead robot."""
         u = self.controller.rate(pose, ref, ref_rate, dt)
+        factor = 1.0
         if self.limits is not None:
-            u = scale_to_limits(u, self.limits, turn=self.controls_heading)[0].reshape(3)
+            scaled, factor = scale_to_limits(u, self.limits, turn=self.controls_heading)
+            u = scaled.reshape(3)
+        self.controller.hold[:] = factor < 1.0  # (anti-windup: see ClusterController.hold)
         return u
 
 
@@ -181,11 +186,15 @@ class FollowerBlocks:
         if self.feedforward == "none":
             leader_vel = np.zeros_like(np.asarray(leader_vel, dtype=np.float64))
         u = follower_command(own, leader, leader_vel, cdot.reshape(-1, 3), body, psi0)
+        factors = np.ones(len(u))
         if self.limits is not None:
-            u = np.vstack([scale_to_limits(row, self.limits, turn=self.controls_heading)[0]
-                           for row in u])
+            rows = [scale_to_limits(row, self.limits, turn=self.controls_heading) for row in u]
+            u = np.vstack([r for r, _ in rows])
+            factors = np.array([f for _, f in rows])
         self.condition = np.array([follower_condition(float(d), body) for d in cb[:, 0]])
         self.scale = np.array([speed_scale(float(c)) for c in self.condition])
+        # anti-windup: a follower whose command was scaled down holds its block's integral
+        self.controller.hold[:] = np.repeat((factors < 1.0) | (self.scale < 1.0), 3)
         return np.asarray(u * self.scale[:, None], dtype=np.float64)
 
 

@@ -39,6 +39,7 @@ __all__ = [
     "Plant",
     "Vec3",
     "advance",
+    "limit_factor",
     "make_plant",
     "scale3",
 ]
@@ -273,12 +274,18 @@ def advance(plant: Plant, u: Vec3, dt: float, max_step: float) -> int:
     return k
 
 
-def scale3(u: Vec3, limits: VelocityLimits, turn: bool) -> Vec3:
-    """:func:`cluster.control.scale_to_limits` for one robot's command."""
+def limit_factor(u: Vec3, limits: VelocityLimits, turn: bool) -> float:
+    """The factor in (0, 1] :func:`cluster.control.scale_to_limits` applies to one robot's
+    command."""
     speed = math.sqrt(u[0] * u[0] + u[1] * u[1])
     rate = abs(u[2]) if turn else 0.0
-    f = min(1.0, limits.v_max / speed if speed > 0 else 1.0,
-            limits.w_max / rate if rate > 0 else 1.0)
+    return min(1.0, limits.v_max / speed if speed > 0 else 1.0,
+               limits.w_max / rate if rate > 0 else 1.0)
+
+
+def scale3(u: Vec3, limits: VelocityLimits, turn: bool) -> Vec3:
+    """:func:`cluster.control.scale_to_limits` for one robot's command."""
+    f = limit_factor(u, limits, turn)
     return (u[0] * f, u[1] * f, u[2] * f)
 
 
@@ -289,6 +296,8 @@ class _PI:
         self.gains = gains
         self.angular = angular
         self.integral = [0.0, 0.0, 0.0]
+        #: Hold the integral at the next :meth:`rate` (``ClusterController.hold``).
+        self.hold = False
 
     def rate(self, c: Vec3, c_des: Vec3, cd_des: Vec3, dt: float) -> Vec3:
         kp, ki = self.gains.kp, self.gains.ki
@@ -300,7 +309,8 @@ class _PI:
         if ki > 0:
             lim = self.gains.i_limit
             for j in range(3):
-                self.integral[j] = _clip(self.integral[j] + e[j] * dt, lim)
+                self.integral[j] = _clip(self.integral[j] + (0.0 if self.hold else e[j] * dt),
+                                         lim)
                 out[j] = out[j] + ki * self.integral[j]
         return (out[0], out[1], out[2])
 
@@ -326,7 +336,9 @@ class LeaderLaw:
     def command(self, pose: Vec3, ref: Vec3, ref_rate: Vec3, dt: float) -> Vec3:
         """World-frame command (vx, vy, w) towards ``ref`` moving at ``ref_rate``."""
         u = self._pi.rate(pose, ref, ref_rate, dt)
-        return scale3(u, self.limits, self.turn) if self.limits is not None else u
+        f = limit_factor(u, self.limits, self.turn) if self.limits is not None else 1.0
+        self._pi.hold = f < 1.0  # (anti-windup: ClusterController.hold)
+        return (u[0] * f, u[1] * f, u[2] * f) if f < 1.0 else u
 
 
 class FollowerLaw:
@@ -391,10 +403,12 @@ class FollowerLaw:
             turn = turn + cb[0] * leader_vel[2]
         u = (leader_vel[0] + ca * cd[0] - sa * turn, leader_vel[1] + sa * cd[0] + ca * turn,
              cd[2])
-        if self.limits is not None:
-            u = scale3(u, self.limits, self.turn)
+        f = limit_factor(u, self.limits, self.turn) if self.limits is not None else 1.0
+        if f < 1.0:
+            u = (u[0] * f, u[1] * f, u[2] * f)
         self.condition = follower_condition(cb[0], self.body)
         self.scale = speed_scale(self.condition)
+        self._pi.hold = f < 1.0 or self.scale < 1.0  # (anti-windup: ClusterController.hold)
         if self.scale < 1.0:
             u = (u[0] * self.scale, u[1] * self.scale, u[2] * self.scale)
         return u

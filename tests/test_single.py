@@ -5,8 +5,12 @@ plant's one-step integration equals the sub-stepped one."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from cluster.control import Gains, VelocityLimits
 from cluster.law import FollowerBlocks, LeaderBlock
@@ -217,3 +221,62 @@ def test_closed_form_steps_refuse_when_a_limit_would_bind():
     assert (p.pose, p.velocity) == before  # nothing changed
     assert p.steps((0.001, 0.0, 0.0), 0.01, 5)
     assert p.velocity[0] > 0
+
+
+# ------------------------------------------------------------------ anti-windup
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), v_max=st.floats(0.05, 3.0), steps=st.integers(2, 12))
+def test_the_integral_holds_after_a_scaled_command_on_both_paths(seed, v_max, steps):
+    """A follower whose last command was scaled down (its limits, or the slowing near a
+    singularity) does not integrate its error at the next step; otherwise it does. The
+    numpy blocks and the float law agree step by step."""
+    rng = np.random.default_rng(seed)
+    lf = LeadFollower.chain(2)
+    g = Gains(kp=1.0, ki=0.8, i_limit=50.0)
+    lim = VelocityLimits(v_max=v_max, w_max=2.0, a_max=1.0, alpha_max=1.0)
+    blocks = FollowerBlocks(lf, [1], g, lim)
+    fast = FollowerLaw(g, lim, psi0=lf.psi0)
+    lab = lf.labels[1]
+    shape = {f"d{lab}": 2.0, f"psi{lab}": 1.0, f"phi{lab}": 0.0}
+    rates = {f"d{lab}": 0.0, f"psi{lab}": 0.0, f"phi{lab}": 0.0}
+    c_des, cd_des = blocks.targets(shape, rates, np.zeros(3), np.zeros(3))
+    fc, fcd = fast.targets(2.0, 1.0, 0.0, (0.0, 0.0, 0.0), 0.0, 0.0)
+    scaled_before = False
+    for _ in range(steps):
+        # the follower anywhere from at its leader (a singularity: slowed) to far off
+        own = (float(rng.uniform(-0.02, 0.02)) if rng.random() < 0.3
+               else float(rng.uniform(-6, 6)), float(rng.uniform(-6, 6)), 0.0)
+        before = list(fast._pi.integral)
+        want = blocks.command(np.array([own]), np.zeros((1, 3)), np.zeros((1, 3)), c_des,
+                              cd_des, 0.05)[0]
+        got = fast.command(own, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), fc, fcd, 0.05)
+        assert close(got, want)
+        assert close(fast._pi.integral, blocks.controller.integral)
+        if scaled_before:
+            assert fast._pi.integral == before  # held
+        else:
+            assert fast._pi.integral != before  # integrated
+        # scaled down: slowed near the singularity, or a limit binds (the speed or the turn
+        # rate at its bound)
+        scaled_before = (fast.scale < 1.0 or math.hypot(got[0], got[1]) >= v_max * (1 - 1e-12)
+                         or abs(got[2]) >= lim.w_max * (1 - 1e-12))
+    assert fast._pi.hold == scaled_before == bool(blocks.controller.hold[0])
+
+
+def test_a_saturated_leader_stops_winding_up():
+    """Held 40 m off its reference with a 0.1 m/s limit, a leader's integral stops after the
+    first step: without the hold it would reach its 5 m s clamp in 5 s."""
+    g = Gains(kp=1.0, ki=1.0, i_limit=5.0)
+    lim = VelocityLimits(v_max=0.1, w_max=1.0, a_max=1.0, alpha_max=1.0)
+    law, block = LeaderLaw(g, lim), LeaderBlock(g, lim)
+    for _ in range(200):  # 10 s at 20 Hz, the robot never getting closer
+        law.command((0.0, 0.0, 0.0), (40.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.05)
+        block.command(np.zeros(3), np.array([40.0, 0.0, 0.0]), np.zeros(3), 0.05)
+    assert law._pi.integral[0] == pytest.approx(40.0 * 0.05)  # the first step only
+    assert block.controller.integral[0] == pytest.approx(40.0 * 0.05)
+    # 2 m past the reference the integral's push is cancelled: the command is not scaled, so
+    # the next step integrates again
+    law.command((42.0, 0.0, 0.0), (40.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.05)
+    assert law._pi.integral[0] == pytest.approx(2.0) and not law._pi.hold
+    law.command((42.0, 0.0, 0.0), (40.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.05)
+    assert law._pi.integral[0] == pytest.approx(2.0 - 2.0 * 0.05)
