@@ -201,7 +201,8 @@ def centralized_command(
     turn: bool = True,
 ) -> FloatArray:
     """One full-cluster step: ``rdot = J^-1(c) cdot_cmd``, scaled as a whole to the limits
-    (``turn`` as in :func:`scale_to_limits`).
+    (``turn`` as in :func:`scale_to_limits`). When the limits scale it down, every variable
+    of ``controller`` holds its integral at the next step (:attr:`ClusterController.hold`).
 
     Returns
     -------
