@@ -380,21 +380,19 @@ def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[
     sequence gaps, all robots).
     Robot times are moved onto the supervisor's clock with the estimated offsets first.
     """
-    from agents.metrics import clock_offsets
+    from agents.metrics import clock_offsets, clock_shift
     from agents.report import build_report
     from agents.runrecord import load_run
 
     data = load_run(run_dir)
-    # formation errors on the supervisor's clock: a host whose clock is shifted must not
-    # look out of place by its shift times its speed
-    for rid, off in clock_offsets(data.events).items():
-        for row in data.states.get(rid, []):
-            row["t"] = float(row["t"]) - off["offset_ms"] / 1000.0
+    # (the report reads robot times on the supervisor's clock: a host whose clock is shifted
+    # does not look out of place by its shift times its speed)
     rep = build_report(data, with_reference=False)
     ser = rep["series"]
     ts = np.asarray(ser["t"], dtype=np.float64) + float(ser["t0"])
     err = np.array([np.nan if e is None else e for e in ser["error_max"]], dtype=np.float64)
-    recv = {rid: [(float(r["t"]), int(r["seq"])) for r in rows]
+    clocks = clock_offsets(data.events)
+    recv = {rid: [(float(r["t"]) - clock_shift(clocks, rid), int(r["seq"])) for r in rows]
             for rid, rows in data.states.items()}
     first = float(applied[0]["t_start"]) if applied else t_end
     hold = (ts >= first - HOLD_WINDOW) & (ts < first)
