@@ -378,7 +378,8 @@ def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[
     second before the next fault or the end) and ``lost_states`` (states missing from the
     recording from :data:`LOST_MARGIN` s before the fault's start to 1 s after its end:
     sequence gaps, all robots).
-    Robot times are moved onto the supervisor's clock with the estimated offsets first.
+    Robot times are read on the supervisor's clock, with the estimated offsets (as the
+    report reads them).
     """
     from agents.metrics import clock_offsets, clock_shift
     from agents.report import build_report

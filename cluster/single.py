@@ -41,7 +41,6 @@ __all__ = [
     "advance",
     "limit_factor",
     "make_plant",
-    "scale3",
 ]
 
 #: A pose (x, y, th) or a velocity (vx, vy, w).
@@ -281,12 +280,6 @@ def limit_factor(u: Vec3, limits: VelocityLimits, turn: bool) -> float:
     rate = abs(u[2]) if turn else 0.0
     return min(1.0, limits.v_max / speed if speed > 0 else 1.0,
                limits.w_max / rate if rate > 0 else 1.0)
-
-
-def scale3(u: Vec3, limits: VelocityLimits, turn: bool) -> Vec3:
-    """:func:`cluster.control.scale_to_limits` for one robot's command."""
-    f = limit_factor(u, limits, turn)
-    return (u[0] * f, u[1] * f, u[2] * f)
 
 
 class _PI:

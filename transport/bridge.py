@@ -188,9 +188,9 @@ class Mailbox:
 
     def put(self, sample: Any) -> None:
         """Zenoh callback: keep this sample (dropping the oldest one when full)."""
-        keep_thread_state()  # (on a Zenoh thread: no new Python thread state per sample)
-        if sample.kind == zenoh.SampleKind.PUT:
-            self.keep(str(sample.key_expr), sample.payload.to_bytes(), time.time())
+        got = _copy_out_direct(sample)  # (on a Zenoh thread: it keeps its thread state)
+        if got is not None:
+            self.keep(*got)
 
     def keep(self, key: str, payload: bytes, t_recv: float) -> None:
         """Keep one sample's key, payload and receive time (dropping the oldest when full)."""
