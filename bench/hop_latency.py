@@ -16,9 +16,11 @@ In this order:
     20 Hz on ``r/0``; process k subscribes ``r/(k-1)`` and republishes on ``r/k`` from inside
     the Zenoh callback; process K records receive time minus origin time. Per hop = that / K.
     **agents, event mode**: ``agent --scenario chain:{K+1} --control event`` for every robot,
-    plus a supervisor that starts the (sine) trajectory, so the leader moves. An observer node
-    in this process subscribes to every state, taking them in batches every 50 ms (each with
-    its arrival time) as the supervisor does. Per hop = information age of the last robot's
+    plus a supervisor that starts the (sine) trajectory, so the leader moves and records every
+    state with its arrival time. An observer node in this process watches the last robot
+    until the chain delivers, then lets go, and the window's states are read from the
+    supervisor's recording afterwards (``--observer``, below). Per hop = information age of
+    the last robot's
     states (``State.t - State.src.origin``) / K; "direct" per hop = a follower's ``State.t``
     minus the send time of the leader state it used (``src.leader``, ``src.leader_seq``),
     pooled over the K followers.
@@ -35,11 +37,13 @@ bare relay's at each K, and a periodic hop p50 (age / K) of at most 5 ms at 20 H
 phase locking; ``free`` is not expected to meet it).
 
 How many processes receive each state matters on two cores: in the bare chain a hop's stream
-has one subscriber (the next relay), while by default an agent's state has three (its
-follower, the supervisor, which records every state, and the observer). ``--no-supervisor
---observer tail`` gives the agent chain the bare chain's fan-out: the observer starts the
-trajectory itself and subscribes to the last robot only (no "direct" column then).
-BENCHMARKS.md quotes both.
+has one subscriber (the next relay), while an agent's state has the two it has in a real run,
+its follower and the supervisor (``--observer none``, the default). ``--observer all`` adds
+the observer on every state, taking them in batches every 50 ms as the supervisor does (the
+default until 2026-12-21: BENCHMARKS.md's earlier tables). ``--no-supervisor --observer
+tail`` gives the agent
+chain the bare chain's fan-out: the observer starts the trajectory itself and subscribes to
+the last robot only (no "direct" column then). BENCHMARKS.md quotes them.
 
 All processes are Zenoh peers on 127.0.0.1 with multicast scouting off and the same lease;
 everyone connects to one seed (relay process 0, or the supervisor) and gossip forms the mesh.
@@ -81,6 +85,7 @@ from bench._common import (
     print_machine,
     table,
 )
+from transport.codec import Provenance, State
 
 RELAY = Path(__file__).resolve().parent / "_relay.py"
 #: Size of the bare relay payload: an encoded follower State is about 156 bytes.
@@ -190,7 +195,7 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                      logs: Path) -> Result:
     """A chain:{K+1} fleet of agents, a supervisor and an observer node."""
     from transport.bridge import Node
-    from transport.codec import Event, State, decode
+    from transport.codec import Event, decode
     from transport.config import SessionSettings
     from transport.keys import FleetKeys
 
@@ -238,11 +243,13 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
             node = Node(settings, name="observer")
             await node.open()
             # "tail": only the last robot's states, as the bare chain's last relay records
-            # only its stream (every other hop then has one subscriber, the next robot)
-            # in batches, as the supervisor records: a wake-up of this process per state
+            # only its stream (every other hop then has one subscriber, the next robot);
+            # "none": the tail's until the chain delivers, then nothing (the window's states
+            # are read from the supervisor's recording afterwards).
+            # In batches, as the supervisor records: a wake-up of this process per state
             # would come at the moment the state's follower needs the machine
-            node.subscribe(keys.state(tail_id) if args.observer == "tail" else keys.all_states,
-                           on_state, batch=OBSERVER_BATCH)
+            watched = keys.all_states if args.observer == "all" else keys.state(tail_id)
+            node.subscribe(watched, on_state, batch=OBSERVER_BATCH)
             node.subscribe(keys.events, on_event)
             if args.spawn == "fork" or (args.spawn == "auto" and n > FORK_THRESHOLD):
                 # as clusterspace run starts a fleet this large
@@ -281,6 +288,9 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                 for _ in range(2):  # (again, for an agent that missed the first)
                     node.publish(keys.trajectory, traj)
                     await asyncio.sleep(0.5)
+            if args.observer == "none":  # off the chain's data path from here on
+                node.unsubscribe(watched)
+                states.clear()
             await asyncio.sleep(args.warmup if mode == "event" else args.periodic_warmup)
             busy = Busy()
             busy.start()
@@ -296,6 +306,12 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                 node.close_sync()
             group.stop_all()
             res.bad_exits, res.stragglers = group.bad_exits(), list(group.stragglers)
+    if args.observer == "none":
+        states = recorded_states(logs / f"run-{label}{K}", keys.all_states)
+        for _, s in states:
+            sent_at[(s.id, s.seq)] = s.t
+        if not states:
+            res.note = "the supervisor's recording holds no state"
     window = [s for tr, s in states if t0 <= tr <= t1]
     for s in window:
         if s.src is None:
@@ -310,6 +326,27 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
     res.samples = len(res.per_hop)
     res.expected = round(args.window * args.rate)
     return res
+
+
+def recorded_states(run_dir: Path, all_states: str) -> list[tuple[float, State]]:
+    """The states a supervisor recorded in ``run_dir`` (on keys matching ``all_states``,
+    ``.../robot/*/state``), each with its arrival time at the supervisor, in file order."""
+    from agents.recording import read_recording
+    from agents.rundir import recordings
+
+    prefix, suffix = all_states.split("*", 1)
+    out: list[tuple[float, State]] = []
+    for path in recordings(run_dir):
+        for m in read_recording(path):
+            if not (m.topic.startswith(prefix) and m.topic.endswith(suffix)):
+                continue
+            d, src = m.data, m.data.get("src")
+            out.append((m.log_time, State(
+                id=d["id"], seq=d["seq"], t=d["t"], pose=tuple(d["pose"]),
+                vel=tuple(d["vel"]), role=d.get("role", ""),
+                src=None if src is None else Provenance(src["leader"], src["leader_seq"],
+                                                        src["origin"]))))
+    return out
 
 
 # ----------------------------------------------------------------------------- variants
@@ -527,13 +564,15 @@ def print_tables(args: argparse.Namespace, pairs: list[tuple[Result, Result]],
     print("\nAims (issue #8):\n")
     sup = ("with a supervisor recording every state" if args.supervisor
            else "without a supervisor")
-    obs = "every robot" if args.observer == "all" else "the last robot only"
+    obs = {"all": "every robot", "tail": "the last robot only",
+           "none": "no robot in the window (states read from the supervisor's recording)"
+           }[args.observer]
     print(f"(agent chains {sup}; the observer subscribed to {obs})\n")
     for bare, ag in pairs:
-        r = _ratio(ag.p(50), bare.p(50))
+        ratio = _ratio(ag.p(50), bare.p(50))
         print(f"- K = {ag.hops}: event-mode hop p50 {fmt(ag.p(50), 3)} ms <= "
-              f"{EVENT_RATIO_AIM:g} x bare {fmt(bare.p(50), 3)} ms (ratio {fmt(r, 2)}): "
-              f"{_verdict(r <= EVENT_RATIO_AIM)}")
+              f"{EVENT_RATIO_AIM:g} x bare {fmt(bare.p(50), 3)} ms (ratio {fmt(ratio, 2)}): "
+              f"{_verdict(ratio <= EVENT_RATIO_AIM)}")
     tail_periodic = [r for r in tails if r.what.startswith("agents-periodic")]
     for r in [r for _, r in periodic] + tail_periodic:
         p50 = r.p(50)
@@ -577,11 +616,13 @@ def main() -> int:
     ap.add_argument("--no-supervisor", dest="supervisor", action="store_false",
                     help="run the agent chains without a supervisor (the observer starts the "
                     "trajectory; nothing records every state)")
-    ap.add_argument("--observer", choices=["all", "tail"], default="all",
-                    help="the observer subscribes to every robot's states (all; the direct "
-                    "per-follower hop needs them) or to the last robot's only (tail: each "
-                    "other state then has one subscriber, its follower, as in the bare "
-                    "chain) (default all)")
+    ap.add_argument("--observer", choices=["all", "tail", "none"], default="none",
+                    help="the observer subscribes to every robot's states (all), to the last "
+                    "robot's only (tail: each other state then has one subscriber besides "
+                    "the supervisor, its follower), or to none once the chain delivers "
+                    "(none: the window's states are read from the supervisor's recording "
+                    "afterwards, so each state has the receivers it has in a real run, its "
+                    "follower and the supervisor; needs the supervisor) (default none)")
     ap.add_argument("--spawn", choices=["auto", "fork", "exec"], default="auto",
                     help="how agents start: forked by the fork server (agents/spawner.py), "
                     f"exec'd one by one, or auto: forked above {FORK_THRESHOLD} robots, as "
@@ -589,6 +630,9 @@ def main() -> int:
     ap.add_argument("--keep-logs", type=Path, default=None,
                     help="keep process logs in this folder (default: a temporary folder)")
     args = ap.parse_args()
+    if args.observer == "none" and not args.supervisor:
+        ap.error("--observer none (the default) reads the states from the supervisor's "
+                 "recording: with --no-supervisor, choose --observer all or tail")
     if args.no_periodic:
         args.periodic_hops, args.periodic_modes = [], []
     exit_on_signals()
