@@ -10,9 +10,12 @@ thread, once, and never gives it back: the release after each call then only dro
 and the state is reused (``bench/threadstate.py``: medians of 152 and 202 us of CPU per
 message, both ends, against 374 and 373 us, on loopback; BENCHMARKS.md). The states are
 freed with the interpreter at exit, when every session is closed and no callback runs any
-more; the state of a Zenoh thread that ends before that is not freed (one small object
-per such thread; whether Zenoh's runtime ever ends a thread that runs callbacks was not
-checked).
+more; the state of a Zenoh thread that ends before that would not be freed (one small
+object per such thread). None was seen to end: with the agents' pools
+(:data:`transport.config.SMALL_RUNTIME`) and with Zenoh's defaults, a subscriber's
+``indirect=False`` callbacks ran on the same one (two) native thread ids over five bursts of
+50 samples 14 s apart (eclipse-zenoh 1.10.2, 2026-12-21). The threads that did end in the
+idle gaps, two in each run, never ran a callback.
 """
 
 from __future__ import annotations
