@@ -139,6 +139,18 @@ def _copy_out_direct(sample: Any) -> tuple[str, bytes, float] | None:
         return None
 
 
+def _never(key: str, payload: bytes, t: float) -> None:
+    """A :data:`DataHandler` that is never called (the slot of a subscription that hands
+    its samples to an attached handler)."""
+    raise AssertionError("unreachable")
+
+
+def _bind_attachment(handler: AttachedHandler, attachment: bytes | None) -> DataHandler:
+    """``handler`` as a :data:`DataHandler` for one sample whose attachment is
+    ``attachment``."""
+    return lambda key, payload, t: handler(key, payload, attachment, t)
+
+
 def _retrieve_exception(future: asyncio.Future[None]) -> None:
     """Done callback of an abandoned open: consume its outcome (no "never retrieved")."""
     if not future.cancelled():
@@ -737,32 +749,20 @@ class Node:
         loop = self._loop
         if loop is None:
             raise TransportError(f"node {self.name!r}: subscribe_attached: no event loop")
-        stats = self.stats
-
-        def deliver(key: str, payload: bytes, attachment: bytes | None, now: float) -> None:
-            self._deliver(lambda k, p, t: handler(k, p, attachment, t), key, payload, now)
-
-        def on_sample(sample: Any) -> None:  # on a zenoh thread: copy out, hand over, return
-            try:
-                got = _copy_out(sample)
-                if got is None:
-                    return
-                att = sample.attachment
-                stats.received += 1
-                loop.call_soon_threadsafe(deliver, got[0], got[1],
-                                          None if att is None else att.to_bytes(), got[2])
-            except RuntimeError:  # event loop closed: the node is going away
-                pass
-            except Exception as exc:
-                _log.debug("zenoh callback failed: %s", exc)
-
-        self._declare_subscriber(session, key_expr, on_sample)
+        self._declare_subscriber(session, key_expr, self._fifo_callback(loop, attached=handler))
 
     def _fifo_callback(
-        self, loop: asyncio.AbstractEventLoop, handler: DataHandler
+        self, loop: asyncio.AbstractEventLoop, handler: DataHandler | None = None, *,
+        attached: AttachedHandler | None = None,
     ) -> Callable[[Any], None]:
+        """The Zenoh-thread callback of an event-loop subscription: copy the sample out and
+        hand it to ``handler(key, payload, t)`` on the loop, or, with ``attached``, to
+        ``attached(key, payload, attachment, t)`` (exactly one of the two is given)."""
+        if (handler is None) == (attached is None):
+            raise TypeError("_fifo_callback: give exactly one of handler and attached")
         stats = self.stats
         deliver = self._deliver
+        plain: DataHandler = handler if handler is not None else _never
 
         def on_sample(sample: Any) -> None:  # on a zenoh thread: copy out, hand over, return
             try:
@@ -770,7 +770,13 @@ class Node:
                 if got is None:
                     return
                 stats.received += 1
-                loop.call_soon_threadsafe(deliver, handler, *got)
+                if attached is None:
+                    loop.call_soon_threadsafe(deliver, plain, *got)
+                else:
+                    att = sample.attachment
+                    loop.call_soon_threadsafe(
+                        deliver, _bind_attachment(attached, None if att is None
+                                                  else att.to_bytes()), *got)
             except RuntimeError:  # event loop closed: the node is going away
                 pass
             except Exception as exc:
