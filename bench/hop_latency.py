@@ -16,14 +16,13 @@ In this order:
     20 Hz on ``r/0``; process k subscribes ``r/(k-1)`` and republishes on ``r/k`` from inside
     the Zenoh callback; process K records receive time minus origin time. Per hop = that / K.
     **agents, event mode**: ``agent --scenario chain:{K+1} --control event`` for every robot,
-    plus a supervisor that starts the (sine) trajectory, so the leader moves and records every
-    state with its arrival time. An observer node in this process watches the last robot
+    plus a supervisor, which starts the (sine) trajectory, so the leader moves, and records
+    every state with its arrival time. An observer node in this process watches the last robot
     until the chain delivers, then lets go, and the window's states are read from the
     supervisor's recording afterwards (``--observer``, below). Per hop = information age of
-    the last robot's
-    states (``State.t - State.src.origin``) / K; "direct" per hop = a follower's ``State.t``
-    minus the send time of the leader state it used (``src.leader``, ``src.leader_seq``),
-    pooled over the K followers.
+    the last robot's states (``State.t - State.src.origin``) / K; "direct" per hop = a
+    follower's ``State.t`` minus the send time of the leader state it used (``src.leader``,
+    ``src.leader_seq``), pooled over the K followers.
 (b) the same agent chain in **periodic** mode at 20 Hz for each ``--periodic-hops`` K (default
     4) and each ``--periodic-modes`` variant: ``free`` runs ``--free-run`` loops, ``locked``
     adds ``--phase-lock`` to every agent's command line (a follower stepping right after its
@@ -41,9 +40,9 @@ has one subscriber (the next relay), while an agent's state has the two it has i
 its follower and the supervisor (``--observer none``, the default). ``--observer all`` adds
 the observer on every state, taking them in batches every 50 ms as the supervisor does (the
 default until 2026-12-21: BENCHMARKS.md's earlier tables). ``--no-supervisor --observer
-tail`` gives the agent
-chain the bare chain's fan-out: the observer starts the trajectory itself and subscribes to
-the last robot only (no "direct" column then). BENCHMARKS.md quotes them.
+tail`` gives the agent chain the bare chain's fan-out: the observer starts the trajectory
+itself and subscribes to the last robot only (no "direct" column then). BENCHMARKS.md
+quotes them.
 
 All processes are Zenoh peers on 127.0.0.1 with multicast scouting off and the same lease;
 everyone connects to one seed (relay process 0, or the supervisor) and gossip forms the mesh.
