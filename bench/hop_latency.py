@@ -306,7 +306,7 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
             group.stop_all()
             res.bad_exits, res.stragglers = group.bad_exits(), list(group.stragglers)
     if args.observer == "none":
-        states = recorded_states(logs / f"run-{label}{K}", keys.all_states)
+        states = recorded_states(logs / f"run-{label}{K}", ref)
         for _, s in states:
             sent_at[(s.id, s.seq)] = s.t
         if not states:
@@ -327,25 +327,23 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
     return res
 
 
-def recorded_states(run_dir: Path, all_states: str) -> list[tuple[float, State]]:
-    """The states a supervisor recorded in ``run_dir`` (on keys matching ``all_states``,
-    ``.../robot/*/state``), each with its arrival time at the supervisor, in file order."""
-    from agents.recording import read_recording
-    from agents.rundir import recordings
+def recorded_states(run_dir: Path, ref: str) -> list[tuple[float, State]]:
+    """The states the supervisor of scenario ``ref`` recorded in ``run_dir``, each with its
+    arrival time at the supervisor (:func:`agents.runrecord.load_run`; none if it recorded
+    nothing)."""
+    from agents.runrecord import load_run
+    from agents.scenario import resolve_scenario
 
-    prefix, suffix = all_states.split("*", 1)
-    out: list[tuple[float, State]] = []
-    for path in recordings(run_dir):
-        for m in read_recording(path):
-            if not (m.topic.startswith(prefix) and m.topic.endswith(suffix)):
-                continue
-            d, src = m.data, m.data.get("src")
-            out.append((m.log_time, State(
-                id=d["id"], seq=d["seq"], t=d["t"], pose=tuple(d["pose"]),
-                vel=tuple(d["vel"]), role=d.get("role", ""),
-                src=None if src is None else Provenance(src["leader"], src["leader_seq"],
-                                                        src["origin"]))))
-    return out
+    try:
+        data = load_run(run_dir, resolve_scenario(ref))
+    except FileNotFoundError:
+        return []
+    return [(r["recv"], State(id=r["id"], seq=r["seq"], t=r["t"],
+                              pose=(r["pose"][0], r["pose"][1], r["pose"][2]),
+                              vel=(r["vel"][0], r["vel"][1], r["vel"][2]), role=r["role"],
+                              src=None if (p := r["src"]) is None
+                              else Provenance(p["leader"], p["leader_seq"], p["origin"])))
+            for rows in data.states.values() for r in rows]
 
 
 # ----------------------------------------------------------------------------- variants

@@ -45,7 +45,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Final, Literal, get_args
+from typing import Any, Final, Literal, cast, get_args
 
 import zenoh
 
@@ -137,12 +137,6 @@ def _copy_out_direct(sample: Any) -> tuple[str, bytes, float] | None:
     except Exception as exc:
         _log.debug("zenoh callback failed: %s", exc)
         return None
-
-
-def _never(key: str, payload: bytes, t: float) -> None:
-    """A :data:`DataHandler` that is never called (the slot of a subscription that hands
-    its samples to an attached handler)."""
-    raise AssertionError("unreachable")
 
 
 def _bind_attachment(handler: AttachedHandler, attachment: bytes | None) -> DataHandler:
@@ -762,7 +756,7 @@ class Node:
             raise TypeError("_fifo_callback: give exactly one of handler and attached")
         stats = self.stats
         deliver = self._deliver
-        plain: DataHandler = handler if handler is not None else _never
+        plain = cast(DataHandler, handler)  # (None only with attached, then unused)
 
         def on_sample(sample: Any) -> None:  # on a zenoh thread: copy out, hand over, return
             try:
