@@ -23,8 +23,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from agents.rundir import RunDirError
-from agents.scenario import Scenario, ScenarioError, resolve_scenario, scenario_names
+from agents.runs.rundir import RunDirError
+from agents.scenario.spec import Scenario, ScenarioError, resolve_scenario, scenario_names
 from cluster.exceptions import SpecificationError
 from transport.config import (
     SessionSettings,
@@ -51,7 +51,7 @@ def _scenario_arg(p: argparse.ArgumentParser, positional: bool = False) -> None:
 
 def _fleet_args(p: argparse.ArgumentParser) -> None:
     """Topology choice and session flags of a whole fleet (``run``, ``fleet start``)."""
-    from agents.topology import ROUTER_THRESHOLD
+    from agents.fleet.topology import ROUTER_THRESHOLD
 
     top = p.add_mutually_exclusive_group()
     top.add_argument("--router", dest="topology", action="store_const", const="router",
@@ -83,7 +83,7 @@ def _port(text: str) -> int:
 
 def _view_port(ns: argparse.Namespace) -> int | None:
     """The viewer port of ``run --view`` / ``fleet start --view``, or None for no viewer."""
-    from agents.view import DEFAULT_PORT
+    from agents.views.foxglove import DEFAULT_PORT
 
     if ns.view_port is not None:
         return int(ns.view_port)
@@ -122,7 +122,7 @@ def _with_scenario_security(ns: argparse.Namespace, sc: Scenario) -> None:
 
 
 def _fleet_settings(ns: argparse.Namespace, sc: Scenario) -> SessionSettings:
-    from agents.fleetctl import PENDING_KEYS
+    from agents.fleet.control import PENDING_KEYS
 
     if ns.lease_ms is None:
         ns.lease_ms = sc.lease_ms
@@ -183,7 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("ros2-sim-robot", help="a stand-in ROS 2 robot (rmw_zenoh wire format: "
                        "cmd_vel in, odom out at 50 Hz)")
-    from agents.ros2sim import add_standin_args
+    from agents.bases.standin import add_standin_args
 
     add_standin_args(p)
     add_session_args(p)
@@ -244,7 +244,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     sub.add_parser("scenarios", help="list and check the shipped scenarios")
 
-    from agents.drill import add_parser as add_hosts_parser
+    from agents.fleet.drill import add_parser as add_hosts_parser
 
     add_hosts_parser(sub)
     p = sub.add_parser("view", help="serve a running fleet to Foxglove over WebSocket")
@@ -277,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _link(ns: argparse.Namespace) -> Any:
-    from agents.link import LinkImpairment, parse_duration
+    from agents.robot.link import LinkImpairment, parse_duration
 
     try:
         return LinkImpairment(delay=parse_duration(ns.link_delay), loss=ns.link_loss)
@@ -358,7 +358,7 @@ def _cmd_inject(ns: argparse.Namespace, sc: Scenario, settings: SessionSettings)
 
 
 def _cmd_simulate(ns: argparse.Namespace, sc: Scenario) -> int:
-    from agents.plots import plot_reference
+    from agents.runs.plots import plot_reference
     from cluster.simulator import simulate
 
     model = ns.model or sc.model
@@ -376,7 +376,7 @@ def _cmd_simulate(ns: argparse.Namespace, sc: Scenario) -> int:
 
 
 def _cmd_keys(ns: argparse.Namespace, sc: Scenario) -> int:
-    from agents.keys import issue_fleet, issue_robot, scenario_access
+    from agents.fleet.certs import issue_fleet, issue_robot, scenario_access
     from transport.security import ACCESS_FILE, router_config, write_router_config
 
     rules = ns.out / ACCESS_FILE
@@ -405,7 +405,7 @@ def _cmd_keys(ns: argparse.Namespace, sc: Scenario) -> int:
 
 
 def _cmd_router(settings: SessionSettings) -> int:
-    from agents.service import Service, run_service
+    from agents.core.service import Service, run_service
     from transport.bridge import Node
 
     if settings.secure is not None and (
@@ -428,8 +428,8 @@ def _cmd_router(settings: SessionSettings) -> int:
 
 
 def _cmd_fleet(ns: argparse.Namespace) -> int:
-    from agents import fleetctl
-    from agents.rundir import REPORT_MD, RunDirError, read_pids
+    from agents.fleet import control as fleetctl
+    from agents.runs.rundir import REPORT_MD, RunDirError, read_pids
 
     try:
         if ns.action == "start":
@@ -446,7 +446,7 @@ def _cmd_fleet(ns: argparse.Namespace) -> int:
             print(f"topology: {rec.topology} ({rec.topology_reason})\n"
                   f"join this fleet with: {' '.join(rec.join)}", file=sys.stderr)
             if view_port is not None:
-                from agents.run import viewer_line
+                from agents.fleet.run import viewer_line
 
                 print(viewer_line(view_port, run_dir), file=sys.stderr)
             print(run_dir)
@@ -473,15 +473,15 @@ def _cmd_fleet(ns: argparse.Namespace) -> int:
 
 def _cmd_watch(ns: argparse.Namespace) -> int:
     """``view`` and ``top``: find the fleet, then serve it or draw it."""
-    from agents.target import resolve_target
+    from agents.views.target import resolve_target
 
     target = resolve_target(ns.target, settings_from_args(ns), user_connects=bool(ns.connect),
                             runs_dir=ns.runs_dir)
     if ns.command == "top":
-        from agents.top import run_top
+        from agents.views.top import run_top
 
         return run_top(target)
-    from agents.view import ViewerError, run_view
+    from agents.views.foxglove import ViewerError, run_view
 
     try:
         return run_view(target, host=ns.host, port=ns.port)
@@ -500,7 +500,7 @@ def _dispatch(ns: argparse.Namespace) -> int:
                   f"{sc.description}")
         return 0
     if cmd == "report":
-        from agents.report import write_report
+        from agents.runs.report import write_report
 
         rep = write_report(ns.run_dir)
         print(f"report written to {ns.run_dir / 'report.md'} "
@@ -513,26 +513,26 @@ def _dispatch(ns: argparse.Namespace) -> int:
     if cmd == "fleet":
         return _cmd_fleet(ns)
     if cmd == "hosts":
-        from agents.drill import main as hosts_main
+        from agents.fleet.drill import main as hosts_main
 
         return hosts_main(ns)
     if cmd in ("view", "top"):
         return _cmd_watch(ns)
     if cmd == "ros2-sim-robot":
-        from agents.ros2sim import run_standin
+        from agents.bases.standin import run_standin
 
         return run_standin(ns, settings_from_args(ns))
     sc = resolve_scenario(ns.scenario)
     if cmd == "keys":
         return _cmd_keys(ns, sc)
     if cmd == "run":
-        from agents.run import run_fleet
+        from agents.fleet.run import run_fleet
 
         link = _link(ns)
         extra = []
         if link.delay or link.loss:
             extra = ["--link-delay", ns.link_delay, "--link-loss", str(ns.link_loss)]
-        from agents.fleetctl import FleetError
+        from agents.fleet.control import FleetError
 
         try:
             code, _ = run_fleet(ns.scenario, sc, ns.runs_dir, duration=ns.duration,
@@ -549,8 +549,8 @@ def _dispatch(ns: argparse.Namespace) -> int:
            "controller": "controller", "supervisor": "supervisor", "inject": "operator"}
     settings = _own_settings(ns, own.get(cmd, "observer"), sc)
     if cmd == "agent":
-        from agents.robot import RobotAgent
-        from agents.service import run_service
+        from agents.core.service import run_service
+        from agents.robot.agent import RobotAgent
 
         sc.index_of(ns.id)
         use_small_runtime()  # a robot is a small process (before its session opens)
@@ -559,14 +559,14 @@ def _dispatch(ns: argparse.Namespace) -> int:
                                       timing=ns.timing), fast_exit=True)
     if cmd == "controller":
         from agents.controller import ClusterController
-        from agents.service import run_service
+        from agents.core.service import run_service
 
         if not sc.centralized:
             raise ScenarioError(f"{sc.source}: {type(sc.definition).__name__} runs distributed; "
                                 "it has no central controller")
         return run_service(ClusterController(sc, settings, rate=ns.rate), fast_exit=True)
     if cmd == "supervisor":
-        from agents.service import run_service
+        from agents.core.service import run_service
         from agents.supervisor import Supervisor
 
         return run_service(Supervisor(sc, settings, ns.run_dir, duration=ns.duration,

@@ -19,9 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from agents.fleetservice import CLOSE_TIMEOUT, FleetService
-from agents.ordering import newer
-from agents.scenario import Scenario
+from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
+from agents.core.ordering import newer
+from agents.scenario.spec import Scenario
 from cluster.conditioning import COND_SLOW, ConditionWatch
 from cluster.exceptions import SpecificationError
 from cluster.law import CentralizedLaw

@@ -19,21 +19,21 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from agents.fleetservice import FleetService
-from agents.metrics import formation_errors
-from agents.ordering import newer, too_far_ahead
-from agents.recording import Recorder
-from agents.report import write_report
-from agents.rundir import (
+from agents.core.fleetservice import FleetService
+from agents.core.ordering import newer, too_far_ahead
+from agents.runs.metrics import formation_errors
+from agents.runs.recording import Recorder
+from agents.runs.report import write_report
+from agents.runs.rundir import (
     LIVELINESS_TOPIC,
     REJECTED_TOPIC,
     SUPERVISOR_TOPIC,
     recording_path,
     recordings,
 )
-from agents.scenario import Scenario
-from agents.scene import SCHEMAS, SceneWriter
-from agents.watch import FleetWatch
+from agents.scenario.spec import Scenario
+from agents.views.scene import SCHEMAS, SceneWriter
+from agents.views.watch import FleetWatch
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
@@ -60,7 +60,7 @@ _log = logging.getLogger(__name__)
 #: a recorded chain about 0.1 ms (BENCHMARKS.md, 2026-12-21, fourth session).
 STATE_BATCH = 0.05
 
-#: Seconds between two rounds of the recording's Foxglove channels (agents/scene.py), per
+#: Seconds between two rounds of the recording's Foxglove channels (agents/views/scene.py), per
 #: robot (a round costs about 0.35 ms of CPU per robot), and at least.
 SCENE_PERIOD_PER_ROBOT = 0.01
 SCENE_PERIOD_MIN = 0.2
@@ -123,13 +123,13 @@ class Supervisor(FleetService):
         self.scenario_ref = scenario_ref or scenario.source
         self.alive: set[int] = set()
         self.controller_alive = False
-        self.states: dict[int, State] = {}  # the newest of each robot (agents/ordering.py)
+        self.states: dict[int, State] = {}  # the newest of each robot (agents/core/ordering.py)
         self._state_recv: dict[int, float] = {}
         self.messages = 0
         self.recorder: Recorder | None = None
         self.finished = False
         self._adopt: asyncio.Event | None = None
-        # the recording's Foxglove channels (agents/scene.py), the viewer's messages
+        # the recording's Foxglove channels (agents/views/scene.py), the viewer's messages
         self.watch = FleetWatch(scenario)
         self.watch.track, self.watch.shape = self.track, self.shape
         self._scene = SceneWriter(self.watch, self._record_scene)
@@ -283,7 +283,7 @@ class Supervisor(FleetService):
     def formation_error(self) -> float | None:
         """Largest formation error (m) of the robots heard from, or None.
 
-        The same errors as the report's (:func:`agents.metrics.formation_errors`): None when
+        The same errors as the report's (:func:`agents.runs.metrics.formation_errors`): None when
         no error is defined (no robot heard from, a definition other than lead-follower
         missing a robot, a singular shape).
         """

@@ -1,9 +1,9 @@
 """Shared helpers of the runtime benchmarks (bench/hop_latency.py, bench/scale.py).
 
 Process bookkeeping that always cleans up (SIGTERM, wait, SIGKILL the stragglers: the
-project's one way of doing it, :mod:`agents.procs`), readers of ``/proc`` (CPU time, RSS,
+project's one way of doing it, :mod:`agents.core.procs`), readers of ``/proc`` (CPU time, RSS,
 machine-wide CPU), percentiles and a description of the machine. The only project code used
-is :mod:`agents.procs`, which imports nothing but the standard library, so the bare Zenoh relay
+is :mod:`agents.core.procs`, which imports nothing but the standard library, so the bare Zenoh relay
 of ``hop_latency.py`` stays free of the project.
 """
 
@@ -23,8 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
 
-from agents import procs as _procs
-from agents.spawner import Spawner
+from agents.core import procs as _procs
+from agents.fleet.spawner import Spawner
 
 REPO = Path(__file__).resolve().parent.parent
 CLK_TCK = os.sysconf("SC_CLK_TCK")

@@ -71,7 +71,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agents.spawner import FORK_THRESHOLD, Spawner
+from agents.fleet.spawner import FORK_THRESHOLD, Spawner
 from bench._common import (
     REPO,
     ProcGroup,
@@ -279,7 +279,7 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                 _tell_logs(group)
                 return res
             if not args.supervisor:  # the observer starts the trajectory, as a supervisor
-                from agents.scenario import resolve_scenario
+                from agents.scenario.spec import resolve_scenario
                 from transport.codec import Trajectory, encode
 
                 spec = resolve_scenario(ref).trajectory.to_spec()
@@ -329,10 +329,10 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
 
 def recorded_states(run_dir: Path, ref: str) -> list[tuple[float, State]]:
     """The states the supervisor of scenario ``ref`` recorded in ``run_dir``, each with its
-    arrival time at the supervisor (:func:`agents.runrecord.load_run`; none if it recorded
+    arrival time at the supervisor (:func:`agents.runs.runrecord.load_run`; none if it recorded
     nothing)."""
-    from agents.runrecord import load_run
-    from agents.scenario import resolve_scenario
+    from agents.runs.runrecord import load_run
+    from agents.scenario.spec import resolve_scenario
 
     try:
         data = load_run(run_dir, resolve_scenario(ref))
@@ -621,7 +621,7 @@ def main() -> int:
                     "afterwards, so each state has the receivers it has in a real run, its "
                     "follower and the supervisor; needs the supervisor) (default none)")
     ap.add_argument("--spawn", choices=["auto", "fork", "exec"], default="auto",
-                    help="how agents start: forked by the fork server (agents/spawner.py), "
+                    help="how agents start: forked by the fork server (agents/fleet/spawner.py), "
                     f"exec'd one by one, or auto: forked above {FORK_THRESHOLD} robots, as "
                     "clusterspace run does (default auto)")
     ap.add_argument("--keep-logs", type=Path, default=None,

@@ -1,7 +1,7 @@
 """Network faults across three hosts, measured: a chain across three network namespaces with
 one host partitioned, then 20% packet loss on another host's link, then that host's router
 killed and restarted, with a third host's clock 0.25 s ahead; and a potential-field star whose
-centre is cut off. Everything through ``clusterspace hosts`` (agents/drill.py).
+centre is cut off. Everything through ``clusterspace hosts`` (agents/fleet/drill.py).
 
 For each fault it prints the detection time (first lost token of an affected robot), the time
 to repair (first ``repair`` or ``rewired`` event of another robot), the time until the cut-off
@@ -24,9 +24,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.drill import measure, parse_clock, parse_fault, run_drill
-from agents.rundir import read_faults
-from agents.scenario import resolve_scenario
+from agents.fleet.drill import measure, parse_clock, parse_fault, run_drill
+from agents.runs.rundir import read_faults
+from agents.scenario.spec import resolve_scenario
 
 CHAIN = ("chain:6", ["partition:C@3+4", "loss:B:20@15+5", "router:B@22+1"], ["C=+0.25"], 31.0)
 STAR = ("potential_star", ["partition:B@3+3"], [], 14.0)

@@ -1,6 +1,6 @@
 """The paper's experiments, reproduced as distributed runs and measured: writes docs/results.md.
 
-One command runs every shipped paper experiment (``agents/scenarios/paper_*.toml`` and
+One command runs every shipped paper experiment (``agents/scenario/shipped/paper_*.toml`` and
 ``virtual_structure.toml``, the ``*_faithful`` variants included when they exist) as real
 fleets (``clusterspace run``: one OS process per robot over Zenoh on loopback), and writes a
 table per measure with the numbers each run's ``report.json``, recording, stats events and
@@ -48,10 +48,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.fleetctl import kill_process
-from agents.rundir import read_pids
-from agents.runrecord import RunRecord, load_run
-from agents.scenario import SCENARIO_DIR, Scenario, ScenarioError, load_scenario
+from agents.fleet.control import kill_process
+from agents.runs.rundir import read_pids
+from agents.runs.runrecord import RunRecord, load_run
+from agents.scenario.spec import SCENARIO_DIR, Scenario, ScenarioError, load_scenario
 from bench._common import cpu_seconds, exit_on_signals, fmt, machine_info, table
 from bench.robustness import travelled
 from cluster.formation import effective_tree

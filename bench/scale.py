@@ -83,8 +83,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import zenoh
 
-from agents.scenario import resolve_scenario
-from agents.spawner import FORK_THRESHOLD, Spawner
+from agents.fleet.spawner import FORK_THRESHOLD, Spawner
+from agents.scenario.spec import resolve_scenario
 from bench._common import (
     REPO,
     Proc,
@@ -411,7 +411,7 @@ class FleetRun:
                                       or (args.spawn == "auto" and n > FORK_THRESHOLD)):
             # as clusterspace run and start_fleet.sh start a fleet this large
             group.spawner = Spawner(group.log_dir / "spawner.log", cwd=REPO)
-            out.notes.append("agents forked by the fork server (agents/spawner.py)")
+            out.notes.append("agents forked by the fork server (agents/fleet/spawner.py)")
         try:
             for i, rid in enumerate(self.sc.ids):
                 follow = [self.sc.ids[j] for j in sorted(deps[i] - {i})]
@@ -1033,7 +1033,7 @@ def main() -> int:
                     "default), e.g. "
                     "'(app: (worker_threads: 1), tx: (max_blocking_threads: 1))'")
     ap.add_argument("--spawn", choices=["auto", "fork", "exec"], default="auto",
-                    help="how agents start: forked by the fork server (agents/spawner.py), "
+                    help="how agents start: forked by the fork server (agents/fleet/spawner.py), "
                     f"exec'd one by one, or auto: forked above {FORK_THRESHOLD} robots, as "
                     "clusterspace run does (default auto)")
     ap.add_argument("--keep-logs", type=Path, default=None,

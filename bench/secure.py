@@ -12,13 +12,13 @@ For each N (``--sizes``, default 3,50), each control mode (``--modes``, default 
 and each fleet (``--fleets``; plain first, back to back):
 
 - **plain**: ``clusterspace router --listen tcp/127.0.0.1:PORT`` and ``chain:N`` agents as its
-  clients over ``tcp/`` (the session flags :func:`agents.fleetctl.plan_fleet` gives a
+  clients over ``tcp/`` (the session flags :func:`agents.fleet.control.plan_fleet` gives a
   ``--router`` fleet);
 - **secure**: the same router command over ``tls/127.0.0.1:PORT`` with the configuration
   ``clusterspace run --secure`` gives it (:func:`transport.security.router_config` with
-  :func:`agents.keys.scenario_access`: mutual TLS, the scenario's access rules, default deny)
+  :func:`agents.fleet.certs.scenario_access`: mutual TLS, the scenario's access rules, default deny)
   and the agents as its clients over ``tls/``, each showing its own ``robot<ID>`` certificate
-  (keys issued once per N with :func:`agents.keys.issue_fleet`, not timed);
+  (keys issued once per N with :func:`agents.fleet.certs.issue_fleet`, not timed);
 - **tls** (not run by default): mutual TLS as in ``secure`` but no access control, which
   splits the cost between encryption and the rules.
 
@@ -68,9 +68,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import zenoh
 
-from agents.fleetctl import plan_fleet
-from agents.keys import issue_fleet, scenario_access
-from agents.scenario import resolve_scenario
+from agents.fleet.certs import issue_fleet, scenario_access
+from agents.fleet.control import plan_fleet
+from agents.scenario.spec import resolve_scenario
 from bench._common import (
     ProcGroup,
     agent_cli,

@@ -1,7 +1,7 @@
 """What one timed wake of a 20 Hz loop costs in CPU on this machine, for each way a loop can
 sleep: ``time.sleep``, ``select.select`` with no files (what
-:meth:`agents.service.Service.pause` does), ``threading.Event.wait``, an asyncio future with
-``call_later`` (what :meth:`agents.service.Service.sleep` does) and ``asyncio.sleep``. The
+:meth:`agents.core.service.Service.pause` does), ``threading.Event.wait``, an asyncio future with
+``call_later`` (what :meth:`agents.core.service.Service.sleep` does) and ``asyncio.sleep``. The
 five run at once, one process each, so they see the same machine.
 
     .venv/bin/python bench/wake.py            # 200 wakes at 20 Hz each, about 10 s
@@ -27,7 +27,7 @@ def measure(kind: str, n: int, period: float) -> float:
         for _ in range(n):
             time.sleep(period)
         return (time.process_time() - c0) / n
-    if kind == "select":  # what agents.service.Service.pause does
+    if kind == "select":  # what agents.core.service.Service.pause does
         c0 = time.process_time()
         for _ in range(n):
             select.select([], [], [], period)

@@ -4,7 +4,7 @@ Every option of ``cluster`` that takes one of a fixed set of strings is typed wi
 ``Literal`` types below, and its allowed values are the tuple next to it, derived from that
 type (so the two cannot drift apart). Values that come from outside (files, messages, command
 lines) are checked with :func:`check_option`, which the other packages use for their own
-fixed options too (``agents.scenario``, ``transport.config``): the error it raises names the
+fixed options too (``agents.scenario.spec``, ``transport.config``): the error it raises names the
 option, the allowed values and the bad value.
 
 Examples

@@ -12,7 +12,7 @@ STAMP="$VENV/.clusterspace-installed"
 if [ ! -f "$STAMP" ] || [ "$ROOT/pyproject.toml" -nt "$STAMP" ]; then
     echo "clusterspace: installing the project into $VENV" >&2
     "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check -e "$ROOT[test,plot,viz,ros2]"
-    # the fork server (agents/spawner.py) runs python -OO: compile the agents' code so, once
+    # the fork server (agents/fleet/spawner.py) runs python -OO: compile the agents' code so, once
     # (compileall writes even where PYTHONDONTWRITEBYTECODE is set; the project's own modules
     # are compiled again whenever they change)
     SITE="$("$VENV/bin/python" -c 'import numpy, pathlib; print(pathlib.Path(numpy.__file__).parents[1])')"

@@ -4,9 +4,9 @@ loopback, plus an observer node in the test process that watches states, events 
 Nothing is mocked: the supervisor, controller and agents are ``python -m agents.cli`` processes,
 each on its own free port, and the observer is a :class:`transport.bridge.Node` connected to the
 supervisor's seed endpoint. Waits are on conditions with timeouts, never fixed sleeps.
-Processes are started and stopped with :mod:`agents.procs`, as ``clusterspace run`` does;
+Processes are started and stopped with :mod:`agents.core.procs`, as ``clusterspace run`` does;
 :class:`ScriptFleet` and :class:`RunFleet` drive fleets started by the launch scripts and by
-``clusterspace run``, reading their run folder with :mod:`agents.rundir`.
+``clusterspace run``, reading their run folder with :mod:`agents.runs.rundir`.
 """
 
 from __future__ import annotations
@@ -23,9 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from agents import procs
-from agents.rundir import FleetKeys, read_faults, read_pids
-from agents.scenario import Scenario, resolve_scenario
+from agents.core import procs
+from agents.runs.rundir import FleetKeys, read_faults, read_pids
+from agents.scenario.spec import Scenario, resolve_scenario
 from tests.waiting import until_async
 from transport.bridge import Node
 from transport.codec import Event, State, Trajectory, decode

@@ -17,8 +17,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.scenario import ScenarioError, load_scenario
-from agents.shaping import ShapeState
+from agents.core.shaping import ShapeState
+from agents.scenario.spec import ScenarioError, load_scenario
 from cluster.conditioning import (
     CLEAR_FACTOR,
     COND_SLOW,
@@ -120,7 +120,7 @@ def test_shape_messages_and_scenario_files_refuse_near_singular_shapes(tmp_path:
     with pytest.raises(SpecificationError, match=r"shape rev 1: .*d2=1e-05.*ill-conditioned"):
         s.apply(Shape(rev=1, t=101.0, values={"d2": 1e-5}, ramp=2.0))
     assert s.rev == 0 and s.values(200.0)["d2"] == 1.5
-    text = (REPO / "agents/scenarios/paper_centralized_line.toml").read_text()
+    text = (REPO / "agents/scenario/shipped/paper_centralized_line.toml").read_text()
     bad = tmp_path / "line.toml"
     bad.write_text(re.sub(r"(?m)^p = .*$", "p = 0.00001", text))
     with pytest.raises(ScenarioError, match=r"line\.toml: \[shape\]: .*ill-conditioned"):

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from agents.recording import read_recording
+from agents.runs.recording import read_recording
 from tests.fleet import ScriptFleet
 from tests.report_schema import check_report_file
 from transport.codec import State

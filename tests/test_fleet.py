@@ -13,7 +13,7 @@ import time
 import numpy as np
 import pytest
 
-from agents.scenario import Scenario
+from agents.scenario.spec import Scenario
 from cluster.angles import wrap1
 from cluster.leadfollower import LeadFollower
 from tests.fleet import REPO, FleetHarness

@@ -7,8 +7,8 @@ from __future__ import annotations
 import time
 from typing import Any
 
-from agents.robot import RobotAgent
-from agents.scenario import resolve_scenario
+from agents.robot.agent import RobotAgent
+from agents.scenario.spec import resolve_scenario
 from transport.codec import Trajectory, encode
 from transport.config import SessionSettings
 

@@ -12,9 +12,9 @@ from typing import Any
 
 import pytest
 
-from agents import robot
-from agents.robot import RobotAgent
-from agents.scenario import resolve_scenario
+from agents.robot import agent as robot
+from agents.robot.agent import RobotAgent
+from agents.scenario.spec import resolve_scenario
 from tests.waiting import until
 from transport.bridge import Mailbox, NodeStats
 from transport.codec import State, encode_state

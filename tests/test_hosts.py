@@ -1,5 +1,5 @@
 """Fleets across three hosts (network namespaces joined by veth links on a bridge, a Zenoh router
-per host) with network faults, through ``clusterspace hosts`` (agents/drill.py): real
+per host) with network faults, through ``clusterspace hosts`` (agents/fleet/drill.py): real
 namespaces, real nftables, real libfaketime, real Zenoh, real processes.
 
 One chain drill is shared by most tests (one setup, about 45 s): ``chain:6`` with robots
@@ -25,10 +25,10 @@ from typing import Any
 
 import pytest
 
-from agents.drill import check_overlaps, parse_clock, parse_fault
-from agents.netns import NetnsError, check_tools
-from agents.rundir import read_faults
-from agents.scenario import ScenarioError
+from agents.fleet.drill import check_overlaps, parse_clock, parse_fault
+from agents.fleet.netns import NetnsError, check_tools
+from agents.runs.rundir import read_faults
+from agents.scenario.spec import ScenarioError
 from tests.fleet import REPO
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
@@ -77,7 +77,7 @@ def _report(run_dir: Path) -> dict[str, Any]:
 
 
 def _events(run_dir: Path, what: str) -> list[dict[str, Any]]:
-    from agents.runrecord import load_run
+    from agents.runs.runrecord import load_run
 
     return [e for e in load_run(run_dir).events if e["what"] == what]
 
@@ -112,7 +112,7 @@ def test_partition_and_heal(chain: tuple[Path, dict[str, Any]]):
         log = (run_dir / "logs" / f"agent{rid}.log").read_text()
         assert "halt (no_quorum)" in log or "halt (stale_leader)" in log, log[-2000:]
     # ... and braked to rest where they were instead of driving on stale data
-    from agents.runrecord import load_run
+    from agents.runs.runrecord import load_run
 
     data = load_run(run_dir)
     for rid in (3, 6):
@@ -199,7 +199,7 @@ def test_potential_field_rewires_around_a_lost_robot(tmp_path: Path):
     assert by[1]["lost"] == [2] and by[1]["rigid"] and by[1]["goal"] == [1]
     assert sorted(map(tuple, by[1]["added"])) == [(1, 3), (1, 4)], by[1]
     assert by[3]["neighbours"] == [1] and by[4]["neighbours"] == [1]
-    from agents.runrecord import load_run
+    from agents.runs.runrecord import load_run
 
     data = load_run(run_dir)
 
@@ -238,7 +238,7 @@ def test_fault_and_clock_options_are_checked():
 
 
 def test_missing_tools_fail_with_the_reason(monkeypatch: pytest.MonkeyPatch):
-    import agents.netns as netns
+    import agents.fleet.netns as netns
 
     monkeypatch.setattr(netns.shutil, "which", lambda tool: None)
     monkeypatch.setattr(netns.subprocess, "run", lambda *a, **k: None)  # no installing here
@@ -247,7 +247,7 @@ def test_missing_tools_fail_with_the_reason(monkeypatch: pytest.MonkeyPatch):
 
 
 def test_network_fault_lines_round_trip(tmp_path: Path):
-    from agents.rundir import Fault, append_fault
+    from agents.runs.rundir import Fault, append_fault
 
     f = Fault(t=1.0, signal="LOSS", process="agent2", robot=2, pid=7, host="B",
               detail="loss 20%")

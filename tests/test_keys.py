@@ -1,4 +1,4 @@
-"""Identities and rules without a network: certificates issued by :mod:`agents.keys`, the
+"""Identities and rules without a network: certificates issued by :mod:`agents.fleet.certs`, the
 state sets the repair rule may need, the grants and ``access_control`` object of
 :mod:`transport.security`, secure session settings and ``[security]`` in scenarios."""
 
@@ -18,10 +18,10 @@ import pytest
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from agents.keys import KeysError, issue_fleet, issue_robot, robot_sources, scenario_access
-from agents.robot import RobotAgent
-from agents.roles import PotentialMember
-from agents.scenario import parse_scenario_text, resolve_scenario
+from agents.fleet.certs import KeysError, issue_fleet, issue_robot, robot_sources, scenario_access
+from agents.robot.agent import RobotAgent
+from agents.robot.roles import PotentialMember
+from agents.scenario.spec import parse_scenario_text, resolve_scenario
 from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
@@ -256,7 +256,7 @@ def test_build_config_of_a_secure_session(tmp_path):
 
 
 def test_scenario_security_dir_is_relative_to_the_file(tmp_path):
-    text = (REPO / "agents" / "scenarios" / "paper_chain.toml").read_text()
+    text = (REPO / "agents" / "scenario" / "shipped" / "paper_chain.toml").read_text()
     sc = parse_scenario_text(text + '\n[security]\ndir = "keys"\n', str(tmp_path / "s.toml"))
     assert sc.security_dir == (tmp_path / "keys").resolve()
     assert resolve_scenario("paper_chain").security_dir is None

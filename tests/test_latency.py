@@ -23,7 +23,7 @@ async def test_age_grows_with_depth_and_hops_are_plausible(tmp_path, mode):
         seen_stats = {r: len(h.events_of("stats", r)) for r in h.sc.ids}
         await h.wait_for(lambda: all(len(h.states.get(r, [])) - start[r] >= 60
                                      for r in h.sc.ids), 30, "60 more states from each robot")
-        # every robot gave back what its start-up freed (agents.memory), the event-mode
+        # every robot gave back what its start-up freed (agents.core.memory), the event-mode
         # followers too, whose control loop goes round without stepping
         await h.wait_for(lambda: all(any(e.detail.get("heap_trimmed")
                                          for e in h.events_of("stats", r))

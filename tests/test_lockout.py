@@ -22,10 +22,10 @@ import time
 
 import pytest
 
-from agents.ordering import FUTURE_TOLERANCE
-from agents.recording import read_recording
-from agents.report import write_report
-from agents.runrecord import load_run
+from agents.core.ordering import FUTURE_TOLERANCE
+from agents.runs.recording import read_recording
+from agents.runs.report import write_report
+from agents.runs.runrecord import load_run
 from tests.fleet import REPO, FleetHarness
 from transport.bridge import Node
 from transport.codec import State, Trajectory, encode

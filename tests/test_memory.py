@@ -1,4 +1,5 @@
-"""agents.memory: a trim gives freed heap pages back to the system (real glibc, this process)."""
+"""agents.core.memory: a trim gives freed heap pages back to the system (real glibc, this
+process)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import platform
 
 import pytest
 
-from agents.memory import trim
+from agents.core.memory import trim
 
 
 def _rss_anon_kb() -> int:

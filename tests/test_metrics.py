@@ -1,4 +1,4 @@
-"""Property tests of agents.metrics: clock offsets injected on purpose, lags of known shifts,
+"""Property tests of agents.runs.metrics: clock offsets injected on purpose, lags of known shifts,
 formation errors against a direct computation, and the supervisor using the same errors."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agents.metrics import (
+from agents.runs.metrics import (
     GRID_HZ,
     LAG_RANGE_FRACTION,
     clock_offsets,
@@ -21,7 +21,7 @@ from agents.metrics import (
     motion_lag,
     ntp_samples,
 )
-from agents.scenario import resolve_scenario
+from agents.scenario.spec import resolve_scenario
 from cluster.exceptions import SingularityError, SpecificationError
 
 EPOCH = 1_754_000_000.0  # epoch times of 2025: a float resolves ~0.24 µs

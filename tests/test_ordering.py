@@ -1,4 +1,4 @@
-"""The ordering rule of states and commands (agents/ordering.py): restarts and sequence jumps
+"""The ordering rule of states and commands (agents/core/ordering.py): restarts and sequence jumps
 are ordinary, reordered and duplicated messages are dropped, and no single forged message can
 hide the real sender for longer than its next message sent after the forgery arrived."""
 
@@ -7,7 +7,7 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.ordering import FUTURE_TOLERANCE, newer, too_far_ahead
+from agents.core.ordering import FUTURE_TOLERANCE, newer, too_far_ahead
 
 PERIOD = 0.05
 times = st.floats(0.0, 1e4)

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.scenario import ScenarioError, load_scenario
+from agents.scenario.spec import ScenarioError, load_scenario
 from cluster.potential import PotentialField
 from cluster.simulator import simulate
 from cluster.trajectory import CircleTrajectory, ShapeSchedule, StillTrajectory
@@ -127,7 +127,7 @@ def test_cluster_gradient_dependencies_follow_the_rows_of_the_inverse() -> None:
 
 
 def test_scenario_option_gradient_is_validated(tmp_path: Path) -> None:
-    text = (REPO / "agents/scenarios/paper_potential_triangle.toml").read_text()
+    text = (REPO / "agents/scenario/shipped/paper_potential_triangle.toml").read_text()
     good = tmp_path / "paper.toml"
     good.write_text(text.replace('metric = "vector"', 'metric = "vector"\ngradient = "cluster"'))
     sc = load_scenario(good)

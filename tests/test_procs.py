@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from agents import procs
+from agents.core import procs
 from tests.waiting import until
 
 pytestmark = pytest.mark.timeout(60)

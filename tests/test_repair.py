@@ -3,9 +3,9 @@
 - :func:`cluster.formation.effective_tree`, over random trees, random sets of lost robots and
   both bearing frames, keeps every survivor's target position unchanged, and gives a tree
   (both bearing directions too);
-- :class:`agents.repair.Membership` tracks lost, returning and rejoined robots and caches the
+- :class:`agents.robot.repair.Membership` tracks lost, returning and rejoined robots and caches the
   tree until the members or the shape change;
-- :class:`agents.repair.Rejoin` goes placing -> holding -> joined, and only after holding its
+- :class:`agents.robot.repair.Rejoin` goes placing -> holding -> joined, and only after holding its
   place for the whole hold time.
 """
 
@@ -17,7 +17,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.repair import REJOIN_HOLD, REJOIN_TOLERANCE, Membership, Rejoin
+from agents.robot.repair import REJOIN_HOLD, REJOIN_TOLERANCE, Membership, Rejoin
 from cluster.formation import effective_tree, formation_poses
 from cluster.leadfollower import LeadFollower
 

@@ -12,11 +12,11 @@ from typing import Any
 
 import pytest
 
-from agents.recording import Recorder
-from agents.report import build_report, write_report
-from agents.rundir import LIVELINESS_TOPIC, SUPERVISOR_TOPIC
-from agents.runrecord import load_run
-from agents.scenario import Scenario, parse_scenario_text
+from agents.runs.recording import Recorder
+from agents.runs.report import build_report, write_report
+from agents.runs.rundir import LIVELINESS_TOPIC, SUPERVISOR_TOPIC
+from agents.runs.runrecord import load_run
+from agents.scenario.spec import Scenario, parse_scenario_text
 from tests.report_schema import SCHEMA_PATH, check_report_file, report_errors
 from transport.keys import FleetKeys
 
@@ -223,7 +223,8 @@ def test_the_schema_rejects_a_broken_report(skewed: tuple[Path, dict[str, Any]],
 
 
 def test_importing_the_report_does_not_import_matplotlib() -> None:
-    code = ("import sys, agents.report, agents.plots, agents.markdown, agents.metrics; "
+    code = ("import sys, agents.runs.report, agents.runs.plots, agents.runs.markdown, "
+            "agents.runs.metrics; "
             "print('matplotlib' in sys.modules)")
     res = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
                          text=True, timeout=60)
@@ -232,7 +233,7 @@ def test_importing_the_report_does_not_import_matplotlib() -> None:
 
 
 def test_metrics_do_no_file_io() -> None:
-    import agents.metrics as metrics
+    import agents.runs.metrics as metrics
 
     src = Path(metrics.__file__).read_text(encoding="utf-8")
     for word in ("open(", "Path", "read_text", "write_text", "import os", "recording"):

@@ -2,7 +2,7 @@
 against fixtures serialized once with rosbags (tests/data/ros2_fixtures.json), RIHS01 hashes
 against rosbags and the published values, rmw_zenoh's keys, graph tokens and attachment layout
 against samples of a real rmw_zenoh graph, the frame conversions (property tests), the
-``[bases]`` scenario table, and :class:`agents.ros2base.Ros2Base` braking on stale odometry."""
+``[bases]`` scenario table, and :class:`agents.bases.ros2.Ros2Base` braking on stale odometry."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.basespec import BaseSpec
-from agents.ros2base import Ros2Base, body_twist, odom_to_world
-from agents.scenario import ScenarioError, parse_scenario_text
+from agents.bases.ros2 import Ros2Base, body_twist, odom_to_world
+from agents.scenario.bases import BaseSpec
+from agents.scenario.spec import ScenarioError, parse_scenario_text
 from transport import ros2
 from transport.exceptions import MessageError
 from transport.ros2 import (
@@ -338,7 +338,7 @@ def test_the_base_drops_odometry_without_a_valid_attachment():
 
 # ------------------------------------------------------------- the stand-in's logic, in memory
 def _standin(model):
-    from agents.ros2sim import StandIn, StandInRobot
+    from agents.bases.standin import StandIn, StandInRobot
     from cluster.control import VelocityLimits
     from transport.config import SessionSettings
 

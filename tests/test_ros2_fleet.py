@@ -26,7 +26,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.ros2sim import WATCHDOG
+from agents.bases.standin import WATCHDOG
 from tests.fleet import REPO, ScriptFleet
 from tests.report_schema import check_report_file
 from transport.ros2 import (

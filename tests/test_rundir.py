@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from agents.rundir import (
+from agents.runs.rundir import (
     FAULTS,
     PIDS,
     Fault,

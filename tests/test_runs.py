@@ -9,10 +9,10 @@ import time
 
 import pytest
 
-from agents import procs
-from agents.fleetctl import ROUTER_THRESHOLD, plan_fleet
-from agents.rundir import read_faults, read_pids
-from agents.scenario import scenario_names
+from agents.core import procs
+from agents.fleet.control import ROUTER_THRESHOLD, plan_fleet
+from agents.runs.rundir import read_faults, read_pids
+from agents.scenario.spec import scenario_names
 from tests.fleet import REPO, RunFleet
 from tests.report_schema import check_report_file
 from transport.config import SessionSettings

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.scenario import (
+from agents.scenario.spec import (
     ScenarioError,
     generated_scenario,
     load_scenario,
@@ -186,7 +186,7 @@ def test_keep_resolved_hands_out_the_scenario_it_resolved(monkeypatch):
     """What the fork server does before forking agents: after keep_resolved(ref),
     resolve_scenario(ref) is that same object (nothing parsed or generated again); other
     references still resolve afresh."""
-    import agents.scenario as scenario
+    import agents.scenario.spec as scenario
 
     monkeypatch.setattr(scenario, "_KEPT", {})
     kept = scenario.keep_resolved("chain:4")

@@ -1,6 +1,6 @@
 """Secure fleets with real processes, real Zenoh on loopback and real TLS: a router process
 (``clusterspace router --secure``) enforcing the rules ``clusterspace keys`` generated, and
-clients holding certificates issued by :mod:`agents.keys`.
+clients holding certificates issued by :mod:`agents.fleet.certs`.
 
 Every "nothing arrives" check is closed by a marker: a message the same receiver *may* get,
 sent after the forbidden ones, waited for; and a control router without the rules shows the
@@ -24,9 +24,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from agents import procs
-from agents.keys import issue_fleet, scenario_access
-from agents.scenario import resolve_scenario, scenario_names
+from agents.core import procs
+from agents.fleet.certs import issue_fleet, scenario_access
+from agents.scenario.spec import resolve_scenario, scenario_names
 from tests.fleet import REPO, RunFleet
 from tests.test_faults import NORTH, detect, pair_error, repair_time, settle, steady
 from tests.waiting import until

@@ -1,7 +1,7 @@
-"""The service skeleton's thread bodies (agents/service.py): a body run by ``in_thread`` ends
+"""The service skeleton's thread bodies (agents/core/service.py): a body run by ``in_thread`` ends
 when the service stops, what it raises reaches the awaiting task, and a cancelled task tells
 its body to stop; a stopping process's session close gets what its stop left of the stop
-budget (:func:`agents.fleetservice.close_budget`, a property). No Zenoh: the skeleton's own
+budget (:func:`agents.core.fleetservice.close_budget`, a property). No Zenoh: the skeleton's own
 logic."""
 
 from __future__ import annotations
@@ -19,8 +19,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.fleetservice import MIN_CLOSE, STOP_BUDGET, close_budget
-from agents.service import PAUSE_SLICE, Service
+from agents.core.fleetservice import MIN_CLOSE, STOP_BUDGET, close_budget
+from agents.core.service import PAUSE_SLICE, Service
 from tests.waiting import until_async
 
 
@@ -98,7 +98,7 @@ async def test_pause_returns_at_once_when_stopping_and_waits_otherwise():
 
 _FULL_PIPE = """
 import asyncio, sys, threading
-from agents.service import Service, run_service
+from agents.core.service import Service, run_service
 
 class Busy(Service):
     name = "busy"

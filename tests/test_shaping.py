@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.shaping import ShapeState
+from agents.core.shaping import ShapeState
 from cluster.exceptions import SpecificationError
 from cluster.leadfollower import LeadFollower
 from cluster.trajectory import ShapeRamp, ShapeSchedule

@@ -19,8 +19,8 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from agents.metrics import motion_lag
-from agents.scenario import Scenario, resolve_scenario
+from agents.runs.metrics import motion_lag
+from agents.scenario.spec import Scenario, resolve_scenario
 from cluster.base import ClusterDefinition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import SpecificationError
@@ -247,7 +247,7 @@ def run_scenario(name: str, **knowledge: object) -> tuple[SimResult, Scenario]:
 
 def lags(res: SimResult, pairs: list[tuple[int, int]]) -> list[float]:
     """Delays (s) of robot j's y(t) behind robot i's after the transient, by least squares
-    over the shifted overlap (:func:`agents.metrics.motion_lag`, which the report uses: the
+    over the shifted overlap (:func:`agents.runs.metrics.motion_lag`, which the report uses: the
     plain cross-correlation of :func:`path_lag` is biased towards 0 for lags of seconds)."""
     late = res.t >= SETTLED_AFTER
     y = res.poses[late][:, :, 1]

@@ -1,9 +1,9 @@
-"""The fork server (agents/spawner.py): a large fleet's agents are forked from one process
+"""The fork server (agents/fleet/spawner.py): a large fleet's agents are forked from one process
 that imported their code, re-parented to the launcher, and behave like any other agent
 (real processes over real Zenoh on loopback).
 
 Each test runs the starting side in a child process (``clusterspace run``, or a small
-script): :class:`agents.spawner.Spawner` makes its caller a subreaper for good, which the test
+script): :class:`agents.fleet.spawner.Spawner` makes its caller a subreaper for good, which the test
 process itself must not become."""
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from agents.spawner import FORK_THRESHOLD
+from agents.fleet.spawner import FORK_THRESHOLD
 from tests.fleet import REPO, RunFleet
 
 integration = pytest.mark.integration
@@ -24,7 +24,7 @@ _PROBE = """
 import json, os, sys
 from tests.waiting import until
 from pathlib import Path
-from agents.spawner import Spawner, SpawnError
+from agents.fleet.spawner import Spawner, SpawnError
 out, tmp = {}, Path(sys.argv[1])
 with Spawner(tmp / "spawner.log") as sp:
     for name, argv in (("supervisor", ["supervisor", "--scenario", "chain:3"]),
@@ -51,7 +51,7 @@ with Spawner(tmp / "spawner.log") as sp:
     comm.wait(30)
 # a request given up half-way (no answer in time): the server is closed, the agent it forked
 # late is killed and reaped, and no later request pairs with that late answer
-import agents.spawner as spawner
+import agents.fleet.spawner as spawner
 def attempt(sp, what, rid):
     try:
         sp.start(["agent", "--scenario", "chain:3", "--id", rid], tmp / f"{what}.log")

@@ -1,4 +1,4 @@
-"""The tick rule of periodic followers (agents/timing.py): a phase-locked follower ticks a
+"""The tick rule of periodic followers (agents/robot/timing.py): a phase-locked follower ticks a
 margin after its leader's state is due, whatever its own start phase, never twice for one
 state and without its schedule running ahead; a free-running one keeps its own schedule; a
 silent leader makes a locked follower run free from the locked phase."""
@@ -8,7 +8,7 @@ from __future__ import annotations
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.timing import LATE_SHARE, LOCK_MARGIN, Ticker, late_wait
+from agents.robot.timing import LATE_SHARE, LOCK_MARGIN, Ticker, late_wait
 
 PERIOD = 0.05
 

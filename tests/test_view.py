@@ -28,9 +28,10 @@ from typing import Any
 import pytest
 import websockets
 
-from agents import procs, scene
-from agents.recording import read_recording
-from agents.rundir import read_pids
+from agents.core import procs
+from agents.runs.recording import read_recording
+from agents.runs.rundir import read_pids
+from agents.views import scene
 from tests.fleet import REPO, RunFleet, ScriptFleet
 from tests.waiting import until_async
 from transport.config import free_port

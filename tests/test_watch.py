@@ -1,7 +1,7 @@
-"""The live views' model and messages without Zenoh: :class:`agents.watch.FleetWatch` fed
-with decoded messages, the Foxglove messages of :mod:`agents.scene` checked against their
-JSON Schemas, the terminal table of :mod:`agents.top`, the shipped Foxglove layout, and how a
-view finds its fleet (:mod:`agents.target`)."""
+"""The live views' model and messages without Zenoh: :class:`agents.views.watch.FleetWatch` fed
+with decoded messages, the Foxglove messages of :mod:`agents.views.scene` checked against their
+JSON Schemas, the terminal table of :mod:`agents.views.top`, the shipped Foxglove layout, and how a
+view finds its fleet (:mod:`agents.views.target`)."""
 
 from __future__ import annotations
 
@@ -16,12 +16,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents import scene
-from agents.rundir import FleetRecord, ProcEntry, write_pids
-from agents.scenario import resolve_scenario
-from agents.target import TargetError, resolve_target
-from agents.top import render
-from agents.watch import FleetWatch
+from agents.runs.rundir import FleetRecord, ProcEntry, write_pids
+from agents.scenario.spec import resolve_scenario
+from agents.views import scene
+from agents.views.target import TargetError, resolve_target
+from agents.views.top import render
+from agents.views.watch import FleetWatch
 from transport.codec import Event, Provenance, State, encode, encode_state
 from transport.codec import Trajectory as TrajectoryMsg
 from transport.config import SessionSettings

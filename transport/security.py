@@ -11,7 +11,7 @@ This module is pure: it names the files of an identity in DIR (:func:`tls_files`
 ``transport/link/tls`` table (:func:`tls_config`), turns what each identity may do
 (:class:`Grant`, :func:`fleet_grants`) into Zenoh's ``access_control`` object
 (:func:`access_control`) and writes the router's JSON5 configuration
-(:func:`write_router_config`). Certificates are issued by :mod:`agents.keys`.
+(:func:`write_router_config`). Certificates are issued by :mod:`agents.fleet.certs`.
 
 Zenoh (1.10) checks each message against the rules whose key expression *includes* the
 message's: a subscription to ``robot/*/state`` needs a rule on ``robot/*/state`` (or wider),

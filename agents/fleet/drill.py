@@ -1,0 +1,584 @@
+"""A fleet across three hosts (network namespaces) with network faults injected while it runs:
+``clusterspace hosts``.
+
+:func:`run_drill` builds the hosts (:class:`agents.fleet.netns.Hosts`), starts one Zenoh router per
+host, connected to each other (or one router on host A, ``--one-router``), the supervisor on
+host A and the robots round robin over the hosts (robot index k on host ``HOSTS[k % 3]``, so
+every edge of a chain crosses hosts), each process a client of its host's router. An observer
+in the hub waits until every robot runs the trajectory; from then on the faults are applied on
+schedule (:class:`NetFault`): a host partitioned and healed, packet loss on a host's link, a
+host's router killed and restarted. A host's clock can be shifted from its processes' start
+(libfaketime, ``--clock B=+0.25``). Each fault is a line of ``faults.jsonl``, so the report's
+timeline shows it. The observer also samples the fleet's formation error and writes
+``drill.json``: per fault its detection, repair and rejoin times, peak and final formation
+error and the messages lost (bench/netfaults.py prints them).
+
+Every exit path (the end of the run, an error, SIGINT or SIGTERM) stops the processes, the
+supervisor writing its report, and removes the namespaces, links and nftables tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import itertools
+import json
+import math
+import re
+import signal
+import sys
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any, Literal, get_args
+
+import numpy as np
+
+from agents.core import procs
+from agents.fleet.netns import HOSTS, Hosts, NetnsError, check_tools, host_address
+from agents.runs.rundir import (
+    Fault,
+    FleetRecord,
+    ProcEntry,
+    append_fault,
+    log_path,
+    new_run_dir,
+    point_current,
+    write_pids,
+)
+from agents.scenario.spec import Scenario, ScenarioError, resolve_scenario
+from transport.bridge import Node
+from transport.codec import Event, decode
+from transport.config import SessionSettings
+from transport.keys import FleetKeys
+
+__all__ = ["DRILL_FILE", "ROUTER_PORT", "FaultKind", "NetFault", "add_parser",
+           "check_overlaps", "host_of", "parse_clock", "parse_fault", "run_drill"]
+
+#: Port every host's router listens on (inside its namespace).
+ROUTER_PORT = 7447
+#: What the drill measured, in the run folder.
+DRILL_FILE = "drill.json"
+#: How long the fleet may take to get going (s).
+START_WAIT = 60.0
+#: States lost are counted from this long (s) before a fault began (the last ones before it).
+LOST_MARGIN = 0.5
+#: Before the first fault, the formation is judged over this many seconds (s).
+HOLD_WINDOW = 2.0
+
+#: Kinds of network fault.
+FaultKind = Literal["partition", "loss", "router"]
+
+_FAULT_RE = re.compile(r"^(?P<kind>[a-z]+):(?P<host>[A-Z])(?::(?P<value>[0-9.]+))?"
+                       r"@(?P<at>[0-9.]+)\+(?P<length>[0-9.]+)$")
+
+
+@dataclass(frozen=True)
+class NetFault:
+    """One network fault of a drill.
+
+    Attributes
+    ----------
+    kind : {"partition", "loss", "router"}
+        Partition the host (all but loopback dropped), drop ``value`` % of what its link
+        receives, or kill its router (restarted ``length`` s later).
+    host : str
+        The host (``A``, ``B``, ``C``).
+    at : float
+        Seconds after the fleet is running.
+    length : float
+        How long it lasts (s).
+    value : float
+        The loss in percent (loss only).
+    """
+
+    kind: FaultKind
+    host: str
+    at: float
+    length: float
+    value: float = 0.0
+
+
+def parse_fault(text: str) -> NetFault:
+    """``partition:C@6+4``, ``loss:B:20@4+6`` or ``router:B@10+1`` (kind:host[:value]@at+length).
+
+    Raises
+    ------
+    ScenarioError
+        Naming what is wrong.
+    """
+    m = _FAULT_RE.match(text.strip())
+    if m is None:
+        raise ScenarioError(f"--fault {text!r}: expected KIND:HOST[:VALUE]@AT+LENGTH, e.g. "
+                            "partition:C@6+4, loss:B:20@4+6, router:B@10+1")
+    kind, host = m["kind"], m["host"]
+    if kind not in get_args(FaultKind):
+        raise ScenarioError(f"--fault {text!r}: kind must be one of "
+                            f"{', '.join(get_args(FaultKind))}, got {kind!r}")
+    if host not in HOSTS:
+        raise ScenarioError(f"--fault {text!r}: host must be one of {', '.join(HOSTS)}")
+    value = float(m["value"]) if m["value"] else 0.0
+    if kind == "loss" and not 0 < value <= 100:
+        raise ScenarioError(f"--fault {text!r}: loss needs a percentage in (0, 100]")
+    if kind != "loss" and m["value"]:
+        raise ScenarioError(f"--fault {text!r}: only loss takes a value")
+    length = float(m["length"])
+    if length <= 0:
+        raise ScenarioError(f"--fault {text!r}: the length must be > 0 s")
+    return NetFault(kind, host, float(m["at"]), length, value)  # type: ignore[arg-type]
+
+
+def check_overlaps(faults: list[NetFault]) -> None:
+    """Refuse two partition/loss faults on one host that overlap in time: each sets that
+    host's whole nftables rule set, so the second would silently end the first.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the two faults.
+    """
+    nft = sorted((x for x in faults if x.kind in ("partition", "loss")),
+                 key=lambda x: (x.host, x.at))
+    for a, b in itertools.pairwise(nft):
+        if a.host == b.host and b.at < a.at + a.length:
+            raise ScenarioError(
+                f"--fault {b.kind}:{b.host}@{b.at:g}+{b.length:g} overlaps "
+                f"{a.kind}:{a.host}@{a.at:g}+{a.length:g}: one partition or loss per host at a "
+                "time")
+
+
+def parse_clock(text: str) -> tuple[str, float]:
+    """``B=+0.25``: host B's processes run with their clock 0.25 s ahead.
+
+    Raises
+    ------
+    ScenarioError
+        Naming what is wrong.
+    """
+    host, sep, value = text.partition("=")
+    try:
+        off = float(value)
+    except ValueError:
+        off = math.nan
+    if not sep or host not in HOSTS or not math.isfinite(off) or abs(off) > 3600:
+        raise ScenarioError(f"--clock {text!r}: expected HOST=SECONDS with HOST one of "
+                            f"{', '.join(HOSTS)}, e.g. B=+0.25")
+    return host, off
+
+
+def host_of(index: int) -> str:
+    """The host robot index ``index`` runs on (round robin)."""
+    return HOSTS[index % len(HOSTS)]
+
+
+# ------------------------------------------------------------------------------ observer
+@dataclass
+class _Watch:
+    """What the observer in the hub needs: which robots run the trajectory."""
+
+    sc: Scenario
+    running: set[int] = field(default_factory=set)
+
+    def on_event(self, key: str, payload: bytes, t: float) -> None:
+        try:
+            ev = decode(payload, Event)
+        except ValueError:
+            return
+        if ev.robot is not None and (ev.what == "trajectory" or (
+                ev.what == "stats" and ev.detail.get("traj_rev"))):
+            self.running.add(ev.robot)
+
+
+# --------------------------------------------------------------------------------- drill
+@dataclass
+class _Fleet:
+    hosts: Hosts
+    run_dir: Path
+    record: FleetRecord
+    children: dict[str, Any] = field(default_factory=dict)
+    cmds: dict[str, tuple[str, list[str]]] = field(default_factory=dict)  # name -> host, cmd
+    clock: dict[str, float] = field(default_factory=dict)
+
+    def spawn(self, name: str, host: str, args: list[str]) -> None:
+        cmd = [*self.hosts.exec_prefix(host), sys.executable, "-m", "agents.cli", *args]
+        log = log_path(self.run_dir, name)
+        env = {"PYTHONPATH": str(Path(__file__).resolve().parent.parent),
+               **self.hosts.env_for(self.clock, host)}
+        child = procs.start(cmd, log, detached=True, env=env)
+        self.children[name] = child
+        self.cmds[name] = (host, args)
+        self.record.procs[name] = ProcEntry(pid=child.pid, cmd=cmd,
+                                            log=str(log.relative_to(self.run_dir)))
+        write_pids(self.run_dir, self.record)
+
+    def stop(self) -> dict[str, procs.Exit]:
+        """Agents first, then the supervisor (it writes the report), the routers last."""
+        from agents.fleet.control import SUPERVISOR_GRACE
+
+        kids = self.children
+        out = procs.stop({k: h for k, h in kids.items()
+                          if not k.startswith(("router", "supervisor"))}, grace=3.0)
+        if "supervisor" in kids:
+            out.update(procs.stop({"supervisor": kids["supervisor"]}, SUPERVISOR_GRACE))
+        out.update(procs.stop({k: h for k, h in kids.items() if k.startswith("router")},
+                              grace=2.0))
+        return out
+
+
+def _router_args(host: str, one_router: bool, lease_ms: int) -> list[str]:
+    args = ["router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--lease-ms", str(lease_ms)]
+    if not one_router and host != HOSTS[0]:  # a star of routers around host A's
+        args += ["--connect", f"tcp/{host_address(HOSTS[0])}:{ROUTER_PORT}"]
+    return args
+
+
+def _client_args(host: str, one_router: bool, lease_ms: int) -> list[str]:
+    router = host_address("A") if one_router else "127.0.0.1"
+    return ["--mode", "client", "--connect", f"tcp/{router}:{ROUTER_PORT}",
+            "--lease-ms", str(lease_ms)]
+
+
+async def _wait_port(address: str, port: int, child: Any, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if not procs.alive(child):
+            raise NetnsError(f"the router at {address} exited at start")
+        with contextlib.suppress(OSError):
+            _, w = await asyncio.wait_for(asyncio.open_connection(address, port), 0.5)
+            w.close()
+            return
+        await asyncio.sleep(0.05)
+    raise NetnsError(f"the router at {address}:{port} did not come up within {timeout:g} s")
+
+
+def _robots_on(sc: Scenario, host: str) -> list[int]:
+    return [rid for k, rid in enumerate(sc.ids) if host_of(k) == host]
+
+
+def _log_fault(f: _Fleet, kind: str, host: str, detail: str, robots: list[int],
+               process: str | None = None, pid: int = 0) -> float:
+    t = time.time()
+    if process is not None or not robots:
+        append_fault(f.run_dir, Fault(t=t, signal=kind, process=process or f"host{host}",  # type: ignore[arg-type]
+                                      robot=None, pid=pid, host=host, detail=detail))
+    for rid in robots if process is None else []:
+        child = f.children.get(f"agent{rid}")
+        append_fault(f.run_dir, Fault(t=t, signal=kind, process=f"agent{rid}",  # type: ignore[arg-type]
+                                      robot=rid, pid=child.pid if child else 0, host=host,
+                                      detail=detail))
+    return t
+
+
+def _apply(f: _Fleet, fault: NetFault, sc: Scenario, start: bool) -> float:
+    """Inject (``start``) or undo a fault; log it; return its time."""
+    h, robots = fault.host, _robots_on(sc, fault.host)
+    if fault.kind == "partition":
+        if start:
+            f.hosts.partition(h)
+            return _log_fault(f, "PARTITION", h, f"partition {fault.length:g} s", robots)
+        n = f.hosts.heal(h)
+        return _log_fault(f, "HEAL", h, f"partition healed ({n} packets dropped)", robots)
+    if fault.kind == "loss":
+        if start:
+            f.hosts.loss(h, fault.value)
+            return _log_fault(f, "LOSS", h, f"loss {fault.value:g}%", robots)
+        n = f.hosts.heal(h)
+        return _log_fault(f, "HEAL", h, f"loss ended ({n} packets dropped)", robots)
+    name = f"router{h}"
+    child = f.children.get(name)
+    if start:
+        if child is None:
+            raise NetnsError(f"host {h} runs no router (--one-router runs one on A)")
+        t = _log_fault(f, "KILL", h, "router killed", robots, process=name, pid=child.pid)
+        child.kill()
+        child.wait()
+        return t
+    host, args = f.cmds[name]
+    f.spawn(name, host, args)
+    return _log_fault(f, "RESTART", h, "router restarted", robots, process=name,
+                      pid=f.children[name].pid)
+
+
+async def _drill(f: _Fleet, sc: Scenario, faults: list[NetFault], duration: float,
+                 lease_ms: int, one_router: bool, quiet: bool) -> dict[str, Any]:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    keys = FleetKeys(sc.fleet)
+    watch = _Watch(sc)
+
+    def say(line: str) -> None:
+        if not quiet:
+            print(f"[drill] {line}", flush=True)
+
+    for h in (["A"] if one_router else list(HOSTS)):
+        await _wait_port(host_address(h), ROUTER_PORT, f.children[f"router{h}"], 20.0)
+    node = Node(SessionSettings(mode="client", connect=(
+        f"tcp/{host_address('A')}:{ROUTER_PORT}",), lease_ms=lease_ms), name="drill")
+    await node.open()
+    try:
+        node.subscribe(keys.events, watch.on_event)
+        f.spawn("supervisor", "A", ["supervisor", "--scenario", f.record.scenario,
+                                    "--run-dir", str(f.run_dir), "--duration", "0",
+                                    *_client_args("A", one_router, lease_ms)])
+        for k, rid in enumerate(sc.ids):
+            h = host_of(k)
+            f.spawn(f"agent{rid}", h, ["agent", "--scenario", f.record.scenario, "--id",
+                                       str(rid), *_client_args(h, one_router, lease_ms)])
+        say(f"{sc.n} robots on hosts " + ", ".join(
+            f"{h}: {_robots_on(sc, h)}" for h in HOSTS))
+        deadline = time.monotonic() + START_WAIT
+        while len(watch.running) < sc.n:
+            dead = [n for n, c in f.children.items() if not procs.alive(c)]
+            if dead or time.monotonic() > deadline or stop.is_set():
+                raise NetnsError(f"the fleet did not get going (running: "
+                                 f"{sorted(watch.running)}; exited: {dead}); see "
+                                 f"{f.run_dir / 'logs'}")
+            await asyncio.sleep(0.05)
+        t_run = time.time()
+        say("fleet running; faults from now on")
+        actions = sorted([(x.at, True, x) for x in faults] + [
+            (x.at + x.length, False, x) for x in faults], key=lambda a: (a[0], a[1]))
+        done: list[dict[str, Any]] = []
+        end = t_run + max([duration, *(a[0] + 2.0 for a in actions)])
+        for at, start, fault in actions:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), max(0.0, t_run + at - time.time()))
+            if stop.is_set():
+                break
+            t = _apply(f, fault, sc, start)
+            say(f"{'start' if start else 'end'} {fault.kind} on {fault.host}")
+            if start:
+                done.append({**asdict(fault), "t_start": t})
+            else:
+                next(d for d in done if d["kind"] == fault.kind and d["host"] == fault.host
+                     and "t_end" not in d)["t_end"] = t
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), max(0.0, end - time.time()))
+        return {"t_run": t_run, "t_end": time.time(), "interrupted": stop.is_set(),
+                "applied": done}
+    finally:
+        await node.close()
+
+
+def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[dict[str, Any]]:
+    """What each fault did, from the run's recording (the supervisor's clock).
+
+    The first entry (``kind`` "none") is the fleet before any fault: its ``peak_error_m``
+    over the :data:`HOLD_WINDOW` s before the first fault. Then, per fault: ``detect_s``
+    (first loss of an affected robot's token after the fault began), ``repair_s`` (first
+    ``repair`` or ``rewired`` event of another robot), ``resume_s`` (after the fault ended,
+    until every affected robot's states are received again), ``rejoin_s`` (the last
+    ``rejoined`` event of an affected robot), ``peak_error_m`` (worst formation error of the
+    robots heard from, until the next fault), ``final_error_m`` (its median over the last
+    second before the next fault or the end) and ``lost_states`` (states missing from the
+    recording from :data:`LOST_MARGIN` s before the fault's start to 1 s after its end:
+    sequence gaps, all robots).
+    Robot times are read on the supervisor's clock, with the estimated offsets (as the
+    report reads them).
+    """
+    from agents.runs.metrics import clock_offsets, clock_shift
+    from agents.runs.report import build_report
+    from agents.runs.runrecord import load_run
+
+    data = load_run(run_dir)
+    # (the report reads robot times on the supervisor's clock: a host whose clock is shifted
+    # does not look out of place by its shift times its speed)
+    rep = build_report(data, with_reference=False)
+    ser = rep["series"]
+    ts = np.asarray(ser["t"], dtype=np.float64) + float(ser["t0"])
+    err = np.array([np.nan if e is None else e for e in ser["error_max"]], dtype=np.float64)
+    clocks = clock_offsets(data.events)
+    recv = {rid: [(float(r["t"]) - clock_shift(clocks, rid), int(r["seq"])) for r in rows]
+            for rid, rows in data.states.items()}
+    first = float(applied[0]["t_start"]) if applied else t_end
+    hold = (ts >= first - HOLD_WINDOW) & (ts < first)
+    out: list[dict[str, Any]] = [{
+        "kind": "none", "t_start": first - HOLD_WINDOW, "t_end": first, "robots": [],
+        "peak_error_m": float(np.nanmax(err[hold])) if np.any(np.isfinite(err[hold]))
+        else None}]
+    for k, d in enumerate(applied):
+        t0, t1 = float(d["t_start"]), float(d.get("t_end", t_end))
+        nxt = float(applied[k + 1]["t_start"]) if k + 1 < len(applied) else t_end
+        cut = set(d["robots"])
+        lost = [float(lv["t"]) for lv in data.liveliness if lv.get("robot") in cut
+                and not lv["alive"] and t0 <= float(lv["t"]) <= t1 + 1.0]
+        repairs = [float(e["recv"]) for e in data.events if e["what"] in ("repair", "rewired")
+                   and e.get("robot") not in cut and t0 <= float(e["recv"]) <= t1 + 1.0]
+        rejoins = [float(e["recv"]) for e in data.events if e["what"] == "rejoined"
+                   and e.get("robot") in cut and t1 <= float(e["recv"]) < nxt]
+        back = []
+        for rid in cut:
+            after = [float(r["recv"]) for r in data.states.get(rid, [])
+                     if float(r["recv"]) > t1 + 1e-3]
+            back.append(after[0] - t1 if after else math.inf)
+        win = (ts >= t0) & (ts < nxt)
+        fin = (ts >= nxt - 1.0) & (ts < nxt)
+        gaps = 0
+        for got in recv.values():
+            seqs = sorted(q for t, q in got if t0 - LOST_MARGIN <= t <= t1 + 1.0)
+            if len(seqs) > 1:
+                gaps += (seqs[-1] - seqs[0] + 1) - len(set(seqs))
+        out.append({**d,
+                    "detect_s": min(lost) - t0 if lost else None,
+                    "repair_s": min(repairs) - t0 if repairs else None,
+                    "resume_s": max(back) if back and math.isfinite(max(back)) else None,
+                    "rejoin_s": max(rejoins) - t1 if rejoins else None,
+                    "peak_error_m": float(np.nanmax(err[win])) if np.any(np.isfinite(err[win]))
+                    else None,
+                    "final_error_m": float(np.nanmedian(err[fin]))
+                    if np.any(np.isfinite(err[fin])) else None,
+                    "lost_states": int(gaps)})
+    return out
+
+
+def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
+              faults: list[NetFault], clock: Mapping[str, float] | None = None,
+              one_router: bool = False, quiet: bool = False) -> tuple[int, Path]:
+    """Run a fleet across three hosts with ``faults``; return (exit status, run folder).
+
+    Parameters
+    ----------
+    ref : str
+        The scenario reference (file, name, ``chain:N``).
+    sc : Scenario
+    runs_dir : pathlib.Path
+        Where the run folder is made.
+    duration : float
+        Seconds the fleet runs after it got going (at least until the last fault ended +2).
+    faults : list of NetFault
+    clock : mapping of str to float, optional
+        Clock shift (s) of each host's processes.
+    one_router : bool
+        One router on host A instead of one per host.
+    quiet : bool
+        No progress lines.
+
+    Returns
+    -------
+    tuple of (int, pathlib.Path)
+        0 when every process ran to the end and exited cleanly, 1 if one failed, 130 after
+        SIGINT/SIGTERM; the run folder (``drill.json`` holds the measurements).
+
+    Raises
+    ------
+    NetnsError
+        If the hosts cannot be built (missing tool, no permission).
+    """
+    clock = dict(clock or {})
+    check_overlaps(faults)
+    check_tools(clock=bool(clock))
+    if one_router and any(x.kind == "router" and x.host != "A" for x in faults):
+        raise ScenarioError("--one-router: only host A runs a router (router:A@...)")
+    if ref.endswith(".toml") and Path(ref).is_file():
+        ref = str(Path(ref).resolve())
+    lease_ms = sc.lease_ms
+    run_dir = new_run_dir(Path(runs_dir), sc.name).resolve()
+    point_current(Path(runs_dir), run_dir)
+    record = FleetRecord(scenario=ref, fleet=sc.fleet, topology="router",
+                         topology_reason="multi-host drill: " + (
+                             "one router on host A" if one_router else "one router per host"),
+                         endpoint=f"tcp/{host_address('A')}:{ROUTER_PORT}",
+                         join=_client_args("A", True, lease_ms), started=time.time(),
+                         detached=True)
+    old_term = signal.getsignal(signal.SIGTERM)
+
+    def interrupt(signum: int, frame: FrameType | None) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
+    hosts = Hosts()
+    fleet = _Fleet(hosts, run_dir, record, clock=clock)
+    code = 0
+    result: dict[str, Any] = {}
+    exits: dict[str, procs.Exit] = {}
+    namespaces: list[str] = []
+    try:
+        hosts.up()
+        namespaces = list(hosts.namespaces())
+        for h, off in clock.items():
+            _log_fault(fleet, "CLOCK", h, f"clock {off:+.3f} s", _robots_on(sc, h))
+        for h in (["A"] if one_router else list(HOSTS)):
+            fleet.spawn(f"router{h}", h, _router_args(h, one_router, lease_ms))
+        hosts.enter("hub")  # the observer's session lives in the hub
+        result = asyncio.run(_drill(fleet, sc, faults, duration, lease_ms, one_router, quiet))
+        for d in result["applied"]:
+            d["robots"] = _robots_on(sc, d["host"])
+        if result.get("interrupted"):
+            code = 130
+    except KeyboardInterrupt:
+        code = 130
+    finally:
+        # the cleanup runs to its end: a second Ctrl-C or SIGTERM while the fleet stops (with
+        # its own grace periods) must not leave namespaces behind
+        old_int = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        try:
+            exits = fleet.stop()
+            hosts.leave()
+        finally:
+            hosts.down()
+            signal.signal(signal.SIGTERM, old_term)
+            signal.signal(signal.SIGINT, old_int)
+    bad = {n: e for n, e in exits.items() if not e.ok and not n.startswith("router")}
+    if bad and code == 0:
+        code = 1
+    result["exits"] = {n: {"outcome": e.outcome, "code": e.code} for n, e in exits.items()}
+    result["hosts"] = {h: _robots_on(sc, h) for h in HOSTS}
+    result["namespaces"] = namespaces
+    result["clock"] = clock
+    if "applied" in result and (run_dir / "recording.mcap").exists():
+        result["faults"] = measure(run_dir, result["applied"], result["t_end"])
+    (run_dir / DRILL_FILE).write_text(json.dumps(result, indent=1, default=str) + "\n")
+    return code, run_dir
+
+
+# ------------------------------------------------------------------------------------ CLI
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace hosts`` subcommand."""
+    p = sub.add_parser("hosts", help="run a fleet across three hosts (network namespaces) "
+                       "with network faults")
+    p.add_argument("scenario", help="scenario: a .toml file, a shipped name or chain:N/...")
+    p.add_argument("--duration", type=float, default=20.0,
+                   help="seconds to run once the fleet is going (default 20)")
+    p.add_argument("--fault", action="append", default=[], type=_fault_arg,
+                   help="KIND:HOST[:VALUE]@AT+LENGTH: partition:C@6+4, loss:B:20@4+6, "
+                        "router:B@10+1 (repeatable)")
+    p.add_argument("--clock", action="append", default=[], type=_clock_arg,
+                   help="HOST=SECONDS: shift that host's clocks, e.g. C=+0.25 (repeatable)")
+    p.add_argument("--one-router", action="store_true",
+                   help="one router on host A that every process is a client of")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    p.add_argument("--quiet", action="store_true")
+
+
+def _fault_arg(text: str) -> NetFault:
+    try:
+        return parse_fault(text)
+    except ScenarioError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _clock_arg(text: str) -> tuple[str, float]:
+    try:
+        return parse_clock(text)
+    except ScenarioError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def main(ns: argparse.Namespace) -> int:
+    """Run ``clusterspace hosts``; print where the run folder is."""
+    sc = resolve_scenario(ns.scenario)
+    try:
+        code, run_dir = run_drill(ns.scenario, sc, ns.runs_dir, duration=ns.duration,
+                                  faults=list(ns.fault), clock=dict(ns.clock),
+                                  one_router=ns.one_router, quiet=ns.quiet)
+    except NetnsError as exc:
+        print(f"clusterspace hosts: {exc}", file=sys.stderr)
+        return 1
+    print(f"run folder: {run_dir}")
+    return code

@@ -1,0 +1,554 @@
+"""The robot agent: one OS process per robot, one Zenoh session, one role at a time.
+
+The agent owns its simulated robot (:mod:`cluster.single`, on floats), its role
+(:mod:`agents.robot.roles`: leader, follower, potential-field member or centralized member) and its
+view of the leader tree (:mod:`agents.robot.repair`). It subscribes only to the states its Jacobian
+block depends on, as derived from the definition's sparsity (a follower hears its effective
+leader, a potential-field robot its graph neighbours, a centralized member only its own
+command), and publishes its state with the provenance of the leader state it used.
+
+Timing: the root and centralized members run a fixed-rate loop; a periodic follower is
+phase-locked to its leader by default (:mod:`agents.robot.timing`). The loop runs on a thread of its
+own (:meth:`agents.core.service.Service.in_thread`) and holds the node's lock for each step; the
+states it needs wait in mailboxes on Zenoh's receiving thread until its tick takes them. In
+``event`` mode a follower steps on every new leader state, on the Zenoh thread that received
+it (holding the node's lock), as a bare relay would. Liveliness, trajectory, shape and stats
+stay on the event loop. The robot base it drives (simulated, or a ROS 2 robot):
+:mod:`agents.bases.base`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Coroutine
+from typing import Any, Literal
+
+from agents.bases.base import SimulatedBase, make_base
+from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
+from agents.core.memory import TRIM_AFTER, trim
+from agents.core.ordering import newer
+from agents.robot.link import Link, LinkImpairment
+from agents.robot.repair import Membership, Rejoin
+from agents.robot.roles import Follower, Leader, Member, PotentialMember, Role
+from agents.robot.timing import TIMINGS, Ticker, Timing, late_wait
+from agents.scenario.spec import CONTROL_MODES, ControlMode, Scenario, ScenarioError
+from cluster.leadfollower import LeadFollower
+from cluster.options import check_option
+from cluster.potential import PotentialField
+from cluster.single import Vec3
+from transport.bridge import Mailbox, Node
+from transport.codec import State, encode_state
+from transport.config import SessionSettings
+
+__all__ = ["RobotAgent"]
+
+_log = logging.getLogger(__name__)
+
+#: A neighbour state older than this many control periods (at least 0.5 s) is stale.
+STALE_PERIODS = 10
+
+#: The longest (s) a phase-locked follower sleeps on its leader's mailbox before it looks
+#: whether it must stop: longer than a 20 Hz period, so the state's arrival, not the slice,
+#: ends the sleep (a slice of one period woke it twice a step).
+ARRIVAL_SLICE = 0.1
+
+
+class RobotAgent(FleetService):
+    """One robot of a fleet.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    robot_id : int
+        This robot's id (one of the scenario's ids).
+    settings : SessionSettings
+    control_mode : {"periodic", "event"}, optional
+        Overrides the scenario's control mode.
+    rate : float, optional
+        Overrides the scenario's control rate (Hz).
+    link : LinkImpairment, optional
+        Injected delay and loss on received states.
+    rejoin : bool
+        Restarted into a running fleet: place itself in its slot and stay ``rejoining``
+        (ignored by its followers) until it holds its place; then the repair is undone.
+    timing : {"locked", "free"}
+        How a periodic follower places its ticks.
+    """
+
+    close_timeout = CLOSE_TIMEOUT
+
+    def __init__(self, scenario: Scenario, robot_id: int, settings: SessionSettings, *,
+                 control_mode: ControlMode | None = None, rate: float | None = None,
+                 link: LinkImpairment | None = None, rejoin: bool = False,
+                 timing: Timing = "locked") -> None:
+        super().__init__(scenario, settings, f"agent{int(robot_id)}", robot=int(robot_id))
+        self.id, self.index = int(robot_id), scenario.index_of(int(robot_id))
+        self.mode: ControlMode = check_option("control mode",
+                                              control_mode or scenario.control_mode,
+                                              CONTROL_MODES, ScenarioError)
+        self.timing: Timing = check_option("timing", timing, TIMINGS, ScenarioError)
+        self.rate = float(rate or scenario.rate)
+        if not (math.isfinite(self.rate) and self.rate > 0):
+            raise ScenarioError(f"control rate must be > 0 Hz, got {rate!r}")
+        self.period = 1.0 / self.rate
+        self.stale_after = max(0.5, STALE_PERIODS / self.rate)
+        self.link = Link(link or LinkImpairment(), self.id)
+        d = scenario.definition
+        #: robot indices whose state this block needs (derived from the Jacobian's sparsity)
+        self.dependencies = frozenset(d.dependencies()[self.index] - {self.index})
+        self.base = make_base(scenario, self.index)
+        #: a real base's zero command must get out before the session closes
+        self.budget_close = isinstance(self.base, SimulatedBase)
+        self.turns = self.base.controls_heading
+        self.heard: dict[int, tuple[State, float]] = {}  # index -> (state, usable since)
+        self.membership: Membership | None = None
+        self.member: Member | None = None
+        self.leader_role: Leader | None = None
+        self.follower_role: Follower | None = None
+        self.role: Role
+        if scenario.centralized:
+            self.role = self.member = Member(self)
+        elif isinstance(d, LeadFollower):
+            self.membership = Membership(d, self.index)
+            self.leader_role, self.follower_role = Leader(self), Follower(self)
+            self.role = self.leader_role if d.root == self.index else self.follower_role
+        elif isinstance(d, PotentialField):
+            self.role = PotentialMember(self)
+        else:  # pragma: no cover - scenario validation prevents this
+            raise ScenarioError(f"{type(d).__name__} cannot run distributed")
+        self.rejoin = Rejoin(rejoin and self.membership is not None)
+        #: an event-mode follower handles its leader's states on the Zenoh thread that
+        #: received them, and steps there
+        self.direct = self.mode == "event" and not self.link.delays and self.membership is not None
+        #: otherwise the states of each robot wait in a mailbox until the control tick takes
+        #: them (no hand-over to the loop per state); a delaying link needs the loop
+        self.polled = not self.direct and not self.link.delays
+        self._mail: dict[int, Mailbox] = {}
+        self.current_leader: int | None = None
+        #: the supervisor's token is seen (with a majority of robots, a quorum: see quorum)
+        self.supervisor_seen = False
+        #: cut off from the fleet (no quorum): halted, and rejoining once it is back
+        self.cut_off = False
+        self.halted: str | None = None  # why the robot is braked to rest, if it is
+        #: robots lost (their token went): a potential-field member re-wires around them
+        self.lost: set[int] = set()
+        self._subscribed: set[int] = set()
+        self._tree_known = False
+        self._arrival: float | None = None  # monotonic time the current leader's state came
+        self.seq = self.stale = 0
+        #: a follower's steps that took no new leader state (at its deadline, or on its
+        #: free-running schedule), and leader states taken beyond the first by one step
+        self.idle_steps = self.merged_states = 0
+        self._news = 0  # the current leader's states accepted since the last step
+        #: what ended each wait of the periodic loop: the leader's state, its deadline, the
+        #: schedule (free-running, a root, or a leader gone silent), or a repair
+        self.ticks = {"arrival": 0, "deadline": 0, "schedule": 0, "repair": 0}
+        self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
+        self.last_step = time.time()
+        #: Whether the control loop has trimmed the heap after start-up (agents.core.memory).
+        self.heap_trimmed = False
+
+    @property
+    def token(self) -> str:
+        return self.keys.alive(self.id)
+
+    def setup(self, node: Node) -> None:
+        self.base.attach(node, self.event)
+        node.declare_publisher(self.state_key)
+        self.follow_plan(node)
+        self.answer_clock(node)
+        if self.member is not None:
+            node.subscribe(self.keys.cmd(self.id), self.member.on_command, latest_only=True)
+        elif self.membership is None:
+            for j in sorted(self.dependencies):
+                self._listen(j)
+            node.watch_liveliness(self.keys.supervisor_alive, self._on_supervisor)
+            node.watch_liveliness(self.keys.all_alive, self._on_alive)
+        else:
+            node.watch_liveliness(self.keys.supervisor_alive, self._on_supervisor)
+            node.watch_liveliness(self.keys.all_alive, self._on_alive)
+            self._refresh_tree(time.time())
+        self.event("started", {
+            "role": self.role.name, "mode": self.mode, "rate": self.rate, "timing": self.timing,
+            "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
+            "link_delay": self.link.spec.delay, "link_loss": self.link.spec.loss})
+        self.last_step = time.time()
+
+    def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
+        return [("control", self._control_loop()), *self.base.tasks(self.sleep)]
+
+    def finish(self) -> None:
+        self.base.stop()  # a real robot is left at rest
+
+    def _listen(self, index: int) -> None:
+        """Subscribe to robot ``index``'s state (once); an event-mode follower handles it on
+        the Zenoh thread."""
+        if index in self._subscribed or self.node is None:
+            return
+        self._subscribed.add(index)
+        key = self.keys.state(self.sc.ids[index])
+        if self.polled:
+            self._mail[index] = self.node.mailbox(key)
+        else:
+            self.node.subscribe(key, self._on_state, latest_only=not self.direct,
+                                direct=self.direct)
+
+    def _collect(self) -> None:
+        """Take the states that arrived since the last tick from the mailboxes, each robot's
+        in order (on the control thread, holding the node's lock): every one is checked, as
+        if it had been handled on arrival."""
+        node = self.node
+        for box in list(self._mail.values()):
+            for key, payload, t_recv in box.take():
+                try:
+                    self._on_state(key, payload, t_recv)
+                except Exception:  # counted and logged; the stream and the step go on
+                    if node is not None:
+                        node.handler_failed(key)
+
+    # ---------------------------------------------------------------------------- handlers
+    def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
+        rid = self.robot_of(key)
+        if rid is None:
+            self.reject("id_mismatch", key, "not a robot key")
+            return
+        msg = self.decode_or_reject(key, payload, State, rid=rid, received=t_recv)
+        if msg is None:
+            return
+        self.received += 1
+        # a delayed state is accepted later on the loop: holding the node's lock there, as
+        # everything does that the control thread may be reading
+        self.link.deliver(self._accept_locked if self.link.delays else self._accept_state,
+                          msg, t_recv)
+
+    def _accept_locked(self, msg: State, t_recv: float) -> None:
+        node = self.node
+        if node is None:
+            return
+        with node.lock:
+            self._accept_state(msg, t_recv)
+
+    def _accept_state(self, msg: State, t_recv: float) -> None:
+        j = self.sc.ids.index(msg.id)
+        old = self.heard.get(j)
+        now = t_recv if self.polled else time.time()  # (a mailbox is read after the arrival)
+        if old is not None and not newer(msg.t, now, old[0].t, old[1]):
+            self.stale += 1  # reordered, duplicated or shadowed (agents/core/ordering.py)
+            return
+        self.heard[j] = (msg, now)
+        node = self.node
+        if self.membership is not None and self.membership.heard(j, msg.role == "rejoining"):
+            if not self.direct:
+                self._refresh_tree(now)  # on the loop: apply the repair before stepping
+            elif node is not None:  # on a Zenoh thread: repair (and subscribe) on the loop,
+                node.call_soon(lambda: self._refresh_tree(time.time()))
+                return  # and do not step against a tree not applied yet
+        if j == self.current_leader and self.role is self.follower_role:
+            self._arrival = time.monotonic() - max(0.0, time.time() - t_recv)
+            self._news += 1
+            if self.mode == "event":
+                self._step()  # event-driven: act on the new leader state right away
+
+    def _on_alive(self, key: str, alive: bool, t: float) -> None:
+        if self.stopping:
+            return  # a fleet stopping together: no repair (and no subscribing) on the way out
+        rid = self.robot_of(key)
+        if rid is None or rid not in self.sc.ids or rid == self.id:
+            return
+        j = self.sc.ids.index(rid)
+        if self.membership is None:  # potential field: re-wire around the lost robots
+            (self.lost.discard if alive else self.lost.add)(j)
+            if not alive:
+                self.heard.pop(j, None)
+            if isinstance(self.role, PotentialMember):
+                for k in self.role.rewired(frozenset(self.lost), t):
+                    self._listen(k)
+            return
+        if alive:
+            self.membership.appeared(j)
+            if j in self.membership.pending:
+                # hear it say it is back in its place: any robot, not only an ancestor (a
+                # replacement root may be a sibling), until it has rejoined
+                self._listen(j)
+        else:
+            self.membership.lost(j)
+            self.heard.pop(j, None)
+        self._refresh_tree(t)
+
+    def _on_supervisor(self, key: str, alive: bool, t: float) -> None:
+        if self.stopping:
+            return
+        self.supervisor_seen = alive
+        if self.membership is not None:
+            self._refresh_tree(t)
+
+    @property
+    def ancestors(self) -> frozenset[int]:
+        """This robot's ancestors in the designed tree (the robots it may come to follow)."""
+        d = self.membership.definition if self.membership is not None else None
+        out: set[int] = set()
+        if d is not None:
+            p = int(d.parents[self.index])
+            while p >= 0:
+                out.add(p)
+                p = int(d.parents[p])
+        return frozenset(out)
+
+    def quorum(self) -> bool:
+        """Whether this robot may lead: it sees the supervisor or a strict majority of the
+        fleet's robots (itself included). A robot cut off from both (a partitioned host) must
+        not take over the trajectory on its own: it halts and rejoins when it is back."""
+        if self.membership is None:
+            seen = self.sc.n - len(self.lost - {self.index})
+        else:
+            seen = len(self.membership.alive | {self.index})
+        return self.supervisor_seen or 2 * seen > self.sc.n
+
+    def halt(self, reason: str, detail: dict[str, object]) -> None:
+        """The robot brakes to rest (its command is zero) because of ``reason``: say so once."""
+        if not self.track.started:
+            return  # at rest anyway; a halt that lasts into the run is said once it starts
+        if self.halted != reason:
+            # the event may not get out (a partitioned host): the log says it too
+            _log.warning("%s: halt (%s): braking to rest; %s", self.name, reason, detail)
+            self.event("halt", {"reason": reason, "brake_after_s": self.stale_after, **detail})
+        self.halted = reason
+
+    def unhalt(self) -> None:
+        """The robot has fresh information again."""
+        self.halted = None
+
+    # ----------------------------------------------------------------------------- repair
+    def _refresh_tree(self, t_detect: float) -> None:
+        """Apply the repair rule; follow the new leader and announce a change."""
+        if self.membership is None or self.leader_role is None or self.follower_role is None:
+            return
+        values, _, version = self.shape.current(time.time())
+        lead = self.membership.tree(values, version).leader_of(self.index)
+        quorum = self.quorum()
+        if not quorum and not self.cut_off:
+            self.cut_off = True
+            self.rejoin.resumed()  # back in the fleet, it must first earn its place again
+            self.halt("no_quorum", {
+                "sees": sorted(self.sc.ids[j] for j in self.membership.alive | {self.index}),
+                "of": self.sc.n, "supervisor": self.supervisor_seen})
+        elif quorum and self.cut_off:
+            self.cut_off = False
+        halted = lead is None and not quorum  # no leader and no right to lead: stand still
+        role = self.follower_role if lead is not None or halted else self.leader_role
+        if lead == self.current_leader and role is self.role and (
+                lead is None or lead in self._subscribed):
+            self._prune()  # (a robot that rejoined is no longer heard)
+            return
+        old = self.current_leader
+        old_box = self._mail.get(old) if old is not None else None
+        if lead is not None:
+            self._listen(lead)  # (its mailbox first: the control thread looks for it)
+        self.current_leader = lead
+        self._news = 0  # (counted against the leader followed)
+        self._prune()
+        self.role = role
+        if old_box is not None:
+            old_box.wake()  # a control thread asleep on it follows the new leader now
+        first, self._tree_known = not self._tree_known, True
+        if first and lead == self.membership.definition.leader_of(self.index):
+            return  # the tree as designed: nothing was repaired
+        self.event("repair", {
+            "old_leader": None if old is None else self.sc.ids[old],
+            "new_leader": None if lead is None else self.sc.ids[lead],
+            "role": self.role.name, "detect_ms": max(0.0, (time.time() - t_detect) * 1000.0),
+            "alive": sorted(self.sc.ids[j] for j in self.membership.alive | {self.index})})
+
+    def _prune(self) -> None:
+        """Drop the subscriptions a repair made that the tree no longer needs: keep the
+        leader and the robots still rejoining (to hear them say they are back)."""
+        if self.membership is None or self.node is None:
+            return
+        keep = set(self.membership.pending)
+        if self.current_leader is not None:
+            keep.add(self.current_leader)
+        for j in sorted(self._subscribed - keep):
+            self._subscribed.discard(j)
+            self._mail.pop(j, None)
+            self.heard.pop(j, None)
+            self.node.unsubscribe(self.keys.state(self.sc.ids[j]))
+
+    def fresh(self, j: int, now: float) -> State | None:
+        """Robot ``j``'s latest state if it is usable and not stale."""
+        h = self.heard.get(j)
+        return h[0] if h is not None and now - h[1] <= self.stale_after else None
+
+    def leader_state(self, now: float) -> State | None:
+        """The current leader's fresh state, or None."""
+        return None if self.current_leader is None else self.fresh(self.current_leader, now)
+
+    # ---------------------------------------------------------------------------- control
+    def _step(self) -> None:
+        """Integrate the robot to now, compute the next command and publish the state."""
+        now = time.time()
+        dt = min(max(now - self.last_step, 0.0), 30.0)
+        self.last_step = now
+        if self.role is self.follower_role:
+            news, self._news = self._news, 0
+            if news == 0:
+                self.idle_steps += 1
+            elif news > 1:
+                self.merged_states += news - 1
+        if self.base.advance(dt):
+            self.event("resumed", {"gap_s": dt})
+            if self.membership is not None and self.track.running(now):
+                # it may have moved off its place while it did not run; a stall at rest
+                # before the trajectory runs (a loaded machine starting a fleet) leaves it
+                # where it was
+                self.rejoin.resumed()
+        reading = self.base.read(now)
+        if not reading.fresh and self.membership is not None and not self.rejoin.rejoining:
+            self.rejoin.resumed()  # robot lost: out of the tree until it holds its place again
+        if self.rejoin.rejoining and reading.fresh:
+            self._rejoin_step(now, reading.pose)
+            reading = self.base.read(now)
+        pose, vel = reading.pose, reading.vel
+        # the state is published before the next command is computed: its pose and velocity
+        # do not depend on that command, only its provenance (the leader state the command
+        # is computed from) does, so the law's work stays off a chain's critical path.
+        # t is when pose and velocity are valid (a stall after this must not skew it)
+        self.seq += 1
+        state = State(id=self.id, seq=self.seq, t=now, pose=pose, vel=vel,
+                      src=self.role.source(now),
+                      role="rejoining" if self.rejoin.rejoining else self.role.name)
+        node = self.node
+        try:
+            if node is not None:
+                node.publish(self.state_key, encode_state(state))
+                self.sent += 1
+        finally:  # a state that cannot be sent must not leave the base on an old command
+            self.base.command(self.role.command(now, pose, max(dt, 1e-3)))
+
+    def _rejoin_step(self, now: float, pose: Vec3) -> None:
+        slot = self.role.slot(now)
+        action = self.rejoin.update(now, (pose[0], pose[1]), slot)
+        if action == "place" and slot is not None:
+            if self.base.place((slot[0], slot[1], pose[2])):
+                self.event("placed", {"x": slot[0], "y": slot[1]})
+        elif action == "joined":
+            self.event("rejoined", {"error_m": self.rejoin.error})
+
+    async def _control_loop(self) -> None:
+        if self.node is not None:
+            await self.in_thread(self._control, "control")
+
+    def _control(self) -> None:
+        """The control loop, on a thread of its own (a timed wake there costs about a quarter
+        of one through the event loop); every step holds the node's lock."""
+        node = self.node
+        if node is None:
+            return
+        ticker = Ticker(self.period, self.timing, time.monotonic())
+        self.last_step = time.time()  # start-up (setup, history) is not a stall
+        trim_at: float | None = time.monotonic() + TRIM_AFTER
+        while True:
+            if trim_at is not None and time.monotonic() >= trim_at:
+                # what start-up freed goes back to the system, once (agents.core.memory); here at
+                # the top, as an event-mode follower's loop below goes round without stepping
+                self.heap_trimmed = trim()
+                trim_at = None
+            following = self.role is self.follower_role and self.current_leader is not None
+            if self.mode == "event" and following and \
+                    time.time() - self.last_step < 2 * self.period:
+                # leader states step the robot; step here only when none came for two
+                # periods, so a silent leader still gets the stale-state stop
+                if self.pause(2 * self.period - (time.time() - self.last_step)):
+                    return
+                continue
+            with node.lock:
+                if self.threads_stopping:
+                    return  # finish() may have stopped the base: no step after it
+                self._collect()
+                following = self.role is self.follower_role and self.current_leader is not None
+                if not (self.mode == "event" and following
+                        and time.time() - self.last_step < 2 * self.period):
+                    self._step()  # (an event step may have come while waiting for the lock)
+            now = time.monotonic()
+            due = ticker.next(now, self._arrival if following else None)
+            box = self._mail.get(self.current_leader) \
+                if following and self.mode == "periodic" and self.current_leader is not None \
+                else None
+            late = late_wait(self.period, self.timing, ticker.locked(now, self._arrival))
+            if box is not None and late > 0:
+                # phase-locked: step on the leader's next state as it arrives, at the latest
+                # when the lock would be lost (agents.robot.timing.LATE_SHARE)
+                got = self._await_leader(box, now + self.period / 2, due + late)
+                if got == "stop":
+                    return
+                self.ticks[got] += 1
+                if got == "deadline":  # this step is the slot's tick: the free-running
+                    ticker.restart(time.monotonic())  # schedule must not add one at once
+            elif self.pause(due - time.monotonic()):
+                return
+            elif self.mode == "periodic":
+                self.ticks["schedule"] += 1
+
+    def _await_leader(self, box: Mailbox, earliest: float,
+                      deadline: float) -> Literal["arrival", "deadline", "repair", "stop"]:
+        """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
+        per step, and no margin on the hop), but not before ``earliest`` (never two ticks
+        within half a period) and not after ``deadline`` (monotonic s). Returns whether a
+        state came, the deadline passed, the robot lost its leader (it leads now: step at
+        once), or the service is stopping.
+
+        What arrives is checked at once (:meth:`_collect`, holding the node's lock): only a
+        state of the leader that is accepted ends the wait, so a malformed, forged-id or
+        stale sample on the leader's key is counted and the robot sleeps on; it cannot set
+        when the robot steps.
+
+        A repair that gives the robot another leader wakes it (:meth:`Mailbox.wake`): it
+        goes on waiting on the new leader's mailbox, with the whole late wait for the new
+        leader's first state.
+        """
+        while True:
+            if self.threads_stopping:
+                return "stop"
+            now = time.monotonic()
+            if box.waiting:
+                node = self.node
+                if node is None:
+                    return "stop"
+                with node.lock:
+                    self._collect()
+                    came = self._news > 0
+                if came:
+                    return "stop" if self.pause(earliest - time.monotonic()) else "arrival"
+                continue  # rejected or stale (counted): wait on
+            if now >= deadline:
+                return "deadline"
+            box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
+            lead = self.current_leader
+            current = self._mail.get(lead) if lead is not None else None
+            if current is not box:  # repaired meanwhile
+                if current is None or self.role is not self.follower_role:
+                    return "repair"
+                box = current
+                deadline = max(deadline, time.monotonic()
+                               + late_wait(self.period, self.timing, True) + self.period)
+
+    def stop(self, reason: str = "requested", exit_code: int | None = None) -> None:
+        super().stop(reason, exit_code)
+        for box in list(self._mail.values()):
+            box.wake()  # the control thread sees the stop now, not at its next slice
+
+    def stats_detail(self) -> dict[str, object]:
+        lead = self.current_leader
+        return {
+            "dropped_link": self.link.dropped, "stale": self.stale,
+            "idle_steps": self.idle_steps, "merged_states": self.merged_states,
+            "ticks": dict(self.ticks),
+            "superseded": self.node.stats.coalesced if self.node else 0,
+            "role": self.role.name, "leader": None if lead is None else self.sc.ids[lead],
+            "traj_rev": self.track.rev, "traj_t0": self.track.t0, "shape_rev": self.shape.rev,
+            "traj_spec": self.track.spec if self.track.rev else None, "timing": self.timing,
+            "mode": self.mode, "rate": self.rate, "heap_trimmed": self.heap_trimmed,
+            "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
+            "subscriptions": list(self.node.subscriptions) if self.node else [],
+            **self.base.stats()}

@@ -1,0 +1,1 @@
+"""Scenario files: the dataclasses, parsing and the shipped catalogue of fleet runs."""
