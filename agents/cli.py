@@ -24,7 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from agents.runs.rundir import RunDirError
-from agents.scenario.spec import Scenario, ScenarioError, resolve_scenario, scenario_names
+from agents.scenario.catalog import resolve_scenario, scenario_names
+from agents.scenario.errors import ScenarioError
+from agents.scenario.spec import Scenario
 from cluster.exceptions import SpecificationError
 from transport.config import (
     SessionSettings,

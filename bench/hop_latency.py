@@ -279,7 +279,7 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                 _tell_logs(group)
                 return res
             if not args.supervisor:  # the observer starts the trajectory, as a supervisor
-                from agents.scenario.spec import resolve_scenario
+                from agents.scenario.catalog import resolve_scenario
                 from transport.codec import Trajectory, encode
 
                 spec = resolve_scenario(ref).trajectory.to_spec()
@@ -332,7 +332,7 @@ def recorded_states(run_dir: Path, ref: str) -> list[tuple[float, State]]:
     arrival time at the supervisor (:func:`agents.runs.runrecord.load_run`; none if it recorded
     nothing)."""
     from agents.runs.runrecord import load_run
-    from agents.scenario.spec import resolve_scenario
+    from agents.scenario.catalog import resolve_scenario
 
     try:
         data = load_run(run_dir, resolve_scenario(ref))

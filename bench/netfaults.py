@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.fleet.drill import measure, parse_clock, parse_fault, run_drill
 from agents.runs.rundir import read_faults
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 
 CHAIN = ("chain:6", ["partition:C@3+4", "loss:B:20@15+5", "router:B@22+1"], ["C=+0.25"], 31.0)
 STAR = ("potential_star", ["partition:B@3+3"], [], 14.0)

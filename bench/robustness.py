@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agents.fleet.control import kill_process, start_background, stop_background
 from agents.runs.report import load_run
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
 

@@ -84,7 +84,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import zenoh
 
 from agents.fleet.spawner import FORK_THRESHOLD, Spawner
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from bench._common import (
     REPO,
     Proc,

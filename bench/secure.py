@@ -70,7 +70,7 @@ import zenoh
 
 from agents.fleet.certs import issue_fleet, scenario_access
 from agents.fleet.control import plan_fleet
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from bench._common import (
     ProcGroup,
     agent_cli,

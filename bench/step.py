@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from agents.robot.agent import RobotAgent
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from transport.codec import State, encode_state
 from transport.config import SessionSettings
 

@@ -25,7 +25,8 @@ from typing import Literal
 
 from agents.core import procs
 from agents.runs.rundir import FleetKeys, read_faults, read_pids
-from agents.scenario.spec import Scenario, resolve_scenario
+from agents.scenario.catalog import resolve_scenario
+from agents.scenario.spec import Scenario
 from tests.waiting import until_async
 from transport.bridge import Node
 from transport.codec import Event, State, Trajectory, decode

@@ -18,7 +18,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.core.shaping import ShapeState
-from agents.scenario.spec import ScenarioError, load_scenario
+from agents.scenario.catalog import load_scenario
+from agents.scenario.errors import ScenarioError
 from cluster.conditioning import (
     CLEAR_FACTOR,
     COND_SLOW,

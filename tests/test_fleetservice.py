@@ -8,7 +8,7 @@ import time
 from typing import Any
 
 from agents.robot.agent import RobotAgent
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from transport.codec import Trajectory, encode
 from transport.config import SessionSettings
 

@@ -14,7 +14,7 @@ import pytest
 
 from agents.robot import agent as robot
 from agents.robot.agent import RobotAgent
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from tests.waiting import until
 from transport.bridge import Mailbox, NodeStats
 from transport.codec import State, encode_state

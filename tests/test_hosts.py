@@ -28,7 +28,7 @@ import pytest
 from agents.fleet.drill import check_overlaps, parse_clock, parse_fault
 from agents.fleet.netns import NetnsError, check_tools
 from agents.runs.rundir import read_faults
-from agents.scenario.spec import ScenarioError
+from agents.scenario.errors import ScenarioError
 from tests.fleet import REPO
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]

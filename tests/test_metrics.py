@@ -21,7 +21,7 @@ from agents.runs.metrics import (
     motion_lag,
     ntp_samples,
 )
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from cluster.exceptions import SingularityError, SpecificationError
 
 EPOCH = 1_754_000_000.0  # epoch times of 2025: a float resolves ~0.24 µs

@@ -16,7 +16,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agents.scenario.spec import ScenarioError, load_scenario
+from agents.scenario.catalog import load_scenario
+from agents.scenario.errors import ScenarioError
 from cluster.potential import PotentialField
 from cluster.simulator import simulate
 from cluster.trajectory import CircleTrajectory, ShapeSchedule, StillTrajectory

@@ -16,7 +16,8 @@ from agents.runs.recording import Recorder
 from agents.runs.report import build_report, write_report
 from agents.runs.rundir import LIVELINESS_TOPIC, SUPERVISOR_TOPIC
 from agents.runs.runrecord import load_run
-from agents.scenario.spec import Scenario, parse_scenario_text
+from agents.scenario.catalog import parse_scenario_text
+from agents.scenario.spec import Scenario
 from tests.report_schema import SCHEMA_PATH, check_report_file, report_errors
 from transport.keys import FleetKeys
 

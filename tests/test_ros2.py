@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 
 from agents.bases.ros2 import Ros2Base, body_twist, odom_to_world
 from agents.scenario.bases import BaseSpec
-from agents.scenario.spec import ScenarioError, parse_scenario_text
+from agents.scenario.catalog import parse_scenario_text
+from agents.scenario.errors import ScenarioError
 from transport import ros2
 from transport.exceptions import MessageError
 from transport.ros2 import (

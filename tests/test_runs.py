@@ -12,7 +12,7 @@ import pytest
 from agents.core import procs
 from agents.fleet.control import ROUTER_THRESHOLD, plan_fleet
 from agents.runs.rundir import read_faults, read_pids
-from agents.scenario.spec import scenario_names
+from agents.scenario.catalog import scenario_names
 from tests.fleet import REPO, RunFleet
 from tests.report_schema import check_report_file
 from transport.config import SessionSettings

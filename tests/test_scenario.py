@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agents.scenario.spec import (
-    ScenarioError,
+from agents.scenario.catalog import (
     generated_scenario,
     load_scenario,
     resolve_scenario,
     scenario_names,
 )
+from agents.scenario.errors import ScenarioError
 from cluster.leadfollower import LeadFollower
 from tests.fleet import REPO
 
@@ -186,7 +186,7 @@ def test_keep_resolved_hands_out_the_scenario_it_resolved(monkeypatch):
     """What the fork server does before forking agents: after keep_resolved(ref),
     resolve_scenario(ref) is that same object (nothing parsed or generated again); other
     references still resolve afresh."""
-    import agents.scenario.spec as scenario
+    import agents.scenario.catalog as scenario
 
     monkeypatch.setattr(scenario, "_KEPT", {})
     kept = scenario.keep_resolved("chain:4")

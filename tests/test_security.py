@@ -26,7 +26,7 @@ import zenoh
 
 from agents.core import procs
 from agents.fleet.certs import issue_fleet, scenario_access
-from agents.scenario.spec import resolve_scenario, scenario_names
+from agents.scenario.catalog import resolve_scenario, scenario_names
 from tests.fleet import REPO, RunFleet
 from tests.test_faults import NORTH, detect, pair_error, repair_time, settle, steady
 from tests.waiting import until

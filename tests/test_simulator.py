@@ -20,7 +20,8 @@ import pytest
 from numpy.typing import NDArray
 
 from agents.runs.metrics import motion_lag
-from agents.scenario.spec import Scenario, resolve_scenario
+from agents.scenario.catalog import resolve_scenario
+from agents.scenario.spec import Scenario
 from cluster.base import ClusterDefinition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import SpecificationError

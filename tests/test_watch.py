@@ -17,7 +17,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agents.runs.rundir import FleetRecord, ProcEntry, write_pids
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from agents.views import scene
 from agents.views.target import TargetError, resolve_target
 from agents.views.top import render

@@ -259,7 +259,8 @@ def add_standin_args(p: argparse.ArgumentParser) -> None:
 
 def run_standin(ns: argparse.Namespace, settings: SessionSettings) -> int:
     """Run ``clusterspace ros2-sim-robot`` (exit status 2 on bad flags)."""
-    from agents.scenario.spec import ScenarioError, resolve_scenario
+    from agents.scenario.catalog import resolve_scenario
+    from agents.scenario.errors import ScenarioError
 
     if ns.scenario is not None:
         if ns.id is None:

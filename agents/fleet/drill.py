@@ -49,7 +49,9 @@ from agents.runs.rundir import (
     point_current,
     write_pids,
 )
-from agents.scenario.spec import Scenario, ScenarioError, resolve_scenario
+from agents.scenario.catalog import resolve_scenario
+from agents.scenario.errors import ScenarioError
+from agents.scenario.spec import Scenario
 from transport.bridge import Node
 from transport.codec import Event, decode
 from transport.config import SessionSettings

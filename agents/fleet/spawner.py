@@ -13,7 +13,7 @@ it checks before each fork that it still has only its own thread. It reads reque
 one JSON object per line, ``{"argv": [...], "log": "...", "session": bool, "env": {...}}`` (the
 ``clusterspace`` arguments of one agent, its log file, whether it gets a session of its own,
 variables added to its environment). It resolves each request's scenario once
-(:func:`agents.scenario.spec.keep_resolved`) before it forks, so the agents inherit it instead
+(:func:`agents.scenario.catalog.keep_resolved`) before it forks, so the agents inherit it instead
 of each generating or parsing it again. and answers each on stdout with ``{"pid": N}`` or
 ``{"error": "..."}``. It forks twice, so the agent is not its child: the intermediate exits at
 once and the agent is re-parented to the nearest subreaper, the process that started the server
@@ -354,7 +354,7 @@ def _fork(request: dict[str, Any]) -> dict[str, Any]:
     if argv[:1] != ["agent"]:
         return {"error": f"only agents are forked, not {argv[:1]}"}
     if "--scenario" in argv[:-1]:  # resolved once here, inherited by every agent
-        from agents.scenario.spec import keep_resolved
+        from agents.scenario.catalog import keep_resolved
 
         with contextlib.suppress(Exception):  # a bad scenario: the agent itself says why
             keep_resolved(argv[argv.index("--scenario") + 1])

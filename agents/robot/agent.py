@@ -33,7 +33,8 @@ from agents.robot.link import Link, LinkImpairment
 from agents.robot.repair import Membership, Rejoin
 from agents.robot.roles import Follower, Leader, Member, PotentialMember, Role
 from agents.robot.timing import TIMINGS, Ticker, Timing, late_wait
-from agents.scenario.spec import CONTROL_MODES, ControlMode, Scenario, ScenarioError
+from agents.scenario.errors import ScenarioError
+from agents.scenario.spec import CONTROL_MODES, ControlMode, Scenario
 from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
 from cluster.potential import PotentialField

@@ -24,7 +24,9 @@ from typing import Any, TypedDict, cast
 from agents.core.ordering import newer
 from agents.runs.recording import read_metadata, read_recording, recording_complete
 from agents.runs.rundir import LIVELINESS_TOPIC, REJECTED_TOPIC, SUPERVISOR_TOPIC, recordings
-from agents.scenario.spec import Scenario, ScenarioError, parse_scenario_text, resolve_scenario
+from agents.scenario.catalog import parse_scenario_text, resolve_scenario
+from agents.scenario.errors import ScenarioError
+from agents.scenario.spec import Scenario
 from transport.keys import FleetKeys
 
 __all__ = [

@@ -23,8 +23,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any, Final, Literal, get_args
 
+from agents.scenario.errors import ScenarioError, field_error
 from cluster.control import VelocityLimits
-from cluster.exceptions import SpecificationError
 from cluster.options import RobotModel, check_option
 
 __all__ = ["BASE_KINDS", "BaseKind", "BaseSpec", "parse_bases", "sim_base"]
@@ -100,25 +100,15 @@ def sim_base(model: RobotModel, limits: VelocityLimits) -> BaseSpec:
     return BaseSpec(base=kind, v_max=limits.v_max, w_max=limits.w_max)
 
 
-def _error_type() -> type[SpecificationError]:
-    from agents.scenario.spec import ScenarioError  # (scenario.py imports this module)
-
-    return ScenarioError
-
-
-def _err(source: str, key: str, msg: str) -> SpecificationError:
-    return _error_type()(f"{source}: {key}: {msg}")
-
-
 def _name(v: Any, source: str, key: str, rid: int) -> str:
     if not isinstance(v, str):
-        raise _err(source, key, f"expected a string, got {v!r}")
+        raise field_error(source, key, f"expected a string, got {v!r}")
     s = v.replace("{id}", str(rid))
     body = s.strip("/")
     ok = all(ch.isalnum() or ch in "_/" for ch in s) and "//" not in s and \
         not (body and body[0].isdigit())
     if not ok:
-        raise _err(source, key, f"not a valid ROS 2 name (letters, digits, '_' and '/', not "
+        raise field_error(source, key, f"not a valid ROS 2 name (letters, digits, '_' and '/', not "
                    f"starting with a digit): {v!r}")
     return s
 
@@ -127,36 +117,36 @@ def _entry(table: Mapping[str, Any], source: str, where: str, rid: int, into: Ba
            model: RobotModel) -> BaseSpec:
     unknown = sorted(set(table) - _KEYS)
     if unknown:
-        raise _err(source, f"[{where}]", f"unknown key(s) {unknown}; expected some of "
+        raise field_error(source, f"[{where}]", f"unknown key(s) {unknown}; expected some of "
                    f"{sorted(_KEYS)}")
     out: dict[str, Any] = {}
     for k, v in table.items():
         key = f"{where}.{k}"
         if k == "base":
-            out[k] = check_option(f"{source}: {key}", v, BASE_KINDS, _error_type())
+            out[k] = check_option(f"{source}: {key}", v, BASE_KINDS, ScenarioError)
         elif k == "key_format":
-            out[k] = check_option(f"{source}: {key}", v, _KEY_FORMATS, _error_type())
+            out[k] = check_option(f"{source}: {key}", v, _KEY_FORMATS, ScenarioError)
         elif k == "domain_id":
             if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v <= 232:
-                raise _err(source, key, f"expected an integer 0..232, got {v!r}")
+                raise field_error(source, key, f"expected an integer 0..232, got {v!r}")
             out[k] = v
         elif k in ("namespace", "cmd_vel", "odom", "bridge_prefix"):
             out[k] = _name(v, source, key, rid)
             if k in ("cmd_vel", "odom") and not out[k].strip("/"):
-                raise _err(source, key, "expected a topic name, got an empty one")
+                raise field_error(source, key, "expected a topic name, got an empty one")
         elif k == "standin":
             if not isinstance(v, bool):
-                raise _err(source, key, f"expected true or false, got {v!r}")
+                raise field_error(source, key, f"expected true or false, got {v!r}")
             out[k] = v
         else:  # numbers
             ok = isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
             if not ok or v < 0 or (v == 0 and k != "standin_noise"):
                 what = ">= 0" if k == "standin_noise" else "> 0"
-                raise _err(source, key, f"expected a number {what}, got {v!r}")
+                raise field_error(source, key, f"expected a number {what}, got {v!r}")
             out[k] = float(v)
     spec = replace(into, **out)
     if spec.base != "ros2" and spec.base != f"sim-{model}":
-        raise _err(source, f"{where}.base", f"{spec.base!r} does not match robots.model "
+        raise field_error(source, f"{where}.base", f"{spec.base!r} does not match robots.model "
                    f"{model!r}; use 'sim-{model}' or 'ros2'")
     return spec
 
@@ -185,15 +175,16 @@ def parse_bases(raw: Any, ids: list[int], model: RobotModel, limits: VelocityLim
     if raw is None:
         return tuple(default for _ in ids)
     if not isinstance(raw, dict):
-        raise _err(source, "bases", f"expected a table, got {type(raw).__name__}")
+        raise field_error(source, "bases", f"expected a table, got {type(raw).__name__}")
     allowed = {"default", *(str(i) for i in ids)}
     unknown = sorted(set(raw) - allowed)
     if unknown:
-        raise _err(source, "[bases]", f"unknown key(s) {unknown}; expected 'default' or robot "
+        raise field_error(source, "[bases]",
+                          f"unknown key(s) {unknown}; expected 'default' or robot "
                    f"ids {ids}")
     for k, v in raw.items():
         if not isinstance(v, dict):
-            raise _err(source, f"bases.{k}", f"expected a table, got {type(v).__name__}")
+            raise field_error(source, f"bases.{k}", f"expected a table, got {type(v).__name__}")
     out = []
     for rid in ids:
         spec = _entry(raw.get("default", {}), source, "bases.default", rid, default, model)
@@ -203,10 +194,10 @@ def parse_bases(raw: Any, ids: list[int], model: RobotModel, limits: VelocityLim
             if not spec.namespace.strip("/") and not (spec.cmd_vel.startswith("/")
                                                       and spec.odom.startswith("/")):
                 where = f"bases.{rid}" if str(rid) in raw else "bases.default"
-                raise _err(source, f"{where}.namespace", "a ros2 base needs a namespace (or "
+                raise field_error(source, f"{where}.namespace", "a ros2 base needs a namespace (or "
                            "absolute cmd_vel and odom topics)")
             if spec.odom_timeout * spec.command_rate < 1.0:
-                raise _err(source, f"bases.{rid}.odom_timeout",
+                raise field_error(source, f"bases.{rid}.odom_timeout",
                            f"{spec.odom_timeout:g} s is shorter than one command period "
                            f"(command_rate {spec.command_rate:g} Hz)")
         else:  # a simulated robot has no stand-in, whatever bases.default says

@@ -17,7 +17,9 @@ from pathlib import Path
 
 from agents.core import procs
 from agents.runs.rundir import CURRENT, PIDS, FleetRecord, RunDirError, read_pids
-from agents.scenario.spec import Scenario, ScenarioError, resolve_scenario
+from agents.scenario.catalog import resolve_scenario
+from agents.scenario.errors import ScenarioError
+from agents.scenario.spec import Scenario
 from transport.config import SessionSettings, add_session_args, settings_from_args
 
 __all__ = ["OBSERVER", "Target", "TargetError", "resolve_target"]
