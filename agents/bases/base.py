@@ -1,15 +1,12 @@
-"""What a robot agent drives: the robot-base interface (:class:`RobotBase`), and the simulated
-base, its plant integrated to the present with what a real base's command watchdog does when
-the process driving it hangs.
+"""What a robot agent drives: the robot-base interface (:class:`RobotBase`) and the timing
+constants every base shares.
 
 The agent's control code knows only :class:`RobotBase`: it sends a world-frame velocity
 command, reads the pose and velocity with the time they are valid, and stops. The simulated
-base (holonomic or differential drive, :mod:`cluster.single`) is here; the ROS 2 robot over
-Zenoh is :class:`agents.bases.ros2.Ros2Base`; :func:`make_base` builds the one a scenario names.
-
-Between two control steps the base tracks the last command. After a gap longer than
-:data:`HANG_GAP` (the process was stopped), it kept that command for :data:`BASE_WATCHDOG` s
-and then braked to rest under its acceleration limits, as a ``cmd_vel`` watchdog would.
+base (holonomic or differential drive, :mod:`cluster.single`) is
+:class:`agents.bases.sim.SimulatedBase`; the ROS 2 robot over Zenoh is
+:class:`agents.bases.ros2.Ros2Base`; :func:`agents.robot.hardware.make_base` builds the one a
+scenario names.
 """
 
 from __future__ import annotations
@@ -17,14 +14,12 @@ from __future__ import annotations
 from collections.abc import Callable, Coroutine
 from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
-from cluster.single import Plant, Vec3, advance, make_plant
+from cluster.single import Vec3
 
 if TYPE_CHECKING:
-    from agents.scenario.spec import Scenario
     from transport.bridge import Node
 
-__all__ = ["BASE_WATCHDOG", "HANG_GAP", "PLANT_STEP", "Reading", "RobotBase", "SimulatedBase",
-           "make_base"]
+__all__ = ["BASE_WATCHDOG", "HANG_GAP", "PLANT_STEP", "Reading", "RobotBase"]
 
 #: Plant integration step (s); a control period is split into steps no longer than this.
 PLANT_STEP = 0.01
@@ -32,9 +27,6 @@ PLANT_STEP = 0.01
 HANG_GAP = 1.0
 #: After a hang the base keeps its last command this long (s), then brakes to rest.
 BASE_WATCHDOG = 0.5
-#: Longest braking integrated after a hang (s): a base at rest stays at rest.
-_BRAKE_MAX = 3.0
-_ZERO: Vec3 = (0.0, 0.0, 0.0)
 
 
 class Reading(NamedTuple):
@@ -106,67 +98,3 @@ class RobotBase(Protocol):
         ...
 
 
-class SimulatedBase:
-    """A plant driven by velocity commands, with a hang watchdog.
-
-    Parameters
-    ----------
-    plant : Plant
-        The single-robot plant (:func:`cluster.single.make_plant`).
-    """
-
-    def __init__(self, plant: Plant) -> None:
-        self.plant = plant
-        self.u: Vec3 = _ZERO
-
-    @property
-    def controls_heading(self) -> bool:
-        return self.plant.controls_heading
-
-    def attach(self, node: Node, event: EventSink) -> None:
-        """Nothing to reach: the plant is in the process."""
-
-    def advance(self, dt: float) -> bool:
-        return self.run_for(dt)
-
-    def read(self, now: float) -> Reading:
-        return Reading(self.plant.pose, self.plant.velocity, now)
-
-    def stop(self) -> None:
-        self.u = _ZERO
-
-    def place(self, pose: Vec3) -> bool:
-        self.plant.reset(pose)
-        return True
-
-    def tasks(self, sleep: Sleeper) -> list[tuple[str, Coroutine[Any, Any, None]]]:
-        return []
-
-    def stats(self) -> dict[str, object]:
-        return {}
-
-    def run_for(self, dt: float) -> bool:
-        """Integrate ``dt`` s under the current command; True if that was a hang (the base
-        then braked and its command is zero)."""
-        hung = dt > HANG_GAP
-        advance(self.plant, self.u, min(dt, BASE_WATCHDOG) if hung else dt, PLANT_STEP)
-        if hung:
-            advance(self.plant, _ZERO, min(dt - BASE_WATCHDOG, _BRAKE_MAX), PLANT_STEP)
-            self.u = _ZERO
-        return hung
-
-    def command(self, u: Vec3) -> None:
-        """Track ``u`` from now on (a non-finite command stops the base)."""
-        self.u = u if all(v == v and abs(v) != float("inf") for v in u) else _ZERO
-
-
-def make_base(sc: Scenario, index: int) -> RobotBase:
-    """The base the scenario gives the robot at definition index ``index``."""
-    spec = sc.base_of(index)
-    pose = tuple(float(v) for v in sc.initial[index])
-    initial: Vec3 = (pose[0], pose[1], pose[2])
-    if spec.is_ros2:
-        from agents.bases.ros2 import Ros2Base
-
-        return Ros2Base(spec, sc.model, initial, sc.lookahead, sc.ids[index])
-    return SimulatedBase(make_plant(sc.model, initial, sc.limits, sc.lookahead))

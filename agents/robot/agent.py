@@ -25,10 +25,11 @@ import time
 from collections.abc import Coroutine
 from typing import Any, Literal
 
-from agents.bases.base import SimulatedBase, make_base
+from agents.bases.sim import SimulatedBase
 from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.core.memory import TRIM_AFTER, trim
 from agents.core.ordering import newer
+from agents.robot.hardware import make_base
 from agents.robot.link import Link, LinkImpairment
 from agents.robot.repair import Membership, Rejoin
 from agents.robot.roles import Follower, Leader, Member, PotentialMember, Role
