@@ -207,7 +207,7 @@ class _Fleet:
     def spawn(self, name: str, host: str, args: list[str]) -> None:
         cmd = [*self.hosts.exec_prefix(host), sys.executable, "-m", "agents.cli", *args]
         log = log_path(self.run_dir, name)
-        env = {"PYTHONPATH": str(Path(__file__).resolve().parent.parent),
+        env = {"PYTHONPATH": str(Path(__file__).resolve().parents[2]),
                **self.hosts.env_for(self.clock, host)}
         child = procs.start(cmd, log, detached=True, env=env)
         self.children[name] = child

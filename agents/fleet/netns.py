@@ -93,7 +93,7 @@ def check_tools(*, clock: bool = False) -> None:
     NetnsError
         Naming the missing tool, library or permission.
     """
-    deps = Path(__file__).resolve().parent.parent / "launch_scripts" / "_netdeps.sh"
+    deps = Path(__file__).resolve().parents[2] / "launch_scripts" / "_netdeps.sh"
     need = shutil.which("ip") is None or shutil.which("nft") is None or (
         clock and not FAKETIME_LIB.exists())
     if need and deps.exists() and os.geteuid() == 0:
