@@ -12,6 +12,7 @@ Near a singularity its commands slow down (:mod:`cluster.conditioning`) and it p
 
 from __future__ import annotations
 
+import argparse
 import logging
 import time
 from collections.abc import Coroutine
@@ -19,22 +20,26 @@ from typing import Any
 
 import numpy as np
 
+from agents.core.flags import own_settings, rate_arg, scenario_arg
 from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.core.ordering import newer
+from agents.core.service import run_service
+from agents.scenario.catalog import resolve_scenario
+from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import Scenario
 from cluster.conditioning import COND_SLOW, ConditionWatch
 from cluster.exceptions import SpecificationError
 from cluster.law import CentralizedLaw
 from transport.bridge import Node
 from transport.codec import Command, State, encode
-from transport.config import SessionSettings
+from transport.config import SessionSettings, add_session_args
 
-__all__ = ["ClusterController"]
+__all__ = ["CentralController", "add_parser", "run"]
 
 _log = logging.getLogger(__name__)
 
 
-class ClusterController(FleetService):
+class CentralController(FleetService):
     """Central controller process of a fleet.
 
     Parameters
@@ -167,3 +172,22 @@ class ClusterController(FleetService):
 
     def stats_detail(self) -> dict[str, object]:
         return {"halted": self.halted_reason or "", "rate": self.rate}
+
+
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace controller`` subcommand."""
+    p = sub.add_parser("controller", help="run the centralized cluster controller")
+    scenario_arg(p)
+    rate_arg(p)
+    add_session_args(p)
+    p.set_defaults(run=run)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Run the central controller of a centralized scenario until it is stopped."""
+    sc = resolve_scenario(ns.scenario)
+    settings = own_settings(ns, "controller", sc)
+    if not sc.centralized:
+        raise ScenarioError(f"{sc.source}: {type(sc.definition).__name__} runs distributed; "
+                            "it has no central controller")
+    return run_service(CentralController(sc, settings, rate=ns.rate), fast_exit=True)

@@ -8,6 +8,7 @@ supervisor is gone, and a restarted supervisor adopts the trajectory the fleet i
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import json
 import logging
@@ -19,8 +20,10 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from agents.core.flags import own_settings, scenario_arg
 from agents.core.fleetservice import FleetService
 from agents.core.ordering import newer, too_far_ahead
+from agents.core.service import run_service
 from agents.runs.metrics import formation_errors
 from agents.runs.recording import Recorder
 from agents.runs.report import write_report
@@ -31,6 +34,7 @@ from agents.runs.rundir import (
     recording_path,
     recordings,
 )
+from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from agents.views.scene import SCHEMAS, SceneWriter
 from agents.views.watch import FleetWatch
@@ -48,10 +52,11 @@ from transport.codec import (
     to_jsonable,
 )
 from transport.codec import Trajectory as TrajectoryMsg
-from transport.config import SessionSettings
+from transport.config import SessionSettings, add_session_args
 from transport.exceptions import MessageError
 
-__all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "recording_path", "recordings"]
+__all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "add_parser", "recording_path",
+           "recordings", "run"]
 
 _log = logging.getLogger(__name__)
 
@@ -392,3 +397,30 @@ class Supervisor(FleetService):
             text = src.read_text(encoding="utf-8")
         return {"ref": self.scenario_ref, "source": self.sc.source, "toml": text,
                 "fleet": self.sc.fleet, "kinds": ",".join(sorted(KINDS.values()))}
+
+
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace supervisor`` subcommand."""
+    p = sub.add_parser("supervisor", help="run the supervisor (trajectory, recording, report)")
+    scenario_arg(p)
+    p.add_argument("--run-dir", type=Path, required=True)
+    p.add_argument("--duration", type=float, help="seconds after the start; 0 = until stopped")
+    p.add_argument("--start-timeout", type=float, default=30.0,
+                   help="longest wait for the whole fleet before starting anyway (s)")
+    p.add_argument("--adopt-wait", type=float, default=2.5,
+                   help="how long to listen for a trajectory the fleet already runs (s)")
+    p.add_argument("--lead-in", type=float, default=1.0,
+                   help="seconds between announcing the trajectory and its start")
+    p.add_argument("--no-report", action="store_true")
+    add_session_args(p)
+    p.set_defaults(run=run)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Run the supervisor of a fleet until its duration ends or it is stopped."""
+    sc = resolve_scenario(ns.scenario)
+    settings = own_settings(ns, "supervisor", sc)
+    return run_service(Supervisor(sc, settings, ns.run_dir, duration=ns.duration,
+                                  start_timeout=ns.start_timeout, adopt_wait=ns.adopt_wait,
+                                  lead_in=ns.lead_in, write_report=not ns.no_report,
+                                  scenario_ref=ns.scenario))

@@ -23,7 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.fleet.control import kill_process, start_background, stop_background
+from agents.fleet.control import kill_process, stop_background
+from agents.fleet.launch import start_background
 from agents.runs.report import load_run
 from agents.scenario.catalog import resolve_scenario
 from cluster.formation import effective_tree

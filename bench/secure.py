@@ -12,7 +12,7 @@ For each N (``--sizes``, default 3,50), each control mode (``--modes``, default 
 and each fleet (``--fleets``; plain first, back to back):
 
 - **plain**: ``clusterspace router --listen tcp/127.0.0.1:PORT`` and ``chain:N`` agents as its
-  clients over ``tcp/`` (the session flags :func:`agents.fleet.control.plan_fleet` gives a
+  clients over ``tcp/`` (the session flags :func:`agents.fleet.plan.plan_fleet` gives a
   ``--router`` fleet);
 - **secure**: the same router command over ``tls/127.0.0.1:PORT`` with the configuration
   ``clusterspace run --secure`` gives it (:func:`transport.security.router_config` with
@@ -69,7 +69,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import zenoh
 
 from agents.fleet.certs import issue_fleet, scenario_access
-from agents.fleet.control import plan_fleet
+from agents.fleet.plan import plan_fleet
 from agents.scenario.catalog import resolve_scenario
 from bench._common import (
     ProcGroup,

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from agents.core import procs
-from agents.fleet.control import ROUTER_THRESHOLD, plan_fleet
+from agents.fleet.plan import ROUTER_THRESHOLD, plan_fleet
 from agents.runs.rundir import read_faults, read_pids
 from agents.scenario.catalog import scenario_names
 from tests.fleet import REPO, RunFleet

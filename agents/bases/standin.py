@@ -21,14 +21,14 @@ import math
 import random
 import time
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from agents.core.service import Service, run_service
 from cluster.control import VelocityLimits
 from cluster.options import RobotModel
 from cluster.single import DiffDrivePlant, HolonomicPlant, Vec3
 from transport.bridge import Node
-from transport.config import SessionSettings
+from transport.config import SessionSettings, add_session_args, settings_from_args
 from transport.exceptions import MessageError
 from transport.ros2 import (
     ODOM,
@@ -44,8 +44,8 @@ from transport.ros2 import (
 if TYPE_CHECKING:
     from agents.scenario.spec import Scenario
 
-__all__ = ["ODOM_RATE", "WATCHDOG", "StandIn", "StandInRobot", "add_standin_args",
-           "run_standin", "standin_command", "standin_of"]
+__all__ = ["ODOM_RATE", "WATCHDOG", "StandIn", "StandInRobot", "add_parser", "run",
+           "standin_command", "standin_of"]
 
 _log = logging.getLogger(__name__)
 
@@ -237,8 +237,11 @@ def standin_command(ref: str, robot_id: int) -> list[str]:
     return ["ros2-sim-robot", "--scenario", ref, "--id", str(robot_id)]
 
 
-def add_standin_args(p: argparse.ArgumentParser) -> None:
-    """The flags of ``clusterspace ros2-sim-robot``."""
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace ros2-sim-robot`` subcommand."""
+    p = sub.add_parser("ros2-sim-robot", help="a stand-in ROS 2 robot (rmw_zenoh wire format: "
+                       "cmd_vel in, odom out at 50 Hz)")
+    p.set_defaults(run=run)
     p.add_argument("--scenario", help="take the robot from this scenario's [bases] "
                    "(with --id); the flags below override it")
     p.add_argument("--id", type=int, help="robot id in --scenario")
@@ -255,10 +258,12 @@ def add_standin_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="noise seed")
     p.add_argument("--v-max", type=float, help="m/s")
     p.add_argument("--w-max", type=float, help="rad/s")
+    add_session_args(p)
 
 
-def run_standin(ns: argparse.Namespace, settings: SessionSettings) -> int:
+def run(ns: argparse.Namespace) -> int:
     """Run ``clusterspace ros2-sim-robot`` (exit status 2 on bad flags)."""
+    settings = settings_from_args(ns)
     from agents.scenario.catalog import resolve_scenario
     from agents.scenario.errors import ScenarioError
 

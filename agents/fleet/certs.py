@@ -19,9 +19,11 @@ scenario: which states each robot may receive under the repair rule of
 
 from __future__ import annotations
 
+import argparse
 import datetime as dt
 import ipaddress
 import os
+import sys
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -31,11 +33,14 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
+from agents.core.flags import scenario_arg
+from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
 from transport.keys import FleetKeys
 from transport.security import (
+    ACCESS_FILE,
     CA_CERT,
     CA_KEY,
     FIXED_IDENTITIES,
@@ -44,15 +49,19 @@ from transport.security import (
     check_identity,
     fleet_grants,
     robot_identity,
+    router_config,
+    write_router_config,
 )
 
 __all__ = [
     "DEFAULT_DAYS",
     "KeysError",
+    "add_parser",
     "fleet_identities",
     "issue_fleet",
     "issue_robot",
     "robot_sources",
+    "run",
     "scenario_access",
 ]
 
@@ -300,3 +309,50 @@ def scenario_access(sc: Scenario) -> dict[str, Any]:
     :func:`transport.security.fleet_grants` for what each identity may do."""
     keys = FleetKeys(sc.fleet)
     return access_control(fleet_grants(keys, robot_sources(sc), commands=sc.centralized), keys)
+
+
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace keys`` subcommand."""
+    p = sub.add_parser("keys", help="issue a fleet's CA and certificates (for --secure)")
+    scenario_arg(p, positional=True)
+    p.add_argument("--out", type=Path, required=True, help="keys folder to write")
+    p.add_argument("--force", action="store_true", help="replace existing files")
+    p.add_argument("--robot", type=int, action="append", metavar="ID",
+                   help="issue only a certificate for robot ID from the CA in --out "
+                        "(repeatable)")
+    p.add_argument("--rules", action="store_true",
+                   help="write only the router's configuration with the scenario's access "
+                        "rules (access.json5; replaced, it holds no secret)")
+    p.add_argument("--days", type=int, default=365, help="validity in days (default 365)")
+    p.add_argument("--router-host", action="append", default=[], metavar="HOST",
+                   help="another name or address the router is reached at (a SAN of its "
+                        "certificate; localhost, 127.0.0.1 and ::1 always are)")
+    p.set_defaults(run=run)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Issue the fleet's CA and certificates, one robot's certificate, or only the rules."""
+    sc = resolve_scenario(ns.scenario)
+    rules = ns.out / ACCESS_FILE
+    if ns.rules:
+        write_router_config(rules, router_config(scenario_access(sc)))
+        print(f"access rules of {sc.name} written to {rules}")
+        return 0
+    if ns.robot:
+        written = []
+        for rid in ns.robot:
+            written += issue_robot(ns.out, rid, sc.fleet, force=ns.force, days=ns.days)
+            if rid not in sc.ids:
+                print(f"note: robot {rid} is not in {sc.source}'s robots.ids: the router's "
+                      "rules grant it nothing until the scenario lists it", file=sys.stderr)
+        print(f"issued {', '.join(str(p) for p in written)}; regenerate the router's rules "
+              f"with `clusterspace keys {ns.scenario} --out {ns.out} --rules`")
+        return 0
+    if rules.exists() and not ns.force:
+        raise KeysError(f"{rules} exists; nothing was written (use --force to replace)")
+    written = issue_fleet(sc, ns.out, force=ns.force, days=ns.days,
+                          router_hosts=ns.router_host)
+    write_router_config(rules, router_config(scenario_access(sc)))
+    print(f"fleet CA and {len(written) // 2 - 1} identities written to {ns.out}; router "
+          f"rules in {rules}")
+    return 0

@@ -58,7 +58,7 @@ from transport.config import SessionSettings
 from transport.keys import FleetKeys
 
 __all__ = ["DRILL_FILE", "ROUTER_PORT", "FaultKind", "NetFault", "add_parser",
-           "check_overlaps", "host_of", "parse_clock", "parse_fault", "run_drill"]
+           "check_overlaps", "host_of", "parse_clock", "parse_fault", "run", "run_drill"]
 
 #: Port every host's router listens on (inside its namespace).
 ROUTER_PORT = 7447
@@ -218,7 +218,7 @@ class _Fleet:
 
     def stop(self) -> dict[str, procs.Exit]:
         """Agents first, then the supervisor (it writes the report), the routers last."""
-        from agents.fleet.control import SUPERVISOR_GRACE
+        from agents.fleet.launch import SUPERVISOR_GRACE
 
         kids = self.children
         out = procs.stop({k: h for k, h in kids.items()
@@ -556,6 +556,7 @@ def add_parser(sub: Any) -> None:
                    help="one router on host A that every process is a client of")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"))
     p.add_argument("--quiet", action="store_true")
+    p.set_defaults(run=run)
 
 
 def _fault_arg(text: str) -> NetFault:
@@ -572,7 +573,7 @@ def _clock_arg(text: str) -> tuple[str, float]:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
-def main(ns: argparse.Namespace) -> int:
+def run(ns: argparse.Namespace) -> int:
     """Run ``clusterspace hosts``; print where the run folder is."""
     sc = resolve_scenario(ns.scenario)
     try:

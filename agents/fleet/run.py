@@ -1,8 +1,8 @@
 """``clusterspace run``: start a whole fleet on this machine, follow it, stop it, report.
 
-It starts the fleet with :func:`agents.fleet.control.start_fleet` (a peer mesh seeded by the
+It starts the fleet with :func:`agents.fleet.launch.start_fleet` (a peer mesh seeded by the
 supervisor, or a Zenoh router with every process its client above
-:data:`agents.fleet.control.ROUTER_THRESHOLD` robots), prints the topology and the endpoint other
+:data:`agents.fleet.plan.ROUTER_THRESHOLD` robots), prints the topology and the endpoint other
 processes can join, then follows the fleet through a read-only Zenoh client of its own (opened
 only after every child is started):
 
@@ -24,6 +24,7 @@ non-zero if any process failed.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import json
@@ -33,10 +34,13 @@ import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import FrameType
-from typing import IO
+from typing import IO, Any
 
 from agents.core import procs
-from agents.fleet.control import Fleet, Plan, TopologyChoice, plan_fleet, start_fleet, stop_fleet
+from agents.fleet.flags import fleet_args, fleet_settings, view_port
+from agents.fleet.launch import Fleet, start_fleet, stop_fleet
+from agents.fleet.plan import FleetError, Plan, TopologyChoice, plan_fleet
+from agents.robot.link import link_argv
 from agents.runs.rundir import (
     REPORT_MD,
     FleetKeys,
@@ -46,13 +50,14 @@ from agents.runs.rundir import (
     point_current,
     read_faults,
 )
+from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from transport.bridge import Node
 from transport.codec import Event, Trajectory, decode
 from transport.config import SessionSettings
 from transport.exceptions import MessageError, TransportError
 
-__all__ = ["FINISH_NOTE_WAIT", "Follower", "run_fleet", "viewer_line"]
+__all__ = ["FINISH_NOTE_WAIT", "Follower", "add_parser", "run", "run_fleet", "viewer_line"]
 
 #: Longest wait (s), once the run is over by the clock, for the supervisor to note it.
 FINISH_NOTE_WAIT = 3.0
@@ -306,7 +311,7 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
     agent_args : list of str, optional
         More agent flags.
     settings : SessionSettings, optional
-        The user's session flags (see :func:`agents.fleet.control.plan_fleet`).
+        The user's session flags (see :func:`agents.fleet.plan.plan_fleet`).
     topology : {"auto", "peer", "router"}
         The topology choice.
     quiet : bool
@@ -409,3 +414,27 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
         return 130, run_dir
     failed = bool(killed or f.failed) or why == "error"
     return (1 if failed else 0), run_dir
+
+
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace run`` subcommand."""
+    p = sub.add_parser("run", help="run a whole fleet on this machine and write its report")
+    fleet_args(p)
+    p.add_argument("--duration", type=float, help="seconds after the trajectory start")
+    p.add_argument("--quiet", action="store_true", help="print only the end of the run")
+    p.set_defaults(run=run)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Run the scenario's fleet to its end, then print where its report is."""
+    sc = resolve_scenario(ns.scenario)
+    agent_args = link_argv(ns)
+    try:
+        code, _ = run_fleet(ns.scenario, sc, ns.runs_dir, duration=ns.duration,
+                            control_mode=ns.control, agent_args=agent_args,
+                            settings=fleet_settings(ns, sc), topology=ns.topology,
+                            quiet=ns.quiet, view_port=view_port(ns))
+    except FleetError as exc:
+        print(f"clusterspace run: {exc}", file=sys.stderr)
+        return 1
+    return code

@@ -58,7 +58,7 @@ _PR_SET_CHILD_SUBREAPER = 36
 #: it with ``python -OO``, so that the agents hold no docstrings (about 1.9 MB of a forked
 #: agent's RSS; BENCHMARKS.md, "Memory of a forked agent"); ``launch_scripts/_venv.sh``
 #: compiles the agents' code so once.
-PRELOAD = ("numpy", "msgpack", "transport.bridge", "agents.cli", "agents.robot.agent",
+PRELOAD = ("numpy", "msgpack", "transport.bridge", "agents.robot.main", "agents.robot.agent",
            "agents.core.service")
 
 #: Seconds the starting side waits for the server to answer one request.
@@ -313,7 +313,7 @@ def _child(argv: list[str], log: str, session: bool, env: dict[str, str]) -> Non
         os.close(null)
         sys.stdout.reconfigure(line_buffering=True)  # type: ignore[union-attr]
         sys.argv = ["clusterspace", *argv]
-        from agents.cli import main
+        from agents.robot.main import main
 
         code = main(argv)
     except SystemExit as exc:  # as the interpreter ends on it

@@ -3,6 +3,7 @@ wireless-like links (``--link-delay 20ms --link-loss 0.05``)."""
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import math
 import random
@@ -11,7 +12,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
-__all__ = ["Link", "LinkImpairment", "parse_duration"]
+from agents.scenario.errors import ScenarioError
+
+__all__ = ["Link", "LinkImpairment", "add_link_args", "link_argv", "link_from_args",
+           "parse_duration"]
 
 _T = TypeVar("_T")
 
@@ -99,3 +103,31 @@ class Link:
                                                   time.time() + self.spec.delay)
         else:
             fn(msg, t_recv)
+
+
+def add_link_args(p: argparse.ArgumentParser) -> None:
+    """``--link-delay`` and ``--link-loss``: the impairment on what the agents receive."""
+    p.add_argument("--link-delay", default="0", help="delay on received states, e.g. 20ms")
+    p.add_argument("--link-loss", type=float, default=0.0, help="share of received states lost")
+
+
+def link_from_args(ns: argparse.Namespace) -> LinkImpairment:
+    """The impairment ``--link-delay``/``--link-loss`` ask for.
+
+    Raises
+    ------
+    ScenarioError
+        Naming both flags, when the delay is not a duration or the loss not in [0, 1].
+    """
+    try:
+        return LinkImpairment(delay=parse_duration(ns.link_delay), loss=ns.link_loss)
+    except ValueError as exc:
+        raise ScenarioError(f"--link-delay/--link-loss: {exc}") from None
+
+
+def link_argv(ns: argparse.Namespace) -> list[str]:
+    """The agents' ``--link-delay``/``--link-loss`` arguments (none for a clean link)."""
+    link = link_from_args(ns)
+    if not (link.delay or link.loss):
+        return []
+    return ["--link-delay", ns.link_delay, "--link-loss", str(ns.link_loss)]

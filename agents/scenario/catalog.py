@@ -3,6 +3,7 @@ scenarios a process keeps resolved for the agents forked from it."""
 
 from __future__ import annotations
 
+import argparse
 import math
 import tomllib
 from pathlib import Path
@@ -16,11 +17,13 @@ from cluster.options import (
 
 __all__ = [
     "SCENARIO_DIR",
+    "add_parser",
     "generated_scenario",
     "keep_resolved",
     "load_scenario",
     "parse_scenario_text",
     "resolve_scenario",
+    "run",
     "scenario_names",
 ]
 
@@ -126,3 +129,19 @@ def resolve_scenario(ref: str) -> Scenario:
     raise ScenarioError(
         f"{ref}: no such scenario file or shipped scenario; shipped: {', '.join(scenario_names())}"
     )
+
+
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace scenarios`` subcommand."""
+    p = sub.add_parser("scenarios", help="list and check the shipped scenarios")
+    p.set_defaults(run=run)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Load every shipped scenario and print a line about each."""
+    for name in scenario_names():
+        sc = resolve_scenario(name)
+        kind = "centralized" if sc.centralized else "distributed"
+        print(f"{name:28s} {type(sc.definition).__name__:18s} {sc.n} robots, {kind}: "
+              f"{sc.description}")
+    return 0

@@ -14,17 +14,21 @@ the supervisor records, so the layout shows a recorded run the same way.
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
 from typing import IO, Any
 
-from agents.core.service import Service
+from agents.core.command import EXIT_USAGE
+from agents.core.flags import port as port_number
+from agents.core.service import Service, run_service
 from agents.views import scene
-from agents.views.target import Target
+from agents.views.target import Target, target_args, target_of
 from agents.views.watch import FleetWatch, follow
 from transport.exceptions import TransportError
 
-__all__ = ["DEFAULT_PORT", "PERIOD", "PERIOD_PER_ROBOT", "View", "ViewerError", "run_view"]
+__all__ = ["DEFAULT_PORT", "PERIOD", "PERIOD_PER_ROBOT", "View", "ViewerError", "add_parser", "run",
+           "run_view"]
 
 _log = logging.getLogger(__name__)
 
@@ -109,7 +113,23 @@ class View(Service):
 
 def run_view(target: Target, *, host: str, port: int) -> int:
     """Run the viewer until Ctrl-C, SIGTERM or the fleet stops; its exit status."""
-    from agents.core.service import run_service
-
     return run_service(View(target, host=host, port=port))
 
+
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace view`` subcommand."""
+    p = sub.add_parser("view", help="serve a running fleet to Foxglove over WebSocket")
+    target_args(p)
+    p.add_argument("--port", type=port_number, default=DEFAULT_PORT,
+                   help=f"WebSocket port (default {DEFAULT_PORT})")
+    p.add_argument("--host", default="127.0.0.1", help="address to serve on")
+    p.set_defaults(run=run)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Serve the fleet the flags name until it stops."""
+    try:
+        return run_view(target_of(ns), host=ns.host, port=ns.port)
+    except ViewerError as exc:
+        print(f"clusterspace view: {exc}", file=sys.stderr)
+        return EXIT_USAGE

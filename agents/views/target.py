@@ -22,7 +22,7 @@ from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import Scenario
 from transport.config import SessionSettings, add_session_args, settings_from_args
 
-__all__ = ["OBSERVER", "Target", "TargetError", "resolve_target"]
+__all__ = ["OBSERVER", "Target", "TargetError", "resolve_target", "target_args", "target_of"]
 
 #: The identity a view shows on a secure fleet.
 OBSERVER = "observer"
@@ -133,3 +133,18 @@ def resolve_target(target: str | None, user: SessionSettings, *, user_connects: 
                           run.parent)
     raise TargetError(f"no running fleet {sc.fleet!r} under {runs_dir}/; give its run folder "
                       "or --connect ENDPOINT")
+
+
+def target_args(p: argparse.ArgumentParser) -> None:
+    """What the live views take: the fleet to join and the session flags."""
+    p.add_argument("target", nargs="?", default=None,
+                   help="run folder (default runs/current) or scenario of a running fleet")
+    p.add_argument("--runs-dir", type=Path, default=Path("runs"),
+                   help="where to look for the scenario's running fleet")
+    add_session_args(p)
+
+
+def target_of(ns: argparse.Namespace) -> Target:
+    """The fleet :func:`target_args`'s flags name (:func:`resolve_target`)."""
+    return resolve_target(ns.target, settings_from_args(ns), user_connects=bool(ns.connect),
+                          runs_dir=ns.runs_dir)

@@ -9,16 +9,17 @@ ends on Ctrl-C, SIGTERM, or about a second after every process of the fleet is g
 
 from __future__ import annotations
 
+import argparse
 import sys
 import time
-from typing import IO
+from typing import IO, Any
 
-from agents.core.service import Service
-from agents.views.target import Target
+from agents.core.service import Service, run_service
+from agents.views.target import Target, target_args, target_of
 from agents.views.watch import FleetWatch, Liveness, follow
 from transport.exceptions import TransportError
 
-__all__ = ["EVENTS_SHOWN", "PERIOD", "Top", "render", "run_top"]
+__all__ = ["EVENTS_SHOWN", "PERIOD", "Top", "add_parser", "render", "run", "run_top"]
 
 #: Seconds between two redraws.
 PERIOD = 1.0
@@ -127,6 +128,16 @@ class Top(Service):
 
 def run_top(target: Target) -> int:
     """Run the terminal view until Ctrl-C or the fleet stops; its exit status."""
-    from agents.core.service import run_service
-
     return run_service(Top(target))
+
+
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace top`` subcommand."""
+    p = sub.add_parser("top", help="a running fleet as a table in the terminal")
+    target_args(p)
+    p.set_defaults(run=run)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Draw the fleet the flags name until it stops."""
+    return run_top(target_of(ns))

@@ -1,0 +1,52 @@
+"""``clusterspace router``: a Zenoh router for fleets across machines, run as a service."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from typing import Any
+
+from agents.core.flags import own_settings
+from agents.core.service import Service, run_service
+from transport.bridge import Node
+from transport.config import SessionSettings, add_session_args
+
+__all__ = ["Router", "add_parser", "run"]
+
+
+class Router(Service):
+    """A Zenoh router that runs until it is stopped."""
+
+    name = "router"
+
+    def __init__(self, settings: SessionSettings) -> None:
+        super().__init__()
+        self.settings = replace(settings, mode="router")
+
+    async def main(self) -> None:
+        async with Node(self.settings, name="router") as node:
+            print(f"zenoh router {node.zid} listening on {list(self.settings.listen)}",
+                  flush=True)
+            await self.wait_stopped()
+
+
+def add_parser(sub: Any) -> None:
+    """The ``clusterspace router`` subcommand."""
+    p = sub.add_parser("router", help="run a Zenoh router for fleets across machines")
+    add_session_args(p)
+    p.set_defaults(run=run)
+
+
+def run(ns: argparse.Namespace) -> int:
+    """Run the router until it is stopped."""
+    if ns.mode is None and ns.secure is not None:
+        ns.mode = "router"
+    settings = own_settings(ns, "router")
+    if settings.secure is not None and (
+            settings.config_file is None
+            or "access_control" not in settings.config_file.read_text(encoding="utf-8")):
+        print("clusterspace router: warning: --secure without access rules (--config "
+              "DIR/access.json5 from `clusterspace keys`): any certificate of the CA may put "
+              "and subscribe anything", file=sys.stderr)
+    return run_service(Router(settings))
