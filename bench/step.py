@@ -90,7 +90,7 @@ class FollowerTick:
         agent = self.agent
         agent._on_state(self.key, self.payload, time.time())
         agent.last_step = time.time() - 0.05
-        agent._step()
+        agent.step()
 
 
 def main() -> int:

@@ -1,4 +1,4 @@
-"""A phase-locked follower's wait for its leader's state (``RobotAgent._await_leader``), on
+"""A phase-locked follower's wait for its leader's state (``ControlLoop.await_leader``), on
 real mailboxes fed from another thread, without Zenoh: it returns when the state comes (not
 before its earliest time), at its deadline when none comes, at once when a repair gives it
 another leader (and then waits on that leader's mailbox), and at once when the robot stops."""
@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from agents.robot import agent as robot
+from agents.robot import loop
 from agents.robot.agent import RobotAgent
 from agents.scenario.catalog import resolve_scenario
 from tests.waiting import until
@@ -50,7 +50,7 @@ class _Node:
 @pytest.fixture
 def agent(monkeypatch: pytest.MonkeyPatch) -> RobotAgent:
     # slices far longer than the test: only an arrival, a wake or the deadline end a wait
-    monkeypatch.setattr(robot, "ARRIVAL_SLICE", 30.0)
+    monkeypatch.setattr(loop, "ARRIVAL_SLICE", 30.0)
     sc = resolve_scenario("chain:3")
     a = RobotAgent(sc, sc.ids[2], SessionSettings())
     a.node = _Node()  # type: ignore[assignment]
@@ -78,7 +78,7 @@ def _wait_in_thread(agent: RobotAgent, earliest: float, deadline: float) -> tupl
     box = agent._mail[agent.current_leader]  # type: ignore[index]
 
     def run() -> None:
-        out.append((agent._await_leader(box, earliest, deadline), time.monotonic()))
+        out.append((agent.loop.await_leader(box, earliest, deadline), time.monotonic()))
 
     t = threading.Thread(target=run, daemon=True)
     t.start()
@@ -129,8 +129,8 @@ def test_only_an_accepted_leader_state_ends_the_wait(agent):
     and the follower sleeps on: they cannot set when it steps."""
     _arrive(agent, 1, 5)
     with agent.node.lock:  # (a first state, taken as a tick would)
-        agent._collect()
-    agent._news = 0  # (stepped on)
+        agent.collect()
+    agent.news = 0  # (stepped on)
     now = time.monotonic()
     t, out = _wait_in_thread(agent, now, now + 60.0)
     before = agent.rejects.total

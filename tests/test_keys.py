@@ -20,7 +20,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from agents.fleet.certs import KeysError, issue_fleet, issue_robot, robot_sources, scenario_access
 from agents.robot.agent import RobotAgent
-from agents.robot.roles import PotentialMember
+from agents.robot.potential import PotentialMember
 from agents.scenario.catalog import parse_scenario_text, resolve_scenario
 from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower

@@ -23,17 +23,18 @@ import logging
 import math
 import time
 from collections.abc import Coroutine
-from typing import Any, Literal
+from typing import Any
 
 from agents.bases.sim import SimulatedBase
 from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
-from agents.core.memory import TRIM_AFTER, trim
 from agents.core.ordering import newer
 from agents.robot.hardware import make_base
 from agents.robot.link import Link, LinkImpairment
+from agents.robot.loop import ControlLoop
+from agents.robot.potential import PotentialMember
 from agents.robot.repair import Membership, Rejoin
-from agents.robot.roles import Follower, Leader, Member, PotentialMember, Role
-from agents.robot.timing import TIMINGS, Ticker, Timing, late_wait
+from agents.robot.roles import Follower, Leader, Member, Role
+from agents.robot.timing import TIMINGS, Timing
 from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import CONTROL_MODES, ControlMode, Scenario
 from cluster.leadfollower import LeadFollower
@@ -41,7 +42,7 @@ from cluster.options import check_option
 from cluster.potential import PotentialField
 from cluster.single import Vec3
 from transport.bridge import Mailbox, Node
-from transport.codec import State, encode_state
+from transport.codec import Command, State, encode_state
 from transport.config import SessionSettings
 
 __all__ = ["RobotAgent"]
@@ -50,12 +51,6 @@ _log = logging.getLogger(__name__)
 
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
-
-#: The longest (s) a phase-locked follower sleeps on its leader's mailbox before it looks
-#: whether it must stop: longer than a 20 Hz period, so the state's arrival, not the slice,
-#: ends the sleep (a slice of one period woke it twice a step).
-ARRIVAL_SLICE = 0.1
-
 
 class RobotAgent(FleetService):
     """One robot of a fleet.
@@ -138,19 +133,15 @@ class RobotAgent(FleetService):
         self.lost: set[int] = set()
         self._subscribed: set[int] = set()
         self._tree_known = False
-        self._arrival: float | None = None  # monotonic time the current leader's state came
+        self.arrival: float | None = None  # monotonic time the current leader's state came
         self.seq = self.stale = 0
         #: a follower's steps that took no new leader state (at its deadline, or on its
         #: free-running schedule), and leader states taken beyond the first by one step
         self.idle_steps = self.merged_states = 0
-        self._news = 0  # the current leader's states accepted since the last step
-        #: what ended each wait of the periodic loop: the leader's state, its deadline, the
-        #: schedule (free-running, a root, or a leader gone silent), or a repair
-        self.ticks = {"arrival": 0, "deadline": 0, "schedule": 0, "repair": 0}
+        self.news = 0  # the current leader's states accepted since the last step
         self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
         self.last_step = time.time()
-        #: Whether the control loop has trimmed the heap after start-up (agents.core.memory).
-        self.heap_trimmed = False
+        self.loop = ControlLoop(self)
 
     @property
     def token(self) -> str:
@@ -162,7 +153,7 @@ class RobotAgent(FleetService):
         self.follow_plan(node)
         self.answer_clock(node)
         if self.member is not None:
-            node.subscribe(self.keys.cmd(self.id), self.member.on_command, latest_only=True)
+            node.subscribe(self.keys.cmd(self.id), self._on_command, latest_only=True)
         elif self.membership is None:
             for j in sorted(self.dependencies):
                 self._listen(j)
@@ -197,7 +188,7 @@ class RobotAgent(FleetService):
             self.node.subscribe(key, self._on_state, latest_only=not self.direct,
                                 direct=self.direct)
 
-    def _collect(self) -> None:
+    def collect(self) -> None:
         """Take the states that arrived since the last tick from the mailboxes, each robot's
         in order (on the control thread, holding the node's lock): every one is checked, as
         if it had been handled on arrival."""
@@ -225,6 +216,15 @@ class RobotAgent(FleetService):
         self.link.deliver(self._accept_locked if self.link.delays else self._accept_state,
                           msg, t_recv)
 
+    def _on_command(self, key: str, payload: bytes, t_recv: float) -> None:
+        """This robot's ``cmd`` key (a centralized member): decode, check, keep the newest."""
+        msg = self.decode_or_reject(key, payload, Command, rid=self.id, received=t_recv)
+        if msg is None or self.member is None:
+            return
+        self.received += 1
+        if not self.member.take(msg, time.time()):
+            self.stale += 1
+
     def _accept_locked(self, msg: State, t_recv: float) -> None:
         node = self.node
         if node is None:
@@ -248,10 +248,10 @@ class RobotAgent(FleetService):
                 node.call_soon(lambda: self._refresh_tree(time.time()))
                 return  # and do not step against a tree not applied yet
         if j == self.current_leader and self.role is self.follower_role:
-            self._arrival = time.monotonic() - max(0.0, time.time() - t_recv)
-            self._news += 1
+            self.arrival = time.monotonic() - max(0.0, time.time() - t_recv)
+            self.news += 1
             if self.mode == "event":
-                self._step()  # event-driven: act on the new leader state right away
+                self.step()  # event-driven: act on the new leader state right away
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         if self.stopping:
@@ -349,7 +349,7 @@ class RobotAgent(FleetService):
         if lead is not None:
             self._listen(lead)  # (its mailbox first: the control thread looks for it)
         self.current_leader = lead
-        self._news = 0  # (counted against the leader followed)
+        self.news = 0  # (counted against the leader followed)
         self._prune()
         self.role = role
         if old_box is not None:
@@ -382,18 +382,23 @@ class RobotAgent(FleetService):
         h = self.heard.get(j)
         return h[0] if h is not None and now - h[1] <= self.stale_after else None
 
+    def heard_since(self, j: int) -> float | None:
+        """When robot ``j``'s newest state was taken (None: none kept)."""
+        h = self.heard.get(j)
+        return None if h is None else h[1]
+
     def leader_state(self, now: float) -> State | None:
         """The current leader's fresh state, or None."""
         return None if self.current_leader is None else self.fresh(self.current_leader, now)
 
     # ---------------------------------------------------------------------------- control
-    def _step(self) -> None:
+    def step(self) -> None:
         """Integrate the robot to now, compute the next command and publish the state."""
         now = time.time()
         dt = min(max(now - self.last_step, 0.0), 30.0)
         self.last_step = now
         if self.role is self.follower_role:
-            news, self._news = self._news, 0
+            news, self.news = self.news, 0
             if news == 0:
                 self.idle_steps += 1
             elif news > 1:
@@ -439,101 +444,16 @@ class RobotAgent(FleetService):
 
     async def _control_loop(self) -> None:
         if self.node is not None:
-            await self.in_thread(self._control, "control")
+            await self.in_thread(self.loop.run, "control")
 
-    def _control(self) -> None:
-        """The control loop, on a thread of its own (a timed wake there costs about a quarter
-        of one through the event loop); every step holds the node's lock."""
-        node = self.node
-        if node is None:
-            return
-        ticker = Ticker(self.period, self.timing, time.monotonic())
-        self.last_step = time.time()  # start-up (setup, history) is not a stall
-        trim_at: float | None = time.monotonic() + TRIM_AFTER
-        while True:
-            if trim_at is not None and time.monotonic() >= trim_at:
-                # what start-up freed goes back to the system, once (agents.core.memory); here at
-                # the top, as an event-mode follower's loop below goes round without stepping
-                self.heap_trimmed = trim()
-                trim_at = None
-            following = self.role is self.follower_role and self.current_leader is not None
-            if self.mode == "event" and following and \
-                    time.time() - self.last_step < 2 * self.period:
-                # leader states step the robot; step here only when none came for two
-                # periods, so a silent leader still gets the stale-state stop
-                if self.pause(2 * self.period - (time.time() - self.last_step)):
-                    return
-                continue
-            with node.lock:
-                if self.threads_stopping:
-                    return  # finish() may have stopped the base: no step after it
-                self._collect()
-                following = self.role is self.follower_role and self.current_leader is not None
-                if not (self.mode == "event" and following
-                        and time.time() - self.last_step < 2 * self.period):
-                    self._step()  # (an event step may have come while waiting for the lock)
-            now = time.monotonic()
-            due = ticker.next(now, self._arrival if following else None)
-            box = self._mail.get(self.current_leader) \
-                if following and self.mode == "periodic" and self.current_leader is not None \
-                else None
-            late = late_wait(self.period, self.timing, ticker.locked(now, self._arrival))
-            if box is not None and late > 0:
-                # phase-locked: step on the leader's next state as it arrives, at the latest
-                # when the lock would be lost (agents.robot.timing.LATE_SHARE)
-                got = self._await_leader(box, now + self.period / 2, due + late)
-                if got == "stop":
-                    return
-                self.ticks[got] += 1
-                if got == "deadline":  # this step is the slot's tick: the free-running
-                    ticker.restart(time.monotonic())  # schedule must not add one at once
-            elif self.pause(due - time.monotonic()):
-                return
-            elif self.mode == "periodic":
-                self.ticks["schedule"] += 1
+    def following(self) -> bool:
+        """The robot follows a leader now."""
+        return self.role is self.follower_role and self.current_leader is not None
 
-    def _await_leader(self, box: Mailbox, earliest: float,
-                      deadline: float) -> Literal["arrival", "deadline", "repair", "stop"]:
-        """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
-        per step, and no margin on the hop), but not before ``earliest`` (never two ticks
-        within half a period) and not after ``deadline`` (monotonic s). Returns whether a
-        state came, the deadline passed, the robot lost its leader (it leads now: step at
-        once), or the service is stopping.
-
-        What arrives is checked at once (:meth:`_collect`, holding the node's lock): only a
-        state of the leader that is accepted ends the wait, so a malformed, forged-id or
-        stale sample on the leader's key is counted and the robot sleeps on; it cannot set
-        when the robot steps.
-
-        A repair that gives the robot another leader wakes it (:meth:`Mailbox.wake`): it
-        goes on waiting on the new leader's mailbox, with the whole late wait for the new
-        leader's first state.
-        """
-        while True:
-            if self.threads_stopping:
-                return "stop"
-            now = time.monotonic()
-            if box.waiting:
-                node = self.node
-                if node is None:
-                    return "stop"
-                with node.lock:
-                    self._collect()
-                    came = self._news > 0
-                if came:
-                    return "stop" if self.pause(earliest - time.monotonic()) else "arrival"
-                continue  # rejected or stale (counted): wait on
-            if now >= deadline:
-                return "deadline"
-            box.wait(min(deadline - now, ARRIVAL_SLICE))  # (stop-aware slices)
-            lead = self.current_leader
-            current = self._mail.get(lead) if lead is not None else None
-            if current is not box:  # repaired meanwhile
-                if current is None or self.role is not self.follower_role:
-                    return "repair"
-                box = current
-                deadline = max(deadline, time.monotonic()
-                               + late_wait(self.period, self.timing, True) + self.period)
+    def leader_mailbox(self) -> Mailbox | None:
+        """The mailbox of the current leader's states (None: no leader, or not polled)."""
+        lead = self.current_leader
+        return None if lead is None else self._mail.get(lead)
 
     def stop(self, reason: str = "requested", exit_code: int | None = None) -> None:
         super().stop(reason, exit_code)
@@ -545,12 +465,12 @@ class RobotAgent(FleetService):
         return {
             "dropped_link": self.link.dropped, "stale": self.stale,
             "idle_steps": self.idle_steps, "merged_states": self.merged_states,
-            "ticks": dict(self.ticks),
+            "ticks": dict(self.loop.ticks),
             "superseded": self.node.stats.coalesced if self.node else 0,
             "role": self.role.name, "leader": None if lead is None else self.sc.ids[lead],
             "traj_rev": self.track.rev, "traj_t0": self.track.t0, "shape_rev": self.shape.rev,
             "traj_spec": self.track.spec if self.track.rev else None, "timing": self.timing,
-            "mode": self.mode, "rate": self.rate, "heap_trimmed": self.heap_trimmed,
+            "mode": self.mode, "rate": self.rate, "heap_trimmed": self.loop.heap_trimmed,
             "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
             "subscriptions": list(self.node.subscriptions) if self.node else [],
             **self.base.stats()}
