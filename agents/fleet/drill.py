@@ -35,10 +35,10 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, Literal, get_args
 
-import numpy as np
-
 from agents.core import procs
+from agents.fleet.launch import stop_fleet
 from agents.fleet.netns import HOSTS, Hosts, NetnsError, check_tools, host_address
+from agents.runs.faults import measure
 from agents.runs.rundir import (
     Fault,
     FleetRecord,
@@ -66,10 +66,6 @@ ROUTER_PORT = 7447
 DRILL_FILE = "drill.json"
 #: How long the fleet may take to get going (s).
 START_WAIT = 60.0
-#: States lost are counted from this long (s) before a fault began (the last ones before it).
-LOST_MARGIN = 0.5
-#: Before the first fault, the formation is judged over this many seconds (s).
-HOLD_WINDOW = 2.0
 
 #: Kinds of network fault.
 FaultKind = Literal["partition", "loss", "router"]
@@ -218,16 +214,7 @@ class _Fleet:
 
     def stop(self) -> dict[str, procs.Exit]:
         """Agents first, then the supervisor (it writes the report), the routers last."""
-        from agents.fleet.launch import SUPERVISOR_GRACE
-
-        kids = self.children
-        out = procs.stop({k: h for k, h in kids.items()
-                          if not k.startswith(("router", "supervisor"))}, grace=3.0)
-        if "supervisor" in kids:
-            out.update(procs.stop({"supervisor": kids["supervisor"]}, SUPERVISOR_GRACE))
-        out.update(procs.stop({k: h for k, h in kids.items() if k.startswith("router")},
-                              grace=2.0))
-        return out
+        return stop_fleet(self.children, grace=3.0)
 
 
 def _router_args(host: str, one_router: bool, lease_ms: int) -> list[str]:
@@ -365,77 +352,6 @@ async def _drill(f: _Fleet, sc: Scenario, faults: list[NetFault], duration: floa
                 "applied": done}
     finally:
         await node.close()
-
-
-def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[dict[str, Any]]:
-    """What each fault did, from the run's recording (the supervisor's clock).
-
-    The first entry (``kind`` "none") is the fleet before any fault: its ``peak_error_m``
-    over the :data:`HOLD_WINDOW` s before the first fault. Then, per fault: ``detect_s``
-    (first loss of an affected robot's token after the fault began), ``repair_s`` (first
-    ``repair`` or ``rewired`` event of another robot), ``resume_s`` (after the fault ended,
-    until every affected robot's states are received again), ``rejoin_s`` (the last
-    ``rejoined`` event of an affected robot), ``peak_error_m`` (worst formation error of the
-    robots heard from, until the next fault), ``final_error_m`` (its median over the last
-    second before the next fault or the end) and ``lost_states`` (states missing from the
-    recording from :data:`LOST_MARGIN` s before the fault's start to 1 s after its end:
-    sequence gaps, all robots).
-    Robot times are read on the supervisor's clock, with the estimated offsets (as the
-    report reads them).
-    """
-    from agents.runs.metrics import clock_offsets, clock_shift
-    from agents.runs.report import build_report
-    from agents.runs.runrecord import load_run
-
-    data = load_run(run_dir)
-    # (the report reads robot times on the supervisor's clock: a host whose clock is shifted
-    # does not look out of place by its shift times its speed)
-    rep = build_report(data, with_reference=False)
-    ser = rep["series"]
-    ts = np.asarray(ser["t"], dtype=np.float64) + float(ser["t0"])
-    err = np.array([np.nan if e is None else e for e in ser["error_max"]], dtype=np.float64)
-    clocks = clock_offsets(data.events)
-    recv = {rid: [(float(r["t"]) - clock_shift(clocks, rid), int(r["seq"])) for r in rows]
-            for rid, rows in data.states.items()}
-    first = float(applied[0]["t_start"]) if applied else t_end
-    hold = (ts >= first - HOLD_WINDOW) & (ts < first)
-    out: list[dict[str, Any]] = [{
-        "kind": "none", "t_start": first - HOLD_WINDOW, "t_end": first, "robots": [],
-        "peak_error_m": float(np.nanmax(err[hold])) if np.any(np.isfinite(err[hold]))
-        else None}]
-    for k, d in enumerate(applied):
-        t0, t1 = float(d["t_start"]), float(d.get("t_end", t_end))
-        nxt = float(applied[k + 1]["t_start"]) if k + 1 < len(applied) else t_end
-        cut = set(d["robots"])
-        lost = [float(lv["t"]) for lv in data.liveliness if lv.get("robot") in cut
-                and not lv["alive"] and t0 <= float(lv["t"]) <= t1 + 1.0]
-        repairs = [float(e["recv"]) for e in data.events if e["what"] in ("repair", "rewired")
-                   and e.get("robot") not in cut and t0 <= float(e["recv"]) <= t1 + 1.0]
-        rejoins = [float(e["recv"]) for e in data.events if e["what"] == "rejoined"
-                   and e.get("robot") in cut and t1 <= float(e["recv"]) < nxt]
-        back = []
-        for rid in cut:
-            after = [float(r["recv"]) for r in data.states.get(rid, [])
-                     if float(r["recv"]) > t1 + 1e-3]
-            back.append(after[0] - t1 if after else math.inf)
-        win = (ts >= t0) & (ts < nxt)
-        fin = (ts >= nxt - 1.0) & (ts < nxt)
-        gaps = 0
-        for got in recv.values():
-            seqs = sorted(q for t, q in got if t0 - LOST_MARGIN <= t <= t1 + 1.0)
-            if len(seqs) > 1:
-                gaps += (seqs[-1] - seqs[0] + 1) - len(set(seqs))
-        out.append({**d,
-                    "detect_s": min(lost) - t0 if lost else None,
-                    "repair_s": min(repairs) - t0 if repairs else None,
-                    "resume_s": max(back) if back and math.isfinite(max(back)) else None,
-                    "rejoin_s": max(rejoins) - t1 if rejoins else None,
-                    "peak_error_m": float(np.nanmax(err[win])) if np.any(np.isfinite(err[win]))
-                    else None,
-                    "final_error_m": float(np.nanmedian(err[fin]))
-                    if np.any(np.isfinite(err[fin])) else None,
-                    "lost_states": int(gaps)})
-    return out
 
 
 def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,

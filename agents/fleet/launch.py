@@ -258,7 +258,8 @@ def _secure_plan(sc: Scenario, run_dir: Path, plan: Plan) -> None:
 def stop_fleet(handles: Mapping[str, procs.Handle], *, grace: float = procs.STOP_GRACE,
                tick: Callable[[], None] | None = None) -> dict[str, procs.Exit]:
     """Stop a fleet in order: agents and controller, then the supervisor (which closes the
-    recording and writes the report, so it gets :data:`SUPERVISOR_GRACE`), the router last.
+    recording and writes the report, so it gets :data:`SUPERVISOR_GRACE`), the routers last
+    (``router``, or one per host: ``routerA``, ...).
 
     Parameters
     ----------
@@ -274,13 +275,13 @@ def stop_fleet(handles: Mapping[str, procs.Handle], *, grace: float = procs.STOP
     dict of str to Exit
         How each process ended.
     """
-    last = ("supervisor", "router")
-    out = procs.stop({k: h for k, h in handles.items() if k not in last}, grace, tick=tick)
+    routers = {k: h for k, h in handles.items() if k.startswith("router")}
+    rest = {k: h for k, h in handles.items() if k not in routers and k != "supervisor"}
+    out = procs.stop(rest, grace, tick=tick)
     if "supervisor" in handles:
         out.update(procs.stop({"supervisor": handles["supervisor"]}, SUPERVISOR_GRACE,
                               tick=tick))
-    if "router" in handles:
-        out.update(procs.stop({"router": handles["router"]}, grace, tick=tick))
+    out.update(procs.stop(routers, grace, tick=tick))
     return out
 
 
