@@ -31,8 +31,10 @@ from cluster.conditioning import COND_SLOW, ConditionWatch
 from cluster.exceptions import SpecificationError
 from cluster.law import CentralizedLaw
 from transport.bridge import Node
-from transport.codec import Command, State, encode
-from transport.config import SessionSettings, add_session_args
+from transport.codec import encode
+from transport.config import SessionSettings
+from transport.flags import add_session_args
+from transport.messages import Command, State
 
 __all__ = ["CentralController", "add_parser", "run"]
 

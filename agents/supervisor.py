@@ -41,19 +41,12 @@ from agents.views.watch import FleetWatch
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
-from transport.codec import (
-    KINDS,
-    Event,
-    Shape,
-    State,
-    decode,
-    encode,
-    json_schema,
-    to_jsonable,
-)
-from transport.codec import Trajectory as TrajectoryMsg
-from transport.config import SessionSettings, add_session_args
+from transport.codec import decode, encode
+from transport.config import SessionSettings
 from transport.exceptions import MessageError
+from transport.flags import add_session_args
+from transport.jsonform import json_schema, to_jsonable
+from transport.messages import KINDS, Event, Shape, State, TrajectoryMsg
 
 __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "add_parser", "recording_path",
            "recordings", "run"]

@@ -24,7 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import msgpack
 
 from bench.step import FollowerTick
-from transport.codec import Provenance, State, decode_state, encode_state
+from transport.codec import decode_state, encode_state
+from transport.messages import Provenance, State
 
 
 def pieces() -> dict[str, tuple[Callable[[], object], Callable[[], object] | None]]:

@@ -84,7 +84,7 @@ from bench._common import (
     print_machine,
     table,
 )
-from transport.codec import Provenance, State
+from transport.messages import Provenance, State
 
 RELAY = Path(__file__).resolve().parent / "_relay.py"
 #: Size of the bare relay payload: an encoded follower State is about 156 bytes.
@@ -194,9 +194,10 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                      logs: Path) -> Result:
     """A chain:{K+1} fleet of agents, a supervisor and an observer node."""
     from transport.bridge import Node
-    from transport.codec import Event, decode
+    from transport.codec import decode
     from transport.config import SessionSettings
     from transport.keys import FleetKeys
+    from transport.messages import Event
 
     label = mode if variant is None else f"{mode}-{variant.name}"
     extra = list(variant.flags) if variant is not None else []
@@ -280,10 +281,11 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                 return res
             if not args.supervisor:  # the observer starts the trajectory, as a supervisor
                 from agents.scenario.catalog import resolve_scenario
-                from transport.codec import Trajectory, encode
+                from transport.codec import encode
+                from transport.messages import TrajectoryMsg
 
                 spec = resolve_scenario(ref).trajectory.to_spec()
-                traj = encode(Trajectory(rev=1, t0=time.time() + 0.2, spec=spec))
+                traj = encode(TrajectoryMsg(rev=1, t0=time.time() + 0.2, spec=spec))
                 for _ in range(2):  # (again, for an agent that missed the first)
                     node.publish(keys.trajectory, traj)
                     await asyncio.sleep(0.5)

@@ -52,7 +52,7 @@ from cluster.control import (
     VelocityLimits,
     centralized_command,
 )
-from cluster.leadfollower import (
+from cluster.lfkin import (
     lf_blocks,
     lf_invkin,
     lf_jacobian_apply,

@@ -61,7 +61,8 @@ from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
 from cluster.simulator import simulate
 from cluster.trajectory import ShapeSchedule, StillTrajectory
-from transport.codec import Command, Provenance, State, encode, encode_state
+from transport.codec import encode, encode_state
+from transport.messages import Command, Provenance, State
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "results.md"

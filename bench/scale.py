@@ -102,9 +102,10 @@ from bench._common import (
     table,
     wait_port,
 )
-from transport.codec import State, Trajectory, decode, encode
+from transport.codec import decode, encode
 from transport.config import SessionSettings, build_config
 from transport.keys import FleetKeys
+from transport.messages import State, TrajectoryMsg
 
 TOPOLOGIES = ("peer", "router")
 FLEETS = ("agents", "bare")
@@ -437,7 +438,7 @@ class FleetRun:
         """Publish the scenario's trajectory once a second from now on (a supervisor's job)."""
         if self.observer is None:
             return
-        traj = encode(Trajectory(rev=1, t0=time.time() + 0.5,
+        traj = encode(TrajectoryMsg(rev=1, t0=time.time() + 0.5,
                                  spec=self.sc.trajectory.to_spec()))
 
         def loop(obs: Observer = self.observer) -> None:

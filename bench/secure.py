@@ -98,9 +98,10 @@ from bench.scale import (
     analyse,
     wait_startup,
 )
-from transport.codec import Trajectory, encode
+from transport.codec import encode
 from transport.config import SessionSettings, build_config
 from transport.keys import FleetKeys
+from transport.messages import TrajectoryMsg
 from transport.security import router_config, tls_files, write_router_config
 
 FLEETS = ("plain", "tls", "secure")
@@ -185,7 +186,7 @@ def run_config(n: int, fleet: str, mode: str, keys_dir: Path | None,
                 out.notes.append(f"start-up incomplete after {time.time() - t_last:.0f} s: "
                                  f"{out.tokens_seen}/{n} tokens, states of {len(seen)}/{n}; "
                                  f"measured over {window_s:g} s only")
-            traj = encode(Trajectory(rev=1, t0=time.time() + 0.5, spec=sc.trajectory.to_spec()))
+            traj = encode(TrajectoryMsg(rev=1, t0=time.time() + 0.5, spec=sc.trajectory.to_spec()))
             stop_pub = threading.Event()
 
             def announce() -> None:

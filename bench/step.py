@@ -19,8 +19,9 @@ import numpy as np
 
 from agents.robot.agent import RobotAgent
 from agents.scenario.catalog import resolve_scenario
-from transport.codec import State, encode_state
+from transport.codec import encode_state
 from transport.config import SessionSettings
+from transport.messages import State
 
 
 class _NoNode:

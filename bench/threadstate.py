@@ -4,7 +4,7 @@ thread state (transport/threadstate.py), measured side by side.
 Each round is a fresh process (a state once kept stays kept) with two Zenoh sessions on
 loopback: one publishes ``--messages`` State-sized payloads, ``--gap`` s apart, the other
 receives them in a callback declared with ``indirect=False``, on Zenoh's own thread, as a
-:class:`transport.bridge.Mailbox` is. ``fresh`` does nothing else; ``kept`` calls
+:class:`transport.mailbox.Mailbox` is. ``fresh`` does nothing else; ``kept`` calls
 :func:`transport.threadstate.keep_thread_state` first. Printed per round: the process's CPU
 time per message (both ends), and how many calls found a new Python thread state (a
 thread-local left by the call before was gone). Rounds alternate, and the medians and their

@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from cluster.angles import wrap
 from cluster.base import ClusterDefinition
 from cluster.exceptions import SpecificationError
-from cluster.leadfollower import lf_local_inverse_apply
+from cluster.lfkin import lf_local_inverse_apply
 from cluster.potential import PotentialField
 
 __all__ = [
@@ -211,7 +211,8 @@ def centralized_command(
     """
     if isinstance(definition, PotentialField):
         raise SpecificationError(
-            "centralized_command: potential fields use PotentialField.velocity (gradient law)"
+            "centralized_command: potential fields use the gradient law "
+            "(cluster.gradient.field_velocity)"
         )
     c = definition.kin(r)
     cdot = controller.rate(c, c_des, cdot_des, dt)

@@ -6,7 +6,8 @@
 - :class:`LeaderBlock` and :class:`FollowerBlocks`: the distributed lead-follower law. The root
   tracks the trajectory; each follower regulates its ``(d, psi, phi)`` and maps the command
   through its local inverse block using its leader's published velocity.
-- :class:`PotentialBlock`: the gradient law of a potential field, for any set of robots.
+- :class:`PotentialBlock`: the gradient law of a potential field (:mod:`cluster.gradient`),
+  for any set of robots.
 
 The simulator uses the fleet forms; a robot agent builds the block of its own index. Both run
 the same code, so the distributed run can be compared with the reference simulator exactly.
@@ -36,6 +37,7 @@ from cluster.control import (
     scale_to_limits,
 )
 from cluster.exceptions import SpecificationError
+from cluster.gradient import field_velocity
 from cluster.leadfollower import LeadFollower
 from cluster.options import FEEDFORWARDS, LAW_MODES, Feedforward, LawMode, check_option
 from cluster.potential import PotentialField
@@ -284,7 +286,7 @@ class PotentialBlock(FormationLaw):
 
     def command(self, poses: FloatArray, vels: FloatArray, ref: FloatArray,
                 ref_rate: FloatArray, shape: Shape, shape_rate: Shape, dt: float) -> FloatArray:
-        u = self.definition.velocity(poses.reshape(-1), ref, ref_rate, shape, self.robots)
+        u = field_velocity(self.definition, poses.reshape(-1), ref, ref_rate, shape, self.robots)
         if self.limits is not None:
             u = np.vstack([scale_to_limits(row, self.limits, turn=self.controls_heading)[0]
                            for row in u])

@@ -3,17 +3,10 @@
 Cluster variables are relative positions ``d_ij = p_j - p_i`` over the edges of a formation
 graph, goal variables ``d_ig = v_k - p_i`` to virtual leaders ``v_k`` (the goal moving along
 the trajectory, plus optional extra leaders), and the robots' headings. The Jacobian is the
-incidence-matrix form of eq. (19). The control law is the gradient of the quadratic potential of
-eq. (20), ``U = sum 1/2 xi |d - d_des|^2``, plus each robot's own virtual leader's velocity
-fed forward; each robot's
-part of the gradient involves only the edges that touch it, so it needs only its neighbours.
-
-Two laws (``gradient``): ``"robot"`` (the default) descends ``U`` in robot space, ``rdot =
--dU/dr = J^T F``, which needs only graph neighbours but converges at the rates of the
-eigenvalues of ``J J^T`` (on the paper's Fig. 11 tree the slowest mode is 0.268 xi);
-``"cluster"`` is the paper's law, ``F = -dU/dc`` in cluster space mapped through ``J^-1``, so
-every cluster variable converges at its own gain, at the price of robots needing the variables
-their row of ``J^-1`` uses (on a tree, the edges to the goal; :meth:`PotentialField.dependencies`).
+incidence-matrix form of eq. (19). The control laws (:mod:`cluster.gradient`) descend the
+quadratic potential of eq. (20), ``U = sum 1/2 xi |d - d_des|^2``, in robot space
+(``gradient="robot"``, graph neighbours only) or in cluster space (``"cluster"``, the paper's
+law; :meth:`PotentialField.dependencies`), each robot fed its own virtual leader's velocity.
 
 Variants: ``metric="distance"`` uses ``|d_ij|`` instead of the vector (rotation left free, the
 paper's [20]; extra virtual leaders pin it, [9]); short-range repulsion between neighbours.
@@ -35,81 +28,10 @@ from cluster.base import ClusterDefinition, Sparsity, as_cluster_vector, as_robo
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
 from cluster.options import GRADIENTS, METRICS, Gradient, Metric, check_option
 
-__all__ = ["GRADIENTS", "METRICS", "PotentialField", "potential_velocity"]
+__all__ = ["GRADIENTS", "METRICS", "PotentialField"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-
-
-def potential_velocity(
-    pos: FloatArray,
-    edges: IntArray,
-    edge_des: FloatArray,
-    goal_robot: IntArray,
-    goal_points: FloatArray,
-    goal_des: FloatArray,
-    *,
-    xi: float,
-    xi_goal: float,
-    metric: Metric = "vector",
-    repulsion_radius: float = 0.0,
-    repulsion_gain: float = 0.0,
-) -> FloatArray:
-    """Negative gradient of the formation potential with respect to every robot position.
-
-    Parameters
-    ----------
-    pos : ndarray, shape (n, 2)
-        Robot positions (m).
-    edges : ndarray of int, shape (E, 2)
-        Edges (i, j), each meaning the variable ``d_ij = p_j - p_i``.
-    edge_des : ndarray, shape (E, 2) or (E,)
-        Desired ``d_ij`` (vector metric) or ``|d_ij|`` (distance metric).
-    goal_robot : ndarray of int, shape (G,)
-        Robot of each goal term.
-    goal_points : ndarray, shape (G, 2)
-        Position of each goal term's virtual leader (m).
-    goal_des : ndarray, shape (G, 2) or (G,)
-        Desired ``d_ig = v - p_i`` (vector) or its norm (distance).
-    xi, xi_goal : float
-        Potential gains for edges and goals (1/s).
-    metric : {"vector", "distance"}
-    repulsion_radius, repulsion_gain : float
-        Edges shorter than the radius (m) add ``1/2 k (1/|d| - 1/R)^2``.
-
-    Returns
-    -------
-    ndarray, shape (n, 2)
-        ``-dU/dp`` for every robot (m/s with the gains in 1/s).
-    """
-    metric = check_option("metric", metric, METRICS)
-    grad = np.zeros_like(pos)
-    if edges.size:
-        i, j = edges[:, 0], edges[:, 1]
-        d = pos[j] - pos[i]
-        if metric == "vector":
-            f = xi * (d - edge_des)
-        else:
-            norm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-12)
-            f = (xi * (norm - edge_des) / norm)[:, None] * d
-        if repulsion_radius > 0 and repulsion_gain > 0:
-            norm = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-6)
-            close = norm < repulsion_radius
-            mag = np.where(close, repulsion_gain * (1 / norm - 1 / repulsion_radius) / norm**2, 0)
-            f = f - (mag / norm)[:, None] * d
-        # U depends on p_j through +d and on p_i through -d
-        np.add.at(grad, j, f)
-        np.add.at(grad, i, -f)
-    if goal_robot.size:
-        dg = goal_points - pos[goal_robot]
-        if metric == "vector":
-            fg = xi_goal * (dg - goal_des)
-        else:
-            norm = np.maximum(np.hypot(dg[:, 0], dg[:, 1]), 1e-12)
-            fg = (xi_goal * (norm - goal_des) / norm)[:, None] * dg
-        np.add.at(grad, goal_robot, -fg)
-    return -grad
 
 
 class PotentialField(ClusterDefinition):
@@ -400,6 +322,13 @@ class PotentialField(ClusterDefinition):
         pos = self._pinv @ rhs
         return np.column_stack([pos, wrap(cv[-self.n :])]).reshape(-1)
 
+    @property
+    def position_pinv(self) -> FloatArray:
+        """Vector metric: the constant left inverse (n, E + G) of the incidence matrix."""
+        if self._k == 1:
+            raise NotInvertibleError("PotentialField(metric='distance') has no constant J^-1")
+        return np.asarray(self._pinv, dtype=np.float64)
+
     def _c(self, c: ArrayLike) -> FloatArray:
         return as_cluster_vector(c, self.names, "PotentialField")
 
@@ -487,109 +416,6 @@ class PotentialField(ClusterDefinition):
         ed = vals[: k * E].reshape(E, k)
         gd = vals[k * E : self.m - self.n].reshape(-1, k)
         return (ed, gd) if k == 2 else (ed[:, 0], gd[:, 0])
-
-    def velocity(
-        self,
-        r: ArrayLike,
-        ref: ArrayLike,
-        ref_rate: ArrayLike,
-        shape: Mapping[str, float],
-        robots: Sequence[int] | None = None,
-    ) -> FloatArray:
-        """Gradient control law and a heading loop: ``rdot_i = v_i - dU/dp_i`` with ``v_i``
-        robot i's own virtual leaders' velocity (``gradient="robot"``, :meth:`feed_forward`),
-        or the paper's :meth:`cluster_gradient_velocity` (``gradient="cluster"``); repulsion,
-        if any, is added in robot space under both.
-
-        Parameters
-        ----------
-        r : array_like, shape (3n,)
-            Robot poses. In a distributed block only the robot and its neighbours need be
-            current; the others do not enter its rows.
-        ref, ref_rate : array_like, shape (3,)
-            Trajectory reference of the goal (x, y, heading) and its rate.
-        shape : mapping
-            Desired shape (all edge and goal variables).
-        robots : sequence of int, optional
-            Only compute these robots' commands (a distributed block passes its own index).
-
-        Returns
-        -------
-        ndarray, shape (len(robots), 3)
-            World-frame velocity commands (vx, vy, w).
-        """
-        P = as_robot_vector(r, self.n).reshape(self.n, 3)
-        idx = np.arange(self.n) if robots is None else np.asarray(robots, dtype=np.int64)
-        ed, gd = self.split_shape(shape)
-        emask = np.isin(self.edges[:, 0], idx) | np.isin(self.edges[:, 1], idx)
-        gmask = np.isin(self.goals[:, 0], idx)
-        V = self.leader_points(ref)
-        Vd = self.leader_rates(ref, ref_rate)
-        cluster_law = self.gradient == "cluster"
-        grad = potential_velocity(
-            P[:, :2], self.edges[emask], ed[emask], self.goals[gmask, 0],
-            V[self.goals[gmask, 1]], gd[gmask], xi=0.0 if cluster_law else self.xi,
-            xi_goal=0.0 if cluster_law else self.xi_goal, metric=self.metric,
-            repulsion_radius=self.repulsion_radius, repulsion_gain=self.repulsion_gain,
-        )
-        c_des, cd_des = self.desired(ref, ref_rate, shape)
-        th_des = c_des[-self.n :]
-        out = np.zeros((idx.size, 3))
-        if cluster_law:
-            out[:, :2] = grad[idx] + self.cluster_gradient_velocity(P, V, Vd, ed, gd)[idx]
-        else:
-            out[:, :2] = grad[idx] + self.feed_forward(Vd)[idx]
-        out[:, 2] = cd_des[-self.n :][idx] + self.heading_gain * wrap(th_des[idx] - P[idx, 2])
-        return out
-
-    def cluster_gradient_velocity(self, P: FloatArray, V: FloatArray, Vd: FloatArray,
-                                  ed: FloatArray, gd: FloatArray) -> FloatArray:
-        """The paper's law: ``pdot = J^-1 (F - B vdot)`` with ``F = -dU/dc``.
-
-        ``F`` holds ``xi (c_des - c)`` for the edge variables and ``xi_goal (c_des - c)`` for
-        the goals; ``B vdot`` is how the moving virtual leaders change the goal variables
-        (``vdot_k`` for a vector goal, ``u . vdot_k`` with ``u`` the unit vector to the leader
-        for a distance goal), so that each cluster variable obeys ``cdot = F``. ``J^-1`` is
-        the constant left inverse (vector metric) or the pseudo-inverse of ``J(r)`` over the
-        positions (distance metric).
-
-        Parameters
-        ----------
-        P : ndarray, shape (n, 3)
-            Robot poses (only the robots of a row's dependencies need be current).
-        V, Vd : ndarray, shape (L, 2)
-            Virtual-leader positions (m) and velocities (m/s).
-        ed, gd : ndarray
-            Desired edge and goal values, as :meth:`split_shape` returns them.
-
-        Returns
-        -------
-        ndarray, shape (n, 2)
-            Position velocity of every robot (m/s).
-        """
-        i, j = self.edges[:, 0], self.edges[:, 1]
-        gi, gk = self.goals[:, 0], self.goals[:, 1]
-        d = P[j, :2] - P[i, :2]
-        dg = V[gk] - P[gi, :2]
-        if self._k == 2:
-            rhs = np.concatenate([self.xi * (ed - d), self.xi_goal * (gd - dg) - Vd[gk]])
-            return np.asarray(self._pinv @ rhs, dtype=np.float64)
-        nd = np.hypot(d[:, 0], d[:, 1])
-        ng = np.hypot(dg[:, 0], dg[:, 1])
-        if np.any(nd < 1e-9) or np.any(ng < 1e-9):
-            raise SingularityError("PotentialField: robots coincide with a neighbour or their "
-                                   "virtual leader; the distance law's J^-1 is undefined")
-        u, ug = d / nd[:, None], dg / ng[:, None]
-        E, G = len(self.edges), len(self.goals)
-        Jp = np.zeros((E + G, 2 * self.n))
-        for e in range(E):
-            Jp[e, 2 * i[e] : 2 * i[e] + 2] = -u[e]
-            Jp[e, 2 * j[e] : 2 * j[e] + 2] = u[e]
-        for g in range(G):
-            Jp[E + g, 2 * gi[g] : 2 * gi[g] + 2] = -ug[g]
-        rhs = np.concatenate([self.xi * (ed - nd), self.xi_goal * (gd - ng)
-                              - np.einsum("ij,ij->i", ug, Vd[gk])])
-        return np.asarray((np.linalg.pinv(Jp) @ rhs).reshape(self.n, 2), dtype=np.float64)
 
     def dependencies(self, sparsity: Sparsity | None = None) -> dict[int, frozenset[int]]:
         """Robot-space gradient: the graph neighbours (the base rule). Cluster-space gradient:

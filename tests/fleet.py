@@ -29,8 +29,9 @@ from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from tests.waiting import until_async
 from transport.bridge import Node
-from transport.codec import Event, State, Trajectory, decode
+from transport.codec import decode
 from transport.config import SessionSettings, free_port
+from transport.messages import Event, State, TrajectoryMsg
 
 __all__ = ["REPO", "FleetHarness", "RunFleet", "ScriptFleet"]
 
@@ -78,7 +79,7 @@ class FleetHarness:
         self.events: list[Event] = []
         self.alive: dict[str, bool] = {}
         self.alive_log: list[tuple[str, bool, float]] = []
-        self.trajectories: list[tuple[float, Trajectory]] = []  # (receive time, message)
+        self.trajectories: list[tuple[float, TrajectoryMsg]] = []  # (receive time, message)
         self.join_mode: Literal["peer", "client"] = "peer"
         self.node: Node | None = None
         self.changed: asyncio.Event | None = None
@@ -178,7 +179,7 @@ class FleetHarness:
 
     def _on_trajectory(self, key: str, payload: bytes, t: float) -> None:
         try:
-            self.trajectories.append((t, decode(payload, Trajectory)))
+            self.trajectories.append((t, decode(payload, TrajectoryMsg)))
         except ValueError:
             return
         self._poke()

@@ -11,9 +11,10 @@ import pytest
 
 from tests.waiting import until_async
 from transport import FleetKeys, Node, SessionSettings
-from transport.bridge import BATCH_DEPTH
-from transport.codec import State, decode, encode
+from transport.callbacks import BATCH_DEPTH
+from transport.codec import decode, encode
 from transport.exceptions import ConfigError
+from transport.messages import State
 
 TIMEOUT = 10.0
 BATCH = 0.2

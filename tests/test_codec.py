@@ -36,7 +36,7 @@ from transport import (
     SessionSettings,
     Shape,
     State,
-    Trajectory,
+    TrajectoryMsg,
     add_session_args,
     build_config,
     decode,
@@ -70,7 +70,7 @@ ROUND_TRIP: list[tuple[str, Message]] = [
     ("cmd", Command(id=2, seq=99, t=12.5, vel=(0.1, -0.2, 0.05), origin=12.4)),
     (
         "traj",
-        Trajectory(
+        TrajectoryMsg(
             rev=4,
             t0=100.0,
             spec={
@@ -84,7 +84,7 @@ ROUND_TRIP: list[tuple[str, Message]] = [
             },
         ),
     ),
-    ("traj_empty_spec", Trajectory(rev=0, t0=0.0, spec={})),
+    ("traj_empty_spec", TrajectoryMsg(rev=0, t0=0.0, spec={})),
     ("shape", Shape(rev=1, t=5.0, values={"p": 2.0, "q": 4.0, "beta": 0.0}, ramp=2.5)),
     ("shape_default_ramp", Shape(rev=2, t=5.0, values={})),
     ("event", Event(t=1.0, what="robot_lost", robot=2, detail={"after_s": 0.4, "n": [1, 2]})),
@@ -486,7 +486,7 @@ ENCODE_REJECTIONS: list[tuple[str, Any, str]] = [
     ("provenance_alone", Provenance(1, 2, 3.0), "kind"),
     ("detail_set", Event(t=0.0, what="x", detail={"s": {1, 2}}), "type"),
     ("too_large", Event(t=0.0, what="x", detail={"s": "x" * MAX_MESSAGE_BYTES}), "too_large"),
-    ("huge_int", Trajectory(rev=0, t0=0.0, spec={"n": 2**70}), "value"),
+    ("huge_int", TrajectoryMsg(rev=0, t0=0.0, spec={"n": 2**70}), "value"),
 ]
 
 

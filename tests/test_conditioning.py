@@ -39,7 +39,7 @@ from cluster.single import FollowerLaw
 from cluster.trajectory import ShapeSchedule
 from cluster.triangle import TriangleCentroid
 from tests.fleet import REPO, FleetHarness
-from transport.codec import Shape
+from transport.messages import Shape
 
 conds = st.floats(1.0, 1e12, allow_nan=False)
 

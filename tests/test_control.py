@@ -28,6 +28,7 @@ from cluster.control import (
     scale_to_limits,
 )
 from cluster.exceptions import SpecificationError
+from cluster.gradient import field_velocity
 from cluster.law import CentralizedLaw, FollowerBlocks, LeaderBlock, PotentialBlock, make_law
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
@@ -275,7 +276,7 @@ def test_centralized_command_is_inverse_jacobian_times_controller_rate(
 
 def test_centralized_paths_refuse_potential_fields() -> None:
     D = PotentialField(2, [(0, 1)])
-    with pytest.raises(SpecificationError, match=r"PotentialField\.velocity"):
+    with pytest.raises(SpecificationError, match=r"field_velocity"):
         centralized_command(D, np.zeros(6), np.zeros(D.m), np.zeros(D.m),
                             ClusterController(D.angular), 0.05)
     with pytest.raises(SpecificationError, match="gradient law"):
@@ -325,16 +326,16 @@ def test_potential_velocity_of_one_robot_needs_only_its_neighbours(
     for _ in range(20):
         r = D.random_configuration(rng)
         ref, ref_rate = rng.normal(0, 2, 3), rng.normal(0, 0.3, 3)
-        everyone = D.velocity(r, ref, ref_rate, shape)
+        everyone = field_velocity(D, r, ref, ref_rate, shape)
         assert everyone.shape == (6, 3)
         for i in range(6):
-            one = D.velocity(r, ref, ref_rate, shape, robots=[i])
+            one = field_velocity(D, r, ref, ref_rate, shape, robots=[i])
             np.testing.assert_allclose(one[0], everyone[i], atol=1e-12)
             garbage = r.reshape(6, 3).copy()
             others = [k for k in range(6) if k not in D.neighbours(i) | {i}]
             assert others  # in a ring of 6, three robots are not neighbours
             garbage[others] = rng.normal(0, 1e3, (len(others), 3))
-            blind = D.velocity(garbage.reshape(-1), ref, ref_rate, shape, robots=[i])
+            blind = field_velocity(D, garbage.reshape(-1), ref, ref_rate, shape, robots=[i])
             np.testing.assert_array_equal(blind, one)
         block = PotentialBlock(D, [2, 4], None).command(r.reshape(6, 3), np.zeros((6, 3)), ref,
                                                         ref_rate, shape, {}, 0.05)
@@ -359,7 +360,7 @@ def test_potential_velocity_is_the_negative_gradient_plus_feed_forward() -> None
     h = 1e-6
     grad = np.array([(potential(pos + h * e) - potential(pos - h * e)) / (2 * h)
                      for e in np.eye(6)])
-    v = D.velocity(r, ref, ref_rate, shape)
+    v = field_velocity(D, r, ref, ref_rate, shape)
     np.testing.assert_allclose(v[:, :2].reshape(-1), -grad + np.tile(ref_rate[:2], 3), atol=1e-6)
 
 

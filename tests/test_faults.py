@@ -17,7 +17,7 @@ import pytest
 from agents.runs.recording import read_recording
 from tests.fleet import ScriptFleet
 from tests.report_schema import check_report_file
-from transport.codec import State
+from transport.messages import State
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 

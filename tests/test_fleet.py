@@ -17,7 +17,7 @@ from agents.scenario.spec import Scenario
 from cluster.angles import wrap1
 from cluster.leadfollower import LeadFollower
 from tests.fleet import REPO, FleetHarness
-from transport.codec import State
+from transport.messages import State
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 

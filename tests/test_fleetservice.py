@@ -9,8 +9,9 @@ from typing import Any
 
 from agents.robot.agent import RobotAgent
 from agents.scenario.catalog import resolve_scenario
-from transport.codec import Trajectory, encode
+from transport.codec import encode
 from transport.config import SessionSettings
+from transport.messages import TrajectoryMsg
 
 KEY = "clusterspace/test/trajectory"
 
@@ -30,13 +31,13 @@ def test_a_repeated_trajectory_is_taken_once() -> None:
 
     a.decode_or_reject = counting  # type: ignore[method-assign]
     t0 = time.time() + 1.0
-    good = encode(Trajectory(rev=1, t0=t0, spec=a.track.spec))
+    good = encode(TrajectoryMsg(rev=1, t0=t0, spec=a.track.spec))
     for _ in range(4):
         a.on_trajectory_message(KEY, good, time.time())
     assert (a.track.rev, a.track.t0) == (1, t0)
     assert a.rejects.total == 0
     assert decoded == [good]  # the three copies after the first were not decoded again
-    newer = encode(Trajectory(rev=2, t0=t0 + 5.0, spec=a.track.spec))
+    newer = encode(TrajectoryMsg(rev=2, t0=t0 + 5.0, spec=a.track.spec))
     a.on_trajectory_message(KEY, newer, time.time())
     assert (a.track.rev, a.track.t0) == (2, t0 + 5.0)
     a.on_trajectory_message(KEY, good, time.time())  # the older one again: not newer
@@ -47,7 +48,7 @@ def test_a_repeated_trajectory_is_taken_once() -> None:
 def test_every_copy_of_a_bad_trajectory_is_counted() -> None:
     a = _agent()
     junk = b"\x92\x01\x02"  # a msgpack list, not a message
-    fast = encode(Trajectory(rev=5, t0=time.time(), spec={"type": "line", "speed": 50.0,
+    fast = encode(TrajectoryMsg(rev=5, t0=time.time(), spec={"type": "line", "speed": 50.0,
                                                           "direction": 0.0}))
     for _ in range(3):
         a.on_trajectory_message(KEY, junk, time.time())

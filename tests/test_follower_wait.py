@@ -16,9 +16,11 @@ from agents.robot import loop
 from agents.robot.agent import RobotAgent
 from agents.scenario.catalog import resolve_scenario
 from tests.waiting import until
-from transport.bridge import Mailbox, NodeStats
-from transport.codec import State, encode_state
+from transport.codec import encode_state
 from transport.config import SessionSettings
+from transport.mailbox import Mailbox
+from transport.messages import State
+from transport.stats import NodeStats
 
 #: A bound far above any wake-up here, far below the deadlines the tests set (s).
 PROMPT = 2.0

@@ -11,7 +11,8 @@ import msgpack
 import pytest
 
 from tests.fleet import FleetHarness
-from transport.codec import SCHEMA_VERSION, State, Trajectory, encode
+from transport.codec import encode
+from transport.messages import SCHEMA_VERSION, State, TrajectoryMsg
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -38,7 +39,7 @@ def malformed(rng: random.Random, n: int) -> list[tuple[str, bytes]]:
                                                  "vel": [0.0, math.inf, 0.0]}),
         "short vector": lambda k: msgpack.packb({**valid_state(1, k), "pose": [1.0, 2.0]}),
         "impersonation": lambda k: msgpack.packb(valid_state(3, k)),
-        "other kind": lambda k: encode(Trajectory(rev=k, t0=time.time(), spec={"type": "sine"})),
+        "other kind": lambda k: encode(TrajectoryMsg(rev=k, t0=time.time(), spec={"type": "sine"})),
         "not a map": lambda k: msgpack.packb([1, 2, 3]),
         "extra field": lambda k: msgpack.packb({**valid_state(1, k), "evil": 1}),
         "oversized": lambda k: msgpack.packb({**valid_state(1, k), "role": "x" * 70000}),
@@ -118,7 +119,7 @@ async def test_agent_survives_and_counts_thousands_of_malformed_messages(tmp_pat
             seq = h.latest(2).seq  # type: ignore[union-attr]
             await h.wait_for(lambda s=seq: h.latest(2).seq > s, 5, "robot 2's next state")
         # bad trajectories and shapes straight on the fleet's keys (bypassing the supervisor)
-        node.publish(h.keys.trajectory, encode(Trajectory(rev=50, t0=time.time(),
+        node.publish(h.keys.trajectory, encode(TrajectoryMsg(rev=50, t0=time.time(),
                                                           spec={"type": "spiral"})))
         node.publish(h.keys.trajectory, b"\x93\x01\x02")
         sent = len(payloads) + 2

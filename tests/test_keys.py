@@ -26,8 +26,9 @@ from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
 from tests.fleet import REPO
-from transport.config import SessionSettings, add_session_args, build_config, settings_from_args
+from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError
+from transport.flags import add_session_args, settings_from_args
 from transport.keys import FleetKeys
 from transport.security import access_control, check_identity, fleet_grants
 

@@ -28,8 +28,9 @@ from agents.runs.report import write_report
 from agents.runs.runrecord import load_run
 from tests.fleet import REPO, FleetHarness
 from transport.bridge import Node
-from transport.codec import State, Trajectory, encode
+from transport.codec import encode
 from transport.config import SessionSettings
+from transport.messages import State, TrajectoryMsg
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(180)]
 
@@ -108,7 +109,7 @@ async def test_agents_refuse_a_too_fast_trajectory_sent_on_the_fleets_key(tmp_pa
         await h.wait_for(lambda: h.events_of("stats", 2), 10, "robot 2's stats")
         rev = h.events_of("stats", 2)[-1].detail["traj_rev"]
         assert h.node is not None
-        h.node.publish(h.keys.trajectory, encode(Trajectory(
+        h.node.publish(h.keys.trajectory, encode(TrajectoryMsg(
             rev=99, t0=time.time(), spec={"type": "line", "speed": 5.0, "direction": 0.0})))
         await h.wait_for(lambda: h.events_of("refused", 2), 10, "robot 2 to refuse it")
         assert "limits.v_max" in h.events_of("refused", 2)[-1].detail["reason"]

@@ -1,7 +1,7 @@
-"""The state mailbox's accounting (transport/bridge.py, :class:`transport.bridge.Mailbox`), as
+"""The state mailbox's accounting (transport/mailbox.py, :class:`transport.mailbox.Mailbox`), as
 a property over any interleaving of arrivals and takes: every sample is counted exactly once
 (taken, or dropped for a newer one), takes come oldest first, and at most ``size`` wait. A
-reader blocked in :meth:`~transport.bridge.Mailbox.wait` is woken by the next sample and never
+reader blocked in :meth:`~transport.mailbox.Mailbox.wait` is woken by the next sample and never
 misses one. The pure part only; a real Zenoh session feeds mailboxes in
 tests/test_fuzz_agent.py and the fleet tests."""
 
@@ -17,8 +17,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.waiting import until
-from transport.bridge import Mailbox, NodeStats
 from transport.exceptions import ConfigError
+from transport.mailbox import Mailbox
+from transport.stats import NodeStats
 
 
 @settings(max_examples=300, deadline=None)

@@ -283,8 +283,8 @@ def test_poses_at_a_singularity_leave_the_error_undefined() -> None:
 
 def test_supervisor_formation_error_is_the_reports(tmp_path: Path) -> None:
     from agents.supervisor import Supervisor
-    from transport.codec import State
     from transport.config import SessionSettings
+    from transport.messages import State
 
     sup = Supervisor(CHAIN, SessionSettings(), tmp_path, progress=None)
     assert sup.formation_error() is None  # nobody heard from

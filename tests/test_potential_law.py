@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from agents.scenario.catalog import load_scenario
 from agents.scenario.errors import ScenarioError
+from cluster.gradient import field_velocity
 from cluster.potential import PotentialField
 from cluster.simulator import simulate
 from cluster.trajectory import CircleTrajectory, ShapeSchedule, StillTrajectory
@@ -77,7 +78,7 @@ def test_cluster_gradient_makes_every_cluster_variable_obey_cdot_equals_the_forc
     ref, ref_rate = np.array([1.0, 2.0, 0.4]), np.array([0.3, 0.2, 0.1])
     for _ in range(50):
         r = D.random_configuration(rng)
-        u = D.velocity(r, ref, ref_rate, FIG11)
+        u = field_velocity(D, r, ref, ref_rate, FIG11)
         V, Vd = D.leader_points(ref), D.leader_rates(ref, ref_rate)
         c = D.kin(r, V)
         c_des, _ = D.desired(ref, ref_rate, FIG11)

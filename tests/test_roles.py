@@ -20,7 +20,7 @@ from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from cluster.leadfollower import LeadFollower
 from cluster.single import HolonomicPlant
-from transport.codec import Command, State
+from transport.messages import Command, State
 
 
 @dataclass

@@ -13,7 +13,7 @@ from agents.core.shaping import ShapeState
 from cluster.exceptions import SpecificationError
 from cluster.leadfollower import LeadFollower
 from cluster.trajectory import ShapeRamp, ShapeSchedule
-from transport.codec import Shape
+from transport.messages import Shape
 
 BASE = {"d2": 1.5, "psi2": math.pi / 2, "phi2": 0.0}
 

@@ -26,7 +26,8 @@ from cluster.base import ClusterDefinition
 from cluster.control import Gains, VelocityLimits
 from cluster.exceptions import SpecificationError
 from cluster.law import FollowerBlocks, LeaderBlock
-from cluster.leadfollower import LeadFollower, lf_order
+from cluster.leadfollower import LeadFollower
+from cluster.lfkin import lf_order
 from cluster.potential import PotentialField
 from cluster.robots import HolonomicRobots
 from cluster.sensing import Knowledge, hop_lag

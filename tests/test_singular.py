@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 
 from cluster.base import ClusterDefinition
 from cluster.exceptions import NotInvertibleError, SingularityError, SpecificationError
-from cluster.leadfollower import LeadFollower, lf_blocks, validate_parents
+from cluster.leadfollower import LeadFollower
+from cluster.lfkin import lf_blocks, validate_parents
 from cluster.potential import PotentialField
 from cluster.structure import VirtualStructure
 from cluster.triangle import TriangleCentroid

@@ -19,7 +19,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from cluster.base import ClusterDefinition
-from cluster.leadfollower import LeadFollower, lf_local_inverse
+from cluster.leadfollower import LeadFollower
+from cluster.lfkin import lf_local_inverse
 from cluster.potential import PotentialField
 from cluster.structure import VirtualStructure
 from cluster.triangle import TriangleCentroid

@@ -11,8 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from transport.codec import Provenance, State, decode, decode_state, encode, encode_state
+from transport.codec import decode, decode_state, encode, encode_state
 from transport.exceptions import MessageError
+from transport.messages import Provenance, State
 
 finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
 vec3 = st.tuples(finite, finite, finite)

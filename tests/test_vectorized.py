@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cluster.leadfollower import (
+from cluster.lfkin import (
     lf_blocks,
     lf_jacobian_apply,
     lf_kin,

@@ -22,10 +22,10 @@ from agents.views import scene
 from agents.views.target import TargetError, resolve_target
 from agents.views.top import render
 from agents.views.watch import FleetWatch
-from transport.codec import Event, Provenance, State, encode, encode_state
-from transport.codec import Trajectory as TrajectoryMsg
+from transport.codec import encode, encode_state
 from transport.config import SessionSettings
 from transport.keys import FleetKeys
+from transport.messages import Event, Provenance, State, TrajectoryMsg
 
 REPO = Path(__file__).resolve().parent.parent
 LAYOUT = REPO / "docs" / "foxglove-layout.json"

@@ -1,8 +1,28 @@
-"""clusterspace transport: Zenoh sessions, key expressions and the message codec.
+"""clusterspace transport: Zenoh sessions, key expressions and the messages on the wire.
 
 This is the only package of clusterspace that imports ``zenoh``. Every robot, the centralized
 controller and the supervisor are separate OS processes; each opens one Zenoh session through
 a :class:`Node` and exchanges msgpack messages with the others.
+
+Modules
+-------
+``messages``     the message dataclasses (:class:`State`, :class:`TrajectoryMsg`...), kinds
+``validation``   the strict field rules every message is checked against
+``codec``        the msgpack wire codec (:func:`encode`, :func:`decode`), :class:`RejectCounter`
+``jsonform``     the JSON form of the messages and its JSON Schema, for the recording
+``keys``         the key expressions of a fleet (:class:`FleetKeys`)
+``config``       :class:`SessionSettings` and the ``zenoh.Config`` they build
+``flags``        the session's command-line flags (:func:`add_session_args`)
+``security``     mutual TLS and the router's access rules (``--secure``)
+``session``      a session's life cycle from asyncio: open, close, exit hook
+``bridge``       :class:`Node`: publishing, subscribing and liveliness on a session
+``callbacks``    the Zenoh-thread callbacks of the subscriptions, the handler types
+``mailbox``      a polled :class:`~transport.mailbox.Mailbox` of one key's samples
+``stats``        :class:`NodeStats`, a node's counters
+``threadstate``  keeping the Python thread state of Zenoh's receiving threads
+``ros2``         rmw_zenoh's wire format for ROS 2 ``cmd_vel`` and ``odom``
+``roslink``      :class:`~transport.roslink.RosLink`, one ROS 2 node over a :class:`Node`
+``exceptions``   :class:`TransportError`, :class:`ConfigError`, :class:`MessageError`
 
 Sessions
 --------
@@ -24,10 +44,10 @@ Everything of one fleet lives under ``clusterspace/<fleet>`` (:class:`FleetKeys`
     clusterspace/<fleet>/robot/<id>/alive    liveliness token of robot <id>
     clusterspace/<fleet>/controller/alive    liveliness token of the centralized controller
     clusterspace/<fleet>/supervisor/alive    liveliness token of the supervisor
-    clusterspace/<fleet>/trajectory          Trajectory  supervisor -> leaders / controller
+    clusterspace/<fleet>/trajectory          TrajectoryMsg  supervisor -> leaders / controller
     clusterspace/<fleet>/shape               Shape       supervisor -> controllers
     clusterspace/<fleet>/events              Event       anyone -> supervisor / recorder
-    clusterspace/<fleet>/inject              Trajectory or Shape requested at run time;
+    clusterspace/<fleet>/inject              TrajectoryMsg or Shape requested at run time;
                                              the supervisor checks and relays it
 
 A robot subscribes only to the state keys of the robots its controller block depends on (its
@@ -50,7 +70,7 @@ are ``time.time()`` seconds of the sender; vectors are arrays of exactly 3 float
 ``cmd`` (:class:`Command`)
     ``id``, ``seq``, ``t``, ``vel`` [xdot, ydot, thdot], ``origin`` (oldest send time of the
     states the command was computed from).
-``traj`` (:class:`Trajectory`)
+``traj`` (:class:`TrajectoryMsg`)
     ``rev`` (int >= 0), ``t0`` (start time), ``spec`` (map of str to int, float, str, bool,
     list of numbers or list of lists of numbers).
 ``shape`` (:class:`Shape`)
@@ -70,8 +90,15 @@ recording.
 
 from __future__ import annotations
 
-from transport.bridge import DataHandler, LivelinessHandler, Node, NodeStats
-from transport.codec import (
+from transport.bridge import Node
+from transport.callbacks import DataHandler, LivelinessHandler
+from transport.codec import RejectCounter, decode, encode
+from transport.config import SessionSettings, build_config, free_port
+from transport.exceptions import REJECT_REASONS, ConfigError, MessageError, TransportError
+from transport.flags import add_session_args, settings_from_args
+from transport.jsonform import json_schema, to_jsonable
+from transport.keys import FleetKeys
+from transport.messages import (
     KINDS,
     MAX_MESSAGE_BYTES,
     SCHEMA_VERSION,
@@ -79,26 +106,13 @@ from transport.codec import (
     Event,
     Message,
     Provenance,
-    RejectCounter,
     Shape,
     State,
-    Trajectory,
+    TrajectoryMsg,
     Vec3,
-    decode,
-    encode,
-    json_schema,
     kind_of,
-    to_jsonable,
 )
-from transport.config import (
-    SessionSettings,
-    add_session_args,
-    build_config,
-    free_port,
-    settings_from_args,
-)
-from transport.exceptions import REJECT_REASONS, ConfigError, MessageError, TransportError
-from transport.keys import FleetKeys
+from transport.stats import NodeStats
 
 __all__ = [
     "KINDS",
@@ -120,7 +134,7 @@ __all__ = [
     "SessionSettings",
     "Shape",
     "State",
-    "Trajectory",
+    "TrajectoryMsg",
     "TransportError",
     "Vec3",
     "add_session_args",

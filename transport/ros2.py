@@ -2,8 +2,8 @@
 
 clusterspace drives ROS 2 robots without ROS installed: it speaks the format rmw_zenoh (the
 ROS 2 middleware that runs on Zenoh) puts on the wire, and optionally zenoh-bridge-ros2dds's.
-Everything here is pure functions except :class:`RosLink`, a small publisher/subscriber
-helper over a :class:`transport.bridge.Node`.
+Everything here is pure functions; :class:`transport.roslink.RosLink` is the small
+publisher/subscriber helper over a :class:`transport.bridge.Node` built on them.
 
 Where the format comes from (rmw_zenoh, ``rmw_zenoh_cpp/src/detail/liveliness_utils.cpp``,
 ``TopicInfo`` and ``Entity``; ``attachment_helpers.cpp``; its graph tests; and ros-z, the
@@ -40,15 +40,11 @@ import functools
 import hashlib
 import math
 import struct
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Final, Literal, TypeVar, get_args
+from typing import Any, Final, Literal, TypeVar, get_args
 
 from transport.exceptions import ConfigError, MessageError
-
-if TYPE_CHECKING:
-    from transport.bridge import AttachedHandler, Node
 
 __all__ = [
     "DEFAULT_QOS",
@@ -60,7 +56,6 @@ __all__ = [
     "Attachment",
     "KeyFormat",
     "Odometry",
-    "RosLink",
     "Twist",
     "data_key",
     "dds_type_name",
@@ -368,84 +363,3 @@ def decode_sample(key_format: KeyFormat, payload: bytes, attachment: bytes | Non
     if key_format == "rmw_zenoh":
         decode_attachment(attachment)
     return decoder(payload)
-
-
-# ------------------------------------------------------------------------------ the link
-class RosLink:
-    """One ROS 2 "node" on a :class:`~transport.bridge.Node`: a publisher and a subscription.
-
-    Declares the graph tokens (rmw_zenoh format only), publishes with rmw_zenoh's attachment
-    and hands each received sample's bytes and attachment to a handler.
-
-    Parameters
-    ----------
-    node : Node
-        An open node.
-    key_format : {"rmw_zenoh", "bridge"}
-    domain_id : int
-    node_name : str
-        The ROS node name shown by ``ros2 node list`` (its namespace is ``namespace``).
-    namespace : str
-        The robot's namespace (``"robot1"``), also the node's.
-    bridge_prefix : str
-        zenoh-bridge-ros2dds's namespace.
-    """
-
-    def __init__(self, node: Node, *, key_format: KeyFormat, domain_id: int, node_name: str,
-                 namespace: str, bridge_prefix: str = "") -> None:
-        if key_format not in KEY_FORMATS:
-            raise ConfigError(f"key format: expected one of {list(KEY_FORMATS)}, got "
-                              f"{key_format!r}")
-        self.node = node
-        self.key_format: KeyFormat = key_format
-        self.domain_id = int(domain_id)
-        self.node_name = node_name
-        self.namespace = "/" + namespace.strip("/") if namespace.strip("/") else "/"
-        self.bridge_prefix = bridge_prefix
-        self._entities = 0
-        self._seq: dict[str, int] = {}
-        self._gid: dict[str, bytes] = {}
-        self.zid = node.zid
-        if key_format == "rmw_zenoh":
-            node.declare_token(node_liveliness_key(self.domain_id, self.zid, 0, self.namespace,
-                                                   node_name))
-
-    def _token(self, kind: Literal["MP", "MS"], topic: str, msgtype: str) -> str:
-        self._entities += 1
-        return liveliness_key(self.domain_id, self.zid, 0, self._entities, kind,
-                              self.namespace, self.node_name, topic, msgtype)
-
-    def key(self, topic: str, msgtype: str) -> str:
-        """The data key of ``topic`` (relative to the namespace, or absolute)."""
-        fq = qualified_topic(self.namespace, topic)
-        return data_key(self.key_format, self.domain_id, fq, msgtype, self.bridge_prefix)
-
-    def advertise(self, topic: str, msgtype: str) -> str:
-        """Declare a publisher of ``topic``; returns its data key."""
-        key = self.key(topic, msgtype)
-        self.node.declare_publisher(key)
-        token = self._token("MP", qualified_topic(self.namespace, topic), msgtype)
-        if self.key_format == "rmw_zenoh":
-            self.node.declare_token(token)
-        self._seq[key], self._gid[key] = 0, gid_of(token)
-        return key
-
-    def publish(self, key: str, payload: bytes) -> None:
-        """Publish CDR ``payload`` on an advertised ``key`` (with the attachment under
-        rmw_zenoh's format)."""
-        if self.key_format == "bridge":
-            self.node.publish(key, payload)
-            return
-        self._seq[key] += 1
-        att = encode_attachment(self._seq[key], time.time_ns(), self._gid[key])
-        self.node.publish(key, payload, attachment=att)
-
-    def subscribe(self, topic: str, msgtype: str, handler: AttachedHandler) -> str:
-        """Subscribe ``handler(key, payload, attachment, t_recv)`` to ``topic``; returns its
-        data key."""
-        key = self.key(topic, msgtype)
-        self.node.subscribe_attached(key, handler)
-        token = self._token("MS", qualified_topic(self.namespace, topic), msgtype)
-        if self.key_format == "rmw_zenoh":
-            self.node.declare_token(token)
-        return key

@@ -44,15 +44,8 @@ from cluster.angles import wrap1
 from cluster.options import RobotModel
 from cluster.single import Vec3
 from transport.exceptions import MessageError
-from transport.ros2 import (
-    ODOM,
-    TWIST,
-    RosLink,
-    Twist,
-    decode_odometry,
-    decode_sample,
-    encode_twist,
-)
+from transport.ros2 import ODOM, TWIST, Twist, decode_odometry, decode_sample, encode_twist
+from transport.roslink import RosLink
 
 if TYPE_CHECKING:
     from transport.bridge import Node

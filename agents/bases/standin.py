@@ -28,18 +28,19 @@ from cluster.control import VelocityLimits
 from cluster.options import RobotModel
 from cluster.single import DiffDrivePlant, HolonomicPlant, Vec3
 from transport.bridge import Node
-from transport.config import SessionSettings, add_session_args, settings_from_args
+from transport.config import SessionSettings
 from transport.exceptions import MessageError
+from transport.flags import add_session_args, settings_from_args
 from transport.ros2 import (
     ODOM,
     TWIST,
     KeyFormat,
     Odometry,
-    RosLink,
     decode_sample,
     decode_twist,
     encode_odometry,
 )
+from transport.roslink import RosLink
 
 if TYPE_CHECKING:
     from agents.scenario.spec import Scenario

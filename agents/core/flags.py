@@ -7,7 +7,8 @@ import argparse
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
-from transport.config import SessionSettings, settings_from_args
+from transport.config import SessionSettings
+from transport.flags import settings_from_args
 
 if TYPE_CHECKING:
     from agents.scenario.spec import Scenario

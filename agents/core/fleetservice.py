@@ -25,20 +25,11 @@ from agents.scenario.spec import Scenario
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
-from transport.codec import (
-    Command,
-    Event,
-    RejectCounter,
-    Shape,
-    State,
-    decode,
-    decode_state,
-    encode,
-)
-from transport.codec import Trajectory as TrajectoryMsg
+from transport.codec import RejectCounter, decode, decode_state, encode
 from transport.config import SessionSettings
 from transport.exceptions import MessageError
 from transport.keys import FleetKeys
+from transport.messages import Command, Event, Shape, State, TrajectoryMsg
 
 __all__ = ["CLOSE_TIMEOUT", "MIN_CLOSE", "RID_CACHE", "STATS_PERIOD", "STOP_BUDGET",
            "FleetService", "close_budget"]

@@ -22,7 +22,7 @@ from cluster.base import ClusterDefinition
 from cluster.conditioning import check_shape_condition
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import ShapeRamp, ShapeSchedule
-from transport.codec import Shape
+from transport.messages import Shape
 
 __all__ = ["ShapeState"]
 

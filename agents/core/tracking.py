@@ -12,7 +12,7 @@ from typing import Any
 
 from cluster.single import Vec3
 from cluster.trajectory import Trajectory, trajectory_from_spec
-from transport.codec import Trajectory as TrajectoryMsg
+from transport.messages import TrajectoryMsg
 
 __all__ = ["TrajectoryState"]
 

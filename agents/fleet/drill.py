@@ -53,9 +53,10 @@ from agents.scenario.catalog import resolve_scenario
 from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import Scenario
 from transport.bridge import Node
-from transport.codec import Event, decode
+from transport.codec import decode
 from transport.config import SessionSettings
 from transport.keys import FleetKeys
+from transport.messages import Event
 
 __all__ = ["DRILL_FILE", "ROUTER_PORT", "FaultKind", "NetFault", "add_parser",
            "check_overlaps", "host_of", "parse_clock", "parse_fault", "run", "run_drill"]

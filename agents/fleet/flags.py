@@ -11,7 +11,8 @@ from agents.fleet.plan import PENDING_KEYS, ROUTER_THRESHOLD
 from agents.robot.link import add_link_args
 from agents.scenario.spec import Scenario
 from agents.views.foxglove import DEFAULT_PORT
-from transport.config import SessionSettings, add_session_args, settings_from_args
+from transport.config import SessionSettings
+from transport.flags import add_session_args, settings_from_args
 
 __all__ = ["fleet_args", "fleet_settings", "secure_argv", "view_port"]
 

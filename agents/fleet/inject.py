@@ -17,9 +17,10 @@ from agents.scenario.errors import ScenarioError
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
-from transport.codec import Event, Shape, Trajectory, decode, encode
-from transport.config import add_session_args
+from transport.codec import decode, encode
+from transport.flags import add_session_args
 from transport.keys import FleetKeys
+from transport.messages import Event, Shape, TrajectoryMsg
 
 __all__ = ["add_parser", "parse_values", "run"]
 
@@ -62,7 +63,7 @@ def run(ns: argparse.Namespace) -> int:
     sc = resolve_scenario(ns.scenario)
     settings = own_settings(ns, "operator", sc)
     values = parse_values(ns.values)
-    msg: Trajectory | Shape
+    msg: TrajectoryMsg | Shape
     if ns.what == "trajectory":
         try:
             traj = trajectory_from_spec({"x0": 0.0, "y0": 0.0, **values}
@@ -72,7 +73,7 @@ def run(ns: argparse.Namespace) -> int:
         except SpecificationError as exc:
             print(f"clusterspace inject: refused: {exc}", file=sys.stderr)
             return EXIT_USAGE
-        msg = Trajectory(rev=0, t0=time.time(), spec=values)
+        msg = TrajectoryMsg(rev=0, t0=time.time(), spec=values)
     else:
         bad = [k for k, v in values.items()
                if isinstance(v, bool) or not isinstance(v, int | float)]

@@ -10,7 +10,8 @@ from typing import Any
 from agents.core.flags import own_settings
 from agents.core.service import Service, run_service
 from transport.bridge import Node
-from transport.config import SessionSettings, add_session_args
+from transport.config import SessionSettings
+from transport.flags import add_session_args
 
 __all__ = ["Router", "add_parser", "run"]
 

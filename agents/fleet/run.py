@@ -53,9 +53,10 @@ from agents.runs.rundir import (
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from transport.bridge import Node
-from transport.codec import Event, Trajectory, decode
+from transport.codec import decode
 from transport.config import SessionSettings
 from transport.exceptions import MessageError, TransportError
+from transport.messages import Event, TrajectoryMsg
 
 __all__ = ["FINISH_NOTE_WAIT", "Follower", "add_parser", "run", "run_fleet", "viewer_line"]
 
@@ -146,7 +147,7 @@ class Follower:
     # ------------------------------------------------------------------- zenoh handlers
     def on_trajectory(self, key: str, payload: bytes, t: float) -> None:
         try:
-            msg = decode(payload, Trajectory)
+            msg = decode(payload, TrajectoryMsg)
         except MessageError:
             return
         self.t0 = msg.t0  # the newest: an injected trajectory restarts the clock, as it does

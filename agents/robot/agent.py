@@ -41,9 +41,11 @@ from cluster.leadfollower import LeadFollower
 from cluster.options import check_option
 from cluster.potential import PotentialField
 from cluster.single import Vec3
-from transport.bridge import Mailbox, Node
-from transport.codec import Command, State, encode_state
+from transport.bridge import Node
+from transport.codec import encode_state
 from transport.config import SessionSettings
+from transport.mailbox import Mailbox
+from transport.messages import Command, State
 
 __all__ = ["RobotAgent"]
 

@@ -13,7 +13,7 @@ from agents.core.shaping import ShapeState
 from agents.core.tracking import TrajectoryState
 from agents.robot.repair import Membership
 from agents.scenario.spec import Scenario
-from transport.codec import State
+from transport.messages import State
 
 __all__ = ["RoleHost"]
 

@@ -14,7 +14,8 @@ from typing import Literal, Protocol
 from agents.core.memory import TRIM_AFTER, trim
 from agents.robot.timing import Ticker, Timing, late_wait
 from agents.scenario.spec import ControlMode
-from transport.bridge import Mailbox, Node
+from transport.bridge import Node
+from transport.mailbox import Mailbox
 
 __all__ = ["ARRIVAL_SLICE", "ControlLoop", "LoopHost", "TickCause"]
 

@@ -17,7 +17,8 @@ from agents.core.service import run_service
 from agents.robot.agent import RobotAgent
 from agents.robot.link import add_link_args, link_from_args
 from agents.scenario.catalog import resolve_scenario
-from transport.config import add_session_args, use_small_runtime
+from transport.config import use_small_runtime
+from transport.flags import add_session_args
 from transport.security import robot_identity
 
 __all__ = ["add_parser", "main", "run"]

@@ -18,7 +18,7 @@ from cluster.law import PotentialBlock
 from cluster.potential import PotentialField
 from cluster.rewire import rewire
 from cluster.single import Vec3
-from transport.codec import Provenance
+from transport.messages import Provenance
 
 __all__ = ["PotentialMember"]
 

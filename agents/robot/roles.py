@@ -35,7 +35,7 @@ from cluster.formation import formation_poses
 from cluster.leadfollower import LeadFollower
 from cluster.sensing import LeaderSensor, feedforward_velocity
 from cluster.single import FollowerLaw, LeaderLaw, Vec3
-from transport.codec import Command, Provenance, State
+from transport.messages import Command, Provenance, State
 
 __all__ = ["ZERO", "Follower", "Leader", "Member", "Role", "RoleName", "provenance"]
 

@@ -42,7 +42,7 @@ __all__ = [
 
 
 class ProvenanceRow(TypedDict):
-    """Which leader state a state was computed from (see :class:`transport.codec.Provenance`)."""
+    """Which leader state a state was computed from (see :class:`transport.messages.Provenance`)."""
 
     leader: int
     leader_seq: int
@@ -51,7 +51,7 @@ class ProvenanceRow(TypedDict):
 
 
 class StateRow(TypedDict):
-    """A recorded robot state (see :class:`transport.codec.State`)."""
+    """A recorded robot state (see :class:`transport.messages.State`)."""
 
     id: int
     seq: int
@@ -68,7 +68,7 @@ class StateRow(TypedDict):
 
 
 class EventRow(TypedDict):
-    """A recorded fleet event (see :class:`transport.codec.Event`)."""
+    """A recorded fleet event (see :class:`transport.messages.Event`)."""
 
     t: float
     """Time (s, the sender's clock)."""

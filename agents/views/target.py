@@ -20,7 +20,8 @@ from agents.runs.rundir import CURRENT, PIDS, FleetRecord, RunDirError, read_pid
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import Scenario
-from transport.config import SessionSettings, add_session_args, settings_from_args
+from transport.config import SessionSettings
+from transport.flags import add_session_args, settings_from_args
 
 __all__ = ["OBSERVER", "Target", "TargetError", "resolve_target", "target_args", "target_of"]
 

@@ -36,11 +36,11 @@ from agents.scenario.spec import Scenario
 from cluster.exceptions import SpecificationError
 from cluster.leadfollower import LeadFollower
 from transport.bridge import Node
-from transport.codec import Event, Shape, State, decode, decode_state
-from transport.codec import Trajectory as TrajectoryMsg
+from transport.codec import decode, decode_state
 from transport.config import SessionSettings
 from transport.exceptions import MessageError, TransportError
 from transport.keys import FleetKeys
+from transport.messages import Event, Shape, State, TrajectoryMsg
 
 __all__ = [
     "EVENTS_KEPT",
