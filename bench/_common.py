@@ -1,10 +1,10 @@
-"""Shared helpers of the runtime benchmarks (bench/hop_latency.py, bench/scale.py).
+"""Processes, ``/proc`` readers and statistics shared by the runtime benchmarks.
 
 Process bookkeeping that always cleans up (SIGTERM, wait, SIGKILL the stragglers: the
 project's one way of doing it, :mod:`agents.core.procs`), readers of ``/proc`` (CPU time, RSS,
-machine-wide CPU), percentiles and a description of the machine. The only project code used
-is :mod:`agents.core.procs`, which imports nothing but the standard library, so the bare Zenoh relay
-of ``hop_latency.py`` stays free of the project.
+PSS, threads, machine-wide CPU), percentiles, tables and a description of the machine. The
+processes the benchmarks start as a floor (``_bare.py``, ``_relay.py``) import none of it, so
+they stay free of the project.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ import os
 import platform
 import signal
 import socket
+import statistics
 import sys
 import time
 from collections.abc import Sequence
@@ -25,6 +26,30 @@ from types import FrameType
 
 from agents.core import procs as _procs
 from agents.fleet.spawner import Spawner
+
+__all__ = [
+    "REPO",
+    "Busy",
+    "Proc",
+    "ProcGroup",
+    "agent_cli",
+    "cpu_seconds",
+    "exit_on_signals",
+    "fmt",
+    "machine_cpu",
+    "machine_info",
+    "machine_steal",
+    "maximum",
+    "median",
+    "minimum",
+    "percentile",
+    "print_machine",
+    "pss_mb",
+    "rss_mb",
+    "table",
+    "threads_of",
+    "wait_port",
+]
 
 REPO = Path(__file__).resolve().parent.parent
 CLK_TCK = os.sysconf("SC_CLK_TCK")
@@ -40,6 +65,21 @@ def percentile(values: Sequence[float], q: float) -> float:
     lo = math.floor(pos)
     hi = min(lo + 1, len(xs) - 1)
     return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
+
+
+def median(xs: Sequence[float]) -> float:
+    """The median; NaN when empty."""
+    return statistics.median(xs) if xs else math.nan
+
+
+def maximum(xs: Sequence[float]) -> float:
+    """The largest value; NaN when empty."""
+    return max(xs) if xs else math.nan
+
+
+def minimum(xs: Sequence[float]) -> float:
+    """The smallest value; NaN when empty."""
+    return min(xs) if xs else math.nan
 
 
 def fmt(x: float, digits: int = 2) -> str:
@@ -84,13 +124,6 @@ def print_machine() -> None:
           flush=True)
 
 
-def free_port(host: str = "127.0.0.1") -> int:
-    """A TCP port free right now on ``host``."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind((host, 0))
-        return int(s.getsockname()[1])
-
-
 def wait_port(port: int, timeout: float, host: str = "127.0.0.1") -> bool:
     """Wait until something accepts TCP connections on ``host:port``."""
     deadline = time.monotonic() + timeout
@@ -115,15 +148,32 @@ def cpu_seconds(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
-def rss_mb(pid: int) -> float | None:
-    """Resident set size (VmRSS) of ``pid`` in MB (2**20 bytes); None if gone."""
+def _proc_field(pid: int, name: str, key: str) -> int | None:
+    """The first number after ``key`` in ``/proc/<pid>/<name>``; None if gone or absent."""
     try:
-        for ln in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if ln.startswith("VmRSS:"):
-                return int(ln.split()[1]) / 1024.0
+        for ln in Path(f"/proc/{pid}/{name}").read_text().splitlines():
+            if ln.startswith(key):
+                return int(ln.split()[1])
     except OSError:
         return None
     return None
+
+
+def rss_mb(pid: int) -> float | None:
+    """Resident set size (VmRSS) of ``pid`` in MB (2**20 bytes); None if gone."""
+    kb = _proc_field(pid, "status", "VmRSS:")
+    return None if kb is None else kb / 1024.0
+
+
+def pss_mb(pid: int) -> float | None:
+    """Proportional set size of ``pid`` in MB, from ``/proc/<pid>/smaps_rollup``."""
+    kb = _proc_field(pid, "smaps_rollup", "Pss:")
+    return None if kb is None else kb / 1024.0
+
+
+def threads_of(pid: int) -> int | None:
+    """Number of threads of ``pid``."""
+    return _proc_field(pid, "status", "Threads:")
 
 
 def machine_cpu() -> tuple[float, float]:
@@ -142,6 +192,17 @@ def machine_steal() -> tuple[float, float]:
     parts = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
     vals = [int(x) / CLK_TCK for x in parts[:8]]
     return vals[7], sum(vals)
+
+
+class Busy:
+    """Machine-wide CPU busy share between :meth:`start` and :meth:`stop`."""
+
+    def start(self) -> None:
+        self.b0, self.t0 = machine_cpu()
+
+    def stop(self) -> float:
+        b1, t1 = machine_cpu()
+        return (b1 - self.b0) / max(t1 - self.t0, 1e-9)
 
 
 # -------------------------------------------------------------------------------- processes

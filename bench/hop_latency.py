@@ -56,386 +56,23 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import math
-import re
-import shlex
-import shutil
-import subprocess
 import sys
-import tempfile
-import time
-import uuid
-from dataclasses import dataclass, field
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from agents.fleet.spawner import FORK_THRESHOLD, Spawner
-from bench._common import (
-    REPO,
-    ProcGroup,
-    agent_cli,
-    exit_on_signals,
-    fmt,
-    free_port,
-    machine_cpu,
-    percentile,
-    print_machine,
-    table,
-)
-from transport.messages import Provenance, State
+from agents.fleet.spawner import FORK_THRESHOLD
+from bench import cli
+from bench._common import fmt, percentile, table
+from bench.chains import Result, Variant, parse_variants, run_agents, run_bare, supported
 
-RELAY = Path(__file__).resolve().parent / "_relay.py"
-#: Size of the bare relay payload: an encoded follower State is about 156 bytes.
-PAYLOAD_BYTES = 156
-#: Known periodic-mode variants: name -> extra agent flags.
-PERIODIC_VARIANTS: dict[str, list[str]] = {"free": ["--free-run"], "locked": ["--phase-lock"]}
 #: Aims of issue #8.
 EVENT_RATIO_AIM = 2.0
-#: The observer takes the agents' states in batches, every this many seconds
-#: (``Node.subscribe(batch=...)``), as the supervisor records them
-OBSERVER_BATCH = 0.05
 PERIODIC_HOP_AIM_MS = 5.0
 
 
-@dataclass
-class Result:
-    """Per-hop samples (ms) of one configuration."""
-
-    what: str
-    hops: int
-    per_hop: list[float] = field(default_factory=list)
-    tail_age: list[float] = field(default_factory=list)  # end to end, ms
-    direct: list[float] = field(default_factory=list)
-    direct_by_robot: dict[int, list[float]] = field(default_factory=dict)
-    samples: int = 0
-    expected: int = 0
-    busy: float = float("nan")  # machine CPU busy share in the window, 0..1
-    note: str = ""
-    bad_exits: dict[str, int] = field(default_factory=dict)
-    stragglers: list[str] = field(default_factory=list)
-
-    def p(self, q: float, direct: bool = False) -> float:
-        return percentile(self.direct if direct else self.per_hop, q)
-
-
-@dataclass(frozen=True)
-class Variant:
-    """A periodic-mode variant: a name and the agent flags it adds."""
-
-    name: str
-    flags: tuple[str, ...]
-
-
-class Busy:
-    """Machine-wide CPU busy share between :meth:`start` and :meth:`stop`."""
-
-    def start(self) -> None:
-        self.b0, self.t0 = machine_cpu()
-
-    def stop(self) -> float:
-        b1, t1 = machine_cpu()
-        return (b1 - self.b0) / max(t1 - self.t0, 1e-9)
-
-
-# ------------------------------------------------------------------------------ bare relay
-async def run_bare(K: int, args: argparse.Namespace, logs: Path) -> Result:
-    """K+1 plain zenoh-python processes relaying one 20 Hz stream."""
-    res = Result("bare", K)
-    port = free_port()
-    seed = f"tcp/127.0.0.1:{port}"
-    prefix = f"bench/relay/{uuid.uuid4().hex[:8]}"
-    out = logs / f"bare{K}.txt"
-    out.unlink(missing_ok=True)
-    with ProcGroup(logs / f"bare{K}") as group:
-        for k in range(K, -1, -1):  # subscribers first, the publisher last
-            group.spawn(f"relay{k}", [sys.executable, str(RELAY), "--index", str(k),
-                                      "--hops", str(K), "--seed", seed, "--prefix", prefix,
-                                      "--rate", str(args.rate), "--size", str(PAYLOAD_BYTES),
-                                      "--lease-ms", str(args.lease_ms), "--out", str(out)])
-        deadline = time.monotonic() + args.start_timeout
-        while time.monotonic() < deadline and (not out.exists() or out.stat().st_size == 0):
-            if len(group.alive()) < K + 1:
-                break
-            await asyncio.sleep(0.05)
-        if not out.exists() or out.stat().st_size == 0:
-            res.note = "relay chain never delivered"
-            _tell_logs(group)
-            return res
-        await asyncio.sleep(args.warmup)
-        busy = Busy()
-        busy.start()
-        t0 = time.time()
-        await asyncio.sleep(args.window)
-        t1 = time.time()
-        res.busy = busy.stop()
-        group.stop_all()
-        res.bad_exits, res.stragglers = group.bad_exits(), list(group.stragglers)
-    for ln in out.read_text().splitlines():
-        parts = ln.split()
-        if len(parts) == 3 and t0 <= float(parts[0]) <= t1:
-            res.tail_age.append(float(parts[1]) * 1000.0)
-            res.per_hop.append(float(parts[1]) * 1000.0 / K)
-    res.samples = len(res.per_hop)
-    res.expected = round(args.window * args.rate)
-    return res
-
-
-def _tell_logs(group: ProcGroup) -> None:
-    for p in group.procs:
-        text = p.tail(600).strip()
-        if text:
-            print(f"  --- {p.name} log:\n{text}", file=sys.stderr)
-
-
-# ---------------------------------------------------------------------------- agent chain
-async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.Namespace,
-                     logs: Path) -> Result:
-    """A chain:{K+1} fleet of agents, a supervisor and an observer node."""
-    from transport.bridge import Node
-    from transport.codec import decode
-    from transport.config import SessionSettings
-    from transport.keys import FleetKeys
-    from transport.messages import Event
-
-    label = mode if variant is None else f"{mode}-{variant.name}"
-    extra = list(variant.flags) if variant is not None else []
-    res = Result(f"agents-{label}", K)
-    n = K + 1
-    ref = f"chain:{n}"
-    keys = FleetKeys(f"chain{n}")
-    port = free_port()
-    seed = f"tcp/127.0.0.1:{port}"
-    tail_id = n  # chain:N has ids 1..N, robot 1 the root, robot N the last follower
-    sent_at: dict[tuple[int, int], float] = {}
-    states: list[tuple[float, State]] = []  # (receive time, state)
-    started: set[int] = set()
-    lease = ["--lease-ms", str(args.lease_ms)]
-    t0 = t1 = 0.0
-
-    def on_state(key: str, payload: bytes, t_recv: float) -> None:
-        try:
-            s = decode(payload, State)
-        except ValueError:
-            return
-        sent_at[(s.id, s.seq)] = s.t
-        states.append((t_recv, s))
-
-    def on_event(key: str, payload: bytes, t_recv: float) -> None:
-        with contextlib.suppress(ValueError):
-            ev = decode(payload, Event)
-            if ev.what == "trajectory" and ev.robot is not None:
-                started.add(ev.robot)
-
-    node: Node | None = None
-    with ProcGroup(logs / f"agents-{label}{K}") as group:
-        try:
-            if args.supervisor:
-                group.spawn("supervisor", [*agent_cli(), "supervisor", "--scenario", ref,
-                                           "--run-dir", str(logs / f"run-{label}{K}"),
-                                           "--listen", seed, "--duration", "0",
-                                           "--adopt-wait", "0.2", "--lead-in", "0.5",
-                                           "--no-report", *lease])
-                settings = SessionSettings(connect=(seed,), lease_ms=args.lease_ms)
-            else:
-                settings = SessionSettings(listen=(seed,), lease_ms=args.lease_ms)
-            node = Node(settings, name="observer")
-            await node.open()
-            # "tail": only the last robot's states, as the bare chain's last relay records
-            # only its stream (every other hop then has one subscriber, the next robot);
-            # "none": the tail's until the chain delivers, then nothing (the window's states
-            # are read from the supervisor's recording afterwards).
-            # In batches, as the supervisor records: a wake-up of this process per state
-            # would come at the moment the state's follower needs the machine
-            watched = keys.all_states if args.observer == "all" else keys.state(tail_id)
-            node.subscribe(watched, on_state, batch=OBSERVER_BATCH)
-            node.subscribe(keys.events, on_event)
-            if args.spawn == "fork" or (args.spawn == "auto" and n > FORK_THRESHOLD):
-                # as clusterspace run starts a fleet this large
-                group.spawner = Spawner(group.log_dir / "spawner.log", cwd=REPO)
-            try:
-                for rid in range(n, 0, -1):
-                    group.spawn(f"agent{rid}", [*agent_cli(), "agent", "--scenario", ref,
-                                                "--id", str(rid), "--connect", seed,
-                                                "--control", mode, "--rate", str(args.rate),
-                                                *lease, *extra])
-            finally:
-                if group.spawner is not None:
-                    group.spawner.close()  # the agents run on
-                    group.spawner = None
-
-            def ready() -> bool:
-                tail = [s for _, s in states[-4 * n:] if s.id == tail_id and s.src is not None]
-                return bool(tail) and (not args.supervisor or len(started) == n)
-
-            deadline = time.monotonic() + args.start_timeout
-            while not ready() and time.monotonic() < deadline:
-                if len(group.alive()) < len(group.procs):
-                    break
-                await asyncio.sleep(0.05)
-            if not ready():
-                res.note = (f"chain never delivered (trajectory started on {len(started)}/{n}, "
-                            f"{len(group.alive())}/{len(group.procs)} processes running)")
-                _tell_logs(group)
-                return res
-            if not args.supervisor:  # the observer starts the trajectory, as a supervisor
-                from agents.scenario.catalog import resolve_scenario
-                from transport.codec import encode
-                from transport.messages import TrajectoryMsg
-
-                spec = resolve_scenario(ref).trajectory.to_spec()
-                traj = encode(TrajectoryMsg(rev=1, t0=time.time() + 0.2, spec=spec))
-                for _ in range(2):  # (again, for an agent that missed the first)
-                    node.publish(keys.trajectory, traj)
-                    await asyncio.sleep(0.5)
-            if args.observer == "none":  # off the chain's data path from here on
-                node.unsubscribe(watched)
-                states.clear()
-            await asyncio.sleep(args.warmup if mode == "event" else args.periodic_warmup)
-            busy = Busy()
-            busy.start()
-            t0 = time.time()
-            await asyncio.sleep(args.window)
-            t1 = time.time()
-            res.busy = busy.stop()
-            await asyncio.sleep(2 * OBSERVER_BATCH)  # the window's last batch is delivered
-            if node.stats.coalesced:
-                res.note = f"the observer dropped {node.stats.coalesced} states (batch full)"
-        finally:
-            if node is not None:
-                node.close_sync()
-            group.stop_all()
-            res.bad_exits, res.stragglers = group.bad_exits(), list(group.stragglers)
-    if args.observer == "none":
-        states = recorded_states(logs / f"run-{label}{K}", ref)
-        for _, s in states:
-            sent_at[(s.id, s.seq)] = s.t
-        if not states:
-            res.note = "the supervisor's recording holds no state"
-    window = [s for tr, s in states if t0 <= tr <= t1]
-    for s in window:
-        if s.src is None:
-            continue
-        if s.id == tail_id:
-            res.tail_age.append((s.t - s.src.origin) * 1000.0)
-            res.per_hop.append((s.t - s.src.origin) * 1000.0 / K)
-        lt = sent_at.get((s.src.leader, s.src.leader_seq))
-        if lt is not None:
-            res.direct.append((s.t - lt) * 1000.0)
-            res.direct_by_robot.setdefault(s.id, []).append((s.t - lt) * 1000.0)
-    res.samples = len(res.per_hop)
-    res.expected = round(args.window * args.rate)
-    return res
-
-
-def recorded_states(run_dir: Path, ref: str) -> list[tuple[float, State]]:
-    """The states the supervisor of scenario ``ref`` recorded in ``run_dir``, each with its
-    arrival time at the supervisor (:func:`agents.runs.runrecord.load_run`; none if it recorded
-    nothing)."""
-    from agents.runs.runrecord import load_run
-    from agents.scenario.catalog import resolve_scenario
-
-    try:
-        data = load_run(run_dir, resolve_scenario(ref))
-    except FileNotFoundError:
-        return []
-    return [(r["recv"], State(id=r["id"], seq=r["seq"], t=r["t"],
-                              pose=(r["pose"][0], r["pose"][1], r["pose"][2]),
-                              vel=(r["vel"][0], r["vel"][1], r["vel"][2]), role=r["role"],
-                              src=None if (p := r["src"]) is None
-                              else Provenance(p["leader"], p["leader_seq"], p["origin"])))
-            for rows in data.states.values() for r in rows]
-
-
-# ----------------------------------------------------------------------------- variants
-def agent_help() -> str:
-    """The text of ``agent --help`` (empty if it fails)."""
-    try:
-        res = subprocess.run([*agent_cli(), "agent", "--help"], cwd=REPO, capture_output=True,
-                             text=True, timeout=60)
-    except subprocess.TimeoutExpired:
-        return ""
-    return res.stdout if res.returncode == 0 else ""
-
-
-def supported(variants: list[Variant]) -> tuple[list[Variant], list[str]]:
-    """The variants whose flags ``agent --help`` lists, and a note for each one skipped."""
-    def name(flag: str) -> str:
-        return flag.split("=", 1)[0]
-
-    flags = {f for v in variants for f in v.flags if f.startswith("--")}
-    if not flags:
-        return variants, []
-    text = agent_help()
-    if not text:
-        return [], ["`agent --help` failed: periodic variants not run"]
-    keep, notes = [], []
-    for v in variants:
-        missing = [name(f) for f in v.flags if f.startswith("--")
-                   and re.search(rf"(?<![\w-]){re.escape(name(f))}(?![\w-])", text) is None]
-        if missing:
-            notes.append(f"periodic variant {v.name!r} skipped: `agent --help` lists no "
-                         f"{', '.join(missing)}")
-        else:
-            keep.append(v)
-    return keep, notes
-
-
 # ------------------------------------------------------------------------------------ main
-def _ints(text: str) -> list[int]:
-    try:
-        vals = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        msg = f"expected comma-separated integers, got {text!r}"
-        raise argparse.ArgumentTypeError(msg) from None
-    if not vals or min(vals) < 1:
-        raise argparse.ArgumentTypeError(f"expected integers >= 1, got {text!r}")
-    return vals
-
-
-def _variants(text: str) -> list[Variant]:
-    out: list[Variant] = []
-    for part in (x.strip() for x in text.split(",")):
-        if not part:
-            continue
-        name, eq, flags = part.partition("=")
-        name = name.strip()
-        if not name.isidentifier():
-            raise argparse.ArgumentTypeError(f"bad periodic variant name {name!r}")
-        if eq:
-            out.append(Variant(name, tuple(shlex.split(flags))))
-        elif name in PERIODIC_VARIANTS:
-            out.append(Variant(name, tuple(PERIODIC_VARIANTS[name])))
-        else:
-            raise argparse.ArgumentTypeError(
-                f"unknown periodic variant {name!r}: use {', '.join(PERIODIC_VARIANTS)} or "
-                "NAME=AGENT-FLAGS")
-    if len({v.name for v in out}) != len(out):
-        raise argparse.ArgumentTypeError(f"periodic variant names repeat in {text!r}")
-    return out
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return v
-
-
-def _nonneg(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and v >= 0):
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return v
-
-
 def _tail(text: str) -> int:
     try:
         v = int(text, 10)
@@ -446,35 +83,15 @@ def _tail(text: str) -> int:
     return v
 
 
-def _lease(text: str) -> int:
-    try:
-        v = int(text, 10)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if not 100 <= v <= 60_000:
-        raise argparse.ArgumentTypeError(f"lease must be within 100..60000 ms, got {v}")
-    return v
-
-
 def _status(r: Result) -> str:
-    extra = ""
-    if r.note:
-        extra += f" NOTE: {r.note}"
-    if r.stragglers:
-        extra += f" did not exit on SIGTERM (killed): {', '.join(r.stragglers)}"
-    elif r.bad_exits:
-        extra += f" exit codes: {r.bad_exits}"
-    return (f"  {r.what:22s} K={r.hops}: {r.samples}/{r.expected} samples, per hop p50 "
-            f"{fmt(r.p(50), 3)} ms p99 {fmt(r.p(99), 3)} ms, machine busy "
-            f"{fmt(r.busy * 100, 0)}%{extra}")
+    return " ".join([f"  {r.what:22s} K={r.hops}: {r.samples}/{r.expected} samples, per hop "
+                     f"p50 {fmt(r.p(50), 3)} ms p99 {fmt(r.p(99), 3)} ms, machine busy "
+                     f"{fmt(r.busy * 100, 0)}%",
+                     *cli.problems([r.note] if r.note else [], r.stragglers, r.bad_exits)])
 
 
 def _ratio(a: float, b: float) -> float:
     return a / b if b > 0 and not math.isnan(a) else math.nan
-
-
-def _verdict(ok: bool) -> str:
-    return "met" if ok else "not met"
 
 
 async def run_all(args: argparse.Namespace, logs: Path, variants: list[Variant]
@@ -488,7 +105,7 @@ async def run_all(args: argparse.Namespace, logs: Path, variants: list[Variant]
     def report(r: Result) -> None:
         nonlocal done
         done += 1
-        print(f"[{done}/{total}]" + _status(r), file=sys.stderr, flush=True)
+        cli.progress(f"[{done}/{total}]" + _status(r))
 
     pairs: list[tuple[Result, Result]] = []
     for K in args.hops:
@@ -560,39 +177,38 @@ def print_tables(args: argparse.Namespace, pairs: list[tuple[Result, Result]],
     print("\nper hop = end-to-end (bare: receive - origin at the last relay; agents: State.t - "
           "src.origin of the last robot) / K; direct = follower State.t - send time of the "
           "leader state it used, all followers pooled; busy = whole-machine CPU in the window.")
-    print("\nAims (issue #8):\n")
     sup = ("with a supervisor recording every state" if args.supervisor
            else "without a supervisor")
     obs = {"all": "every robot", "tail": "the last robot only",
            "none": "no robot in the window (states read from the supervisor's recording)"
            }[args.observer]
-    print(f"(agent chains {sup}; the observer subscribed to {obs})\n")
+    aims: list[str] = []
     for bare, ag in pairs:
         ratio = _ratio(ag.p(50), bare.p(50))
-        print(f"- K = {ag.hops}: event-mode hop p50 {fmt(ag.p(50), 3)} ms <= "
-              f"{EVENT_RATIO_AIM:g} x bare {fmt(bare.p(50), 3)} ms (ratio {fmt(ratio, 2)}): "
-              f"{_verdict(ratio <= EVENT_RATIO_AIM)}")
+        aims.append(f"K = {ag.hops}: event-mode hop p50 {fmt(ag.p(50), 3)} ms <= "
+                    f"{EVENT_RATIO_AIM:g} x bare {fmt(bare.p(50), 3)} ms (ratio "
+                    f"{fmt(ratio, 2)}): {cli.verdict(ratio <= EVENT_RATIO_AIM)}")
     tail_periodic = [r for r in tails if r.what.startswith("agents-periodic")]
     for r in [r for _, r in periodic] + tail_periodic:
         p50 = r.p(50)
         where = " (tail chain)" if r in tail_periodic else ""
-        print(f"- {r.what[len('agents-'):]}, K = {r.hops}{where}: hop p50 (age/K) {fmt(p50, 2)} "
-              f"ms <= {PERIODIC_HOP_AIM_MS:g} ms at {args.rate:g} Hz: "
-              f"{_verdict(p50 <= PERIODIC_HOP_AIM_MS)}")
+        aims.append(f"{r.what[len('agents-'):]}, K = {r.hops}{where}: hop p50 (age/K) "
+                    f"{fmt(p50, 2)} ms <= {PERIODIC_HOP_AIM_MS:g} ms at {args.rate:g} Hz: "
+                    f"{cli.verdict(p50 <= PERIODIC_HOP_AIM_MS)}")
     if not periodic:
-        print("- periodic hop p50 <= 5 ms: not measured (no periodic variant ran)")
-    for note in notes:
-        print(f"- NOTE: {note}")
+        aims.append("periodic hop p50 <= 5 ms: not measured (no periodic variant ran)")
+    aims += [f"NOTE: {note}" for note in notes]
+    cli.print_aims(aims, preface=f"(agent chains {sup}; the observer subscribed to {obs})")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--hops", type=_ints, default=[1, 4, 8],
+    ap.add_argument("--hops", type=cli.ints(1), default=[1, 4, 8],
                     help="K values of the event-mode and bare chains (default 1,4,8)")
-    ap.add_argument("--periodic-hops", type=_ints, default=[4],
+    ap.add_argument("--periodic-hops", type=cli.ints(1), default=[4],
                     help="K values of the periodic-mode chains (default 4)")
-    ap.add_argument("--periodic-modes", type=_variants,
-                    default=_variants("free,locked"),
+    ap.add_argument("--periodic-modes", type=parse_variants,
+                    default=parse_variants("free,locked"),
                     help="periodic variants: free (--free-run), locked (--phase-lock), or "
                     "NAME=AGENT-FLAGS; comma-separated (default free,locked)")
     ap.add_argument("--no-periodic", action="store_true",
@@ -600,17 +216,15 @@ def main() -> int:
     ap.add_argument("--tail-robots", type=_tail, default=20,
                     help="robots in the long chain whose tail age is measured in every mode "
                     "(default 20; 0 skips it)")
-    ap.add_argument("--window", type=_positive, default=15.0,
-                    help="measurement window per configuration, s (default 15)")
-    ap.add_argument("--warmup", type=_nonneg, default=1.5,
+    cli.add_window(ap, 15.0, settle=None)
+    ap.add_argument("--warmup", type=cli.nonneg, default=1.5,
                     help="seconds dropped after the chain first delivers (default 1.5)")
-    ap.add_argument("--periodic-warmup", type=_nonneg, default=3.0,
+    ap.add_argument("--periodic-warmup", type=cli.nonneg, default=3.0,
                     help="the same in periodic mode, where a phase lock may need to settle "
                     "(default 3)")
-    ap.add_argument("--rate", type=_positive, default=20.0, help="publish/control rate, Hz")
-    ap.add_argument("--lease-ms", type=_lease, default=500,
-                    help="zenoh link lease of every process, 100..60000 (default 500)")
-    ap.add_argument("--start-timeout", type=_positive, default=40.0,
+    cli.add_rate(ap)
+    cli.add_lease(ap)
+    ap.add_argument("--start-timeout", type=cli.positive, default=40.0,
                     help="longest wait for a chain to start delivering, s")
     ap.add_argument("--no-supervisor", dest="supervisor", action="store_false",
                     help="run the agent chains without a supervisor (the observer starts the "
@@ -622,33 +236,20 @@ def main() -> int:
                     "(none: the window's states are read from the supervisor's recording "
                     "afterwards, so each state has the receivers it has in a real run, its "
                     "follower and the supervisor; needs the supervisor) (default none)")
-    ap.add_argument("--spawn", choices=["auto", "fork", "exec"], default="auto",
-                    help="how agents start: forked by the fork server (agents/fleet/spawner.py), "
-                    f"exec'd one by one, or auto: forked above {FORK_THRESHOLD} robots, as "
-                    "clusterspace run does (default auto)")
-    ap.add_argument("--keep-logs", type=Path, default=None,
-                    help="keep process logs in this folder (default: a temporary folder)")
+    cli.add_spawn(ap, FORK_THRESHOLD)
+    cli.add_keep_logs(ap)
     args = ap.parse_args()
     if args.observer == "none" and not args.supervisor:
         ap.error("--observer none (the default) reads the states from the supervisor's "
                  "recording: with --no-supervisor, choose --observer all or tail")
     if args.no_periodic:
         args.periodic_hops, args.periodic_modes = [], []
-    exit_on_signals()
-    print_machine()
-    variants, notes = supported(args.periodic_modes) if args.periodic_modes else ([], [])
-    for note in notes:
-        print(f"note: {note}", file=sys.stderr, flush=True)
-    t_start = time.monotonic()
-    logs = args.keep_logs or Path(tempfile.mkdtemp(prefix="hop_latency-"))
-    logs.mkdir(parents=True, exist_ok=True)
-    try:
+    with cli.study(args.keep_logs, "hop_latency-") as logs:
+        variants, notes = supported(args.periodic_modes) if args.periodic_modes else ([], [])
+        for note in notes:
+            cli.progress(f"note: {note}")
         pairs, periodic, tails = asyncio.run(run_all(args, logs, variants))
-    finally:
-        if args.keep_logs is None:
-            shutil.rmtree(logs, ignore_errors=True)
-    print_tables(args, pairs, periodic, tails, notes)
-    print(f"\ntotal time {time.monotonic() - t_start:.0f} s")
+        print_tables(args, pairs, periodic, tails, notes)
     return 0
 
 

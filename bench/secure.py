@@ -12,7 +12,7 @@ For each N (``--sizes``, default 3,50), each control mode (``--modes``, default 
 and each fleet (``--fleets``; plain first, back to back):
 
 - **plain**: ``clusterspace router --listen tcp/127.0.0.1:PORT`` and ``chain:N`` agents as its
-  clients over ``tcp/`` (the session flags :func:`agents.fleet.plan.plan_fleet` gives a
+  clients over ``tcp/`` (the session flags :func:`agents.fleet.control.plan_fleet` gives a
   ``--router`` fleet);
 - **secure**: the same router command over ``tls/127.0.0.1:PORT`` with the configuration
   ``clusterspace run --secure`` gives it (:func:`transport.security.router_config` with
@@ -23,7 +23,7 @@ and each fleet (``--fleets``; plain first, back to back):
   splits the cost between encryption and the rules.
 
 Every agent runs ``agent --scenario chain:N --id K --control MODE --rate R`` (periodic mode is
-the agents' default, phase-locked). An observer in this process (:class:`bench.scale.Observer`,
+the agents' default, phase-locked). An observer in this process (:class:`bench.harness.Observer`,
 a bare Zenoh session) subscribes to every state and watches the liveliness tokens; in the
 secure fleets it shows the ``observer`` certificate (read-only). The trajectory is published
 once a second from a second session in this process showing the ``supervisor`` certificate
@@ -39,7 +39,7 @@ Measured, per configuration:
   latency, CPU per agent (% of one core, and ms per published state) and of the router and
   the observer from ``/proc/<pid>/stat``, the machine's busy share from ``/proc/stat``, and
   the share of states delivered to the observer (distinct sequence numbers against each
-  robot's span in the window). Window analysis is :func:`bench.scale.analyse`.
+  robot's span in the window). Window analysis is :func:`bench.harness.analyse`.
 
 Each figure is a median (or percentile) from one run of each configuration; the VMs are
 shared, so small ratios (within about 10 %) are noise. CPU times come in clock ticks (10 ms):
@@ -54,10 +54,7 @@ import argparse
 import contextlib
 import math
 import os
-import shutil
 import sys
-import tempfile
-import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -69,39 +66,22 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import zenoh
 
 from agents.fleet.certs import issue_fleet, scenario_access
-from agents.fleet.plan import plan_fleet
-from agents.scenario.catalog import resolve_scenario
+from agents.fleet.control import plan_fleet
+from agents.scenario.spec import resolve_scenario
+from bench import cli
 from bench._common import (
     ProcGroup,
     agent_cli,
-    cpu_seconds,
-    exit_on_signals,
     fmt,
-    free_port,
-    machine_cpu,
+    maximum,
+    median,
     percentile,
-    print_machine,
     table,
     wait_port,
 )
-from bench.scale import (
-    Observer,
-    Outcome,
-    _choices,
-    _ints,
-    _lease,
-    _max,
-    _median,
-    _nonneg,
-    _positive,
-    _ranges,
-    analyse,
-    wait_startup,
-)
-from transport.codec import encode
-from transport.config import SessionSettings, build_config
+from bench.harness import Announcer, CpuWindow, Observer, Outcome, analyse, wait_startup
+from transport.config import SessionSettings, build_config, free_port
 from transport.keys import FleetKeys
-from transport.messages import TrajectoryMsg
 from transport.security import router_config, tls_files, write_router_config
 
 FLEETS = ("plain", "tls", "secure")
@@ -186,38 +166,23 @@ def run_config(n: int, fleet: str, mode: str, keys_dir: Path | None,
                 out.notes.append(f"start-up incomplete after {time.time() - t_last:.0f} s: "
                                  f"{out.tokens_seen}/{n} tokens, states of {len(seen)}/{n}; "
                                  f"measured over {window_s:g} s only")
-            traj = encode(TrajectoryMsg(rev=1, t0=time.time() + 0.5, spec=sc.trajectory.to_spec()))
-            stop_pub = threading.Event()
-
-            def announce() -> None:
-                while not stop_pub.is_set():
-                    with contextlib.suppress(Exception):
-                        traj_pub.put(traj)
-                    stop_pub.wait(1.0)
-
-            announcer = threading.Thread(target=announce, daemon=True)
+            announcer = Announcer(traj_pub, sc.trajectory.to_spec())
             announcer.start()
             try:
                 time.sleep(args.settle)
                 pids = {p.name: p.pid for p in group.procs}
                 pids["observer"] = os.getpid()
-                cpu0 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
-                m0 = machine_cpu()
+                cpu = CpuWindow(pids)
+                cpu.begin()
                 w0 = time.time()
                 first = len(observer.samples)
                 time.sleep(window_s)
                 w1 = time.time()
-                m1 = machine_cpu()
-                cpu1 = {k: (time.monotonic(), cpu_seconds(p)) for k, p in pids.items()}
+                cpu.end()
                 window = list(observer.samples[first:])
             finally:
-                stop_pub.set()
-                announcer.join(timeout=2.0)
-
-            def share(name: str) -> float:  # of one core, 0..1
-                (ta, a), (tb, b) = cpu0[name], cpu1[name]
-                return math.nan if a is None or b is None or tb <= ta else (b - a) / (tb - ta)
-
+                announcer.stop()
+            share = cpu.share
             run.window_s = w1 - w0
             for rid, p in agents.items():
                 s = share(p.name)
@@ -228,7 +193,7 @@ def run_config(n: int, fleet: str, mode: str, keys_dir: Path | None,
             run.observer_pct = share("observer") * 100.0
             cores = os.cpu_count() or 1
             out.cpu_fleet = sum(run.agent_pct) / 100.0 / cores
-            out.machine_busy = (m1[0] - m0[0]) / max(m1[1] - m0[1], 1e-9)
+            out.machine_busy = cpu.machine_busy
         finally:
             if pub_session is not None:
                 with contextlib.suppress(Exception):
@@ -249,19 +214,10 @@ def progress_line(r: Run) -> str:
     o = r.o
     s = (f"  {r.fleet:6s} {r.mode:8s} N={o.n:3d}: tokens {fmt(o.t_tokens)} s, states "
          f"{fmt(o.t_states)} s; hop p50 {fmt(percentile(o.hop_age, 50))} ms p99 "
-         f"{fmt(percentile(o.hop_age, 99))} ms; agent CPU p50 {fmt(_median(r.agent_pct), 1)}%, "
+         f"{fmt(percentile(o.hop_age, 99))} ms; agent CPU p50 {fmt(median(r.agent_pct), 1)}%, "
          f"router {fmt(r.router_pct, 1)}%; delivered {o.delivered}/{o.expected}; machine "
          f"{fmt(o.machine_busy * 100, 0)}%; {r.elapsed:.0f} s")
-    if o.silent_ids:
-        s += f"\n    no state in the window from robots {_ranges(o.silent_ids)}"
-    for note in o.notes:
-        s += f"\n    NOTE: {note}"
-    if o.stragglers:
-        s += f"\n    SIGKILLed after the stop timeout: {', '.join(o.stragglers)}"
-    bad = {k: v for k, v in o.bad_exits.items() if k not in o.stragglers}
-    if bad:
-        s += f"\n    non-zero exit codes: {bad}"
-    return s
+    return "\n    ".join([s, *cli.problems(o.notes, o.stragglers, o.bad_exits, o.silent_ids)])
 
 
 #: rows of a table: label, value of a run, digits, show the ratio to plain
@@ -270,9 +226,9 @@ ROWS: list[tuple[str, Callable[[Run], float], int, bool]] = [
     ("hop latency p99, ms", lambda r: percentile(r.o.hop_age, 99), 2, True),
     ("observer latency p50, ms", lambda r: percentile(r.o.latency, 50), 2, True),
     ("observer latency p99, ms", lambda r: percentile(r.o.latency, 99), 2, True),
-    ("CPU per agent p50, % of a core", lambda r: _median(r.agent_pct), 2, True),
-    ("CPU per agent max, % of a core", lambda r: _max(r.agent_pct), 2, True),
-    ("CPU per published state p50, ms", lambda r: _median(r.o.ms_per_step), 3, True),
+    ("CPU per agent p50, % of a core", lambda r: median(r.agent_pct), 2, True),
+    ("CPU per agent max, % of a core", lambda r: maximum(r.agent_pct), 2, True),
+    ("CPU per published state p50, ms", lambda r: median(r.o.ms_per_step), 3, True),
     ("CPU all agents, % of all cores", lambda r: r.o.cpu_fleet * 100, 1, True),
     ("CPU router, % of a core", lambda r: r.router_pct, 1, True),
     ("CPU observer, % of a core", lambda r: r.observer_pct, 1, False),
@@ -280,7 +236,7 @@ ROWS: list[tuple[str, Callable[[Run], float], int, bool]] = [
     ("all tokens after last spawn, s", lambda r: r.o.t_tokens, 2, True),
     ("all states after last spawn, s", lambda r: r.o.t_states, 2, True),
     ("delivered, %", lambda r: r.o.share * 100, 2, False),
-    ("rate p50, Hz", lambda r: _median(r.o.rates), 2, False),
+    ("rate p50, Hz", lambda r: median(r.o.rates), 2, False),
 ]
 
 COUNTS: list[tuple[str, Callable[[Run], str]]] = [
@@ -343,38 +299,26 @@ def print_tables(results: list[Run], args: argparse.Namespace) -> None:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--sizes", type=_ints, default=[3, 50],
+    ap.add_argument("--sizes", type=cli.ints(2), default=[3, 50],
                     help="fleet sizes N, chain:N (default 3,50)")
-    ap.add_argument("--fleets", type=_choices(FLEETS, "fleets"), default=["plain", "secure"],
+    ap.add_argument("--fleets", type=cli.choices(FLEETS, "fleets"), default=["plain", "secure"],
                     help="plain,tls,secure (default plain,secure); tls = mutual TLS without "
                     "access rules")
-    ap.add_argument("--modes", type=_choices(MODES, "modes"), default=list(MODES),
+    ap.add_argument("--modes", type=cli.choices(MODES, "modes"), default=list(MODES),
                     help="agents' control modes (default event,periodic)")
-    ap.add_argument("--rate", type=_positive, default=20.0,
-                    help="control / publish rate, Hz (default 20)")
-    ap.add_argument("--window", type=_positive, default=10.0,
-                    help="measurement window per configuration, s (default 10)")
-    ap.add_argument("--settle", type=_nonneg, default=3.0,
-                    help="seconds between start-up and the window (default 3)")
-    ap.add_argument("--start-timeout", type=_positive, default=15.0,
+    cli.add_rate(ap)
+    cli.add_window(ap, 10.0, settle=3.0)
+    ap.add_argument("--start-timeout", type=cli.positive, default=15.0,
                     help="start-up wait is this plus 0.3 s per robot (default 15)")
-    ap.add_argument("--stop-timeout", type=_positive, default=10.0,
+    ap.add_argument("--stop-timeout", type=cli.positive, default=10.0,
                     help="seconds the processes get to exit on SIGTERM before SIGKILL "
                     "(default 10)")
-    ap.add_argument("--lease-ms", type=_lease, default=500,
-                    help="zenoh link lease of every process, 100..60000 (default 500)")
-    ap.add_argument("--keep-logs", type=Path, default=None,
-                    help="keep process logs, keys and router configurations in this folder "
-                    "(default: a temporary folder, removed)")
+    cli.add_lease(ap)
+    cli.add_keep_logs(ap, "process logs, keys and router configurations")
     args = ap.parse_args()
     args.fleets = [f for f in FLEETS if f in args.fleets]  # plain first, then tls, secure
-    exit_on_signals()
-    print_machine()
-    t_start = time.monotonic()
-    logs = (args.keep_logs or Path(tempfile.mkdtemp(prefix="secure-"))).resolve()
-    logs.mkdir(parents=True, exist_ok=True)
     results: list[Run] = []
-    try:
+    with cli.study(args.keep_logs, "secure-") as logs:
         for n in args.sizes:
             keys_dir = None
             if any(f != "plain" for f in args.fleets):
@@ -382,15 +326,11 @@ def main() -> int:
                 issue_fleet(resolve_scenario(f"chain:{n}"), keys_dir, force=True)
             for mode in args.modes:
                 for fleet in args.fleets:
-                    print(f"{fleet} {mode} N={n} ...", file=sys.stderr, flush=True)
+                    cli.progress(f"{fleet} {mode} N={n} ...")
                     r = run_config(n, fleet, mode, keys_dir, args, logs)
-                    print(progress_line(r), file=sys.stderr, flush=True)
+                    cli.progress(progress_line(r))
                     results.append(r)
-    finally:
-        if args.keep_logs is None:
-            shutil.rmtree(logs, ignore_errors=True)
-    print_tables(results, args)
-    print(f"\ntotal time {time.monotonic() - t_start:.0f} s")
+        print_tables(results, args)
     return 0
 
 

@@ -92,7 +92,7 @@ def main() -> int:
         print(json.dumps(one_round(ns.child, ns.messages, ns.gap, ns.port)))
         return 0
     sys.path.insert(0, ROOT)
-    from bench._common import free_port
+    from transport.config import free_port
 
     results: dict[str, list[float]] = {"fresh": [], "kept": []}
     for i in range(ns.rounds):

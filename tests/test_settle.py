@@ -1,11 +1,12 @@
-"""The rule by which bench/scale.py decides a chain has caught up before its window opens."""
+"""The rule by which bench/scale.py decides a chain has caught up before its window opens
+(bench/fleetrun.py)."""
 
 from __future__ import annotations
 
 from hypothesis import given
 from hypothesis import strategies as st
 
-from bench.scale import STEADY_MS, STEADY_SHARE, settled
+from bench.fleetrun import STEADY_MS, STEADY_SHARE, settled
 
 ages = st.floats(min_value=0.0, max_value=5000.0, allow_nan=False)
 
