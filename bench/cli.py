@@ -15,17 +15,22 @@ import shutil
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TypeVar
 
 from bench._common import exit_on_signals, print_machine
+
+T = TypeVar("T")
 
 __all__ = [
     "add_keep_logs",
     "add_lease",
     "add_rate",
     "add_spawn",
+    "add_start_timeout",
+    "add_stop_timeout",
     "add_window",
     "choices",
     "ints",
@@ -36,6 +41,7 @@ __all__ = [
     "problems",
     "progress",
     "ranges",
+    "run_each",
     "run_logs",
     "study",
     "verdict",
@@ -120,6 +126,20 @@ def add_window(ap: argparse.ArgumentParser, window: float, settle: float | None)
                         help=f"seconds between start-up and the window (default {settle:g})")
 
 
+def add_start_timeout(ap: argparse.ArgumentParser) -> None:
+    """``--start-timeout``: the start-up wait, plus 0.3 s per robot."""
+    ap.add_argument("--start-timeout", type=positive, default=15.0,
+                    help="start-up wait is this plus 0.3 s per robot (default 15)")
+
+
+def add_stop_timeout(ap: argparse.ArgumentParser, at_least: float | None = None) -> None:
+    """``--stop-timeout``: how long the processes get to exit on SIGTERM before SIGKILL."""
+    floor = f", at least {at_least:g}" if at_least is not None else ""
+    ap.add_argument("--stop-timeout", type=positive, default=10.0,
+                    help="seconds given to the processes to exit on SIGTERM before SIGKILL "
+                    f"(default 10{floor})")
+
+
 def add_lease(ap: argparse.ArgumentParser) -> None:
     """``--lease-ms``: the Zenoh link lease of every process."""
     ap.add_argument("--lease-ms", type=lease, default=500,
@@ -173,6 +193,18 @@ def progress(line: str) -> None:
     """A progress line on stderr, at once."""
     print(line, file=sys.stderr, flush=True)
 
+
+
+def run_each(jobs: Iterable[tuple[str, Callable[[], T]]], line: Callable[[T], str]) -> list[T]:
+    """Run each ``(label, job)`` in order, with ``label`` on stderr before it and the
+    progress ``line`` of its result after it; the results."""
+    results: list[T] = []
+    for label, job in jobs:
+        progress(label)
+        result = job()
+        progress(line(result))
+        results.append(result)
+    return results
 
 
 def verdict(ok: bool) -> str:

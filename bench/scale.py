@@ -66,6 +66,7 @@ import math
 import os
 import sys
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -267,11 +268,8 @@ def main() -> int:
     ap.add_argument("--steady-max", type=cli.nonneg, default=10.0,
                     help="after --settle, wait up to this many seconds more until the "
                          "chain's tail has caught up with its root (default 10; 0: no wait)")
-    ap.add_argument("--start-timeout", type=cli.positive, default=15.0,
-                    help="start-up wait is this plus 0.3 s per robot (default 15)")
-    ap.add_argument("--stop-timeout", type=cli.positive, default=10.0,
-                    help=f"seconds given to the processes to exit on SIGTERM before SIGKILL "
-                    f"(default 10, at least {EXIT_GRACE_S:g})")
+    cli.add_start_timeout(ap)
+    cli.add_stop_timeout(ap, at_least=EXIT_GRACE_S)
     cli.add_lease(ap)
     ap.add_argument("--zenoh-runtime", default="", metavar="RON",
                     help="ZENOH_RUNTIME for every process of both fleets (the agents "
@@ -309,12 +307,11 @@ def main() -> int:
                     cli.progress(progress_line(o))
                     results.append(o)
                 continue
-            for topology in args.topologies:
-                for fleet in sorted(args.fleets, key=lambda f: f != "bare"):
-                    cli.progress(f"{fleet} {topology} N={n} ...")
-                    o = run_config(n, topology, fleet, args, logs)
-                    cli.progress(progress_line(o))
-                    results.append(o)
+            results += cli.run_each(
+                [(f"{fleet} {topology} N={n} ...",
+                  partial(run_config, n, topology, fleet, args, logs))
+                 for topology in args.topologies
+                 for fleet in sorted(args.fleets, key=lambda f: f != "bare")], progress_line)
         print_tables(results, args)
     return 0
 

@@ -58,6 +58,7 @@ import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -308,11 +309,8 @@ def main() -> int:
                     help="agents' control modes (default event,periodic)")
     cli.add_rate(ap)
     cli.add_window(ap, 10.0, settle=3.0)
-    ap.add_argument("--start-timeout", type=cli.positive, default=15.0,
-                    help="start-up wait is this plus 0.3 s per robot (default 15)")
-    ap.add_argument("--stop-timeout", type=cli.positive, default=10.0,
-                    help="seconds the processes get to exit on SIGTERM before SIGKILL "
-                    "(default 10)")
+    cli.add_start_timeout(ap)
+    cli.add_stop_timeout(ap)
     cli.add_lease(ap)
     cli.add_keep_logs(ap, "process logs, keys and router configurations")
     args = ap.parse_args()
@@ -324,12 +322,10 @@ def main() -> int:
             if any(f != "plain" for f in args.fleets):
                 keys_dir = logs / f"keys{n}"
                 issue_fleet(resolve_scenario(f"chain:{n}"), keys_dir, force=True)
-            for mode in args.modes:
-                for fleet in args.fleets:
-                    cli.progress(f"{fleet} {mode} N={n} ...")
-                    r = run_config(n, fleet, mode, keys_dir, args, logs)
-                    cli.progress(progress_line(r))
-                    results.append(r)
+            results += cli.run_each(
+                [(f"{fleet} {mode} N={n} ...",
+                  partial(run_config, n, fleet, mode, keys_dir, args, logs))
+                 for mode in args.modes for fleet in args.fleets], progress_line)
         print_tables(results, args)
     return 0
 
