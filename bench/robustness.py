@@ -30,6 +30,8 @@ from agents.scenario.catalog import resolve_scenario
 from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
 
+__all__ = ["STARTUP", "drill", "main", "travelled"]
+
 #: Seconds for the fleet to start and take the trajectory.
 STARTUP = 5.0
 

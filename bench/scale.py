@@ -57,6 +57,7 @@ Measured, per configuration:
 Progress goes to stderr, the tables to stdout: one table per N and topology with the two
 fleets side by side, then the aims of issue #8 with "met" / "not met". Every process is stopped
 on every exit path (SIGTERM, then SIGKILL for those still running after ``--stop-timeout``).
+The fleets are :mod:`bench.fleetrun`'s, the measuring :mod:`bench.harness`'s.
 """
 
 from __future__ import annotations

@@ -23,6 +23,8 @@ from transport.codec import encode_state
 from transport.config import SessionSettings
 from transport.messages import State
 
+__all__ = ["FollowerTick", "main"]
+
 
 class _NoNode:
     """What the agent's step calls on its node, doing nothing (no Zenoh session)."""
