@@ -23,8 +23,8 @@ from pathlib import Path
 
 from agents.fleet.spawner import FORK_THRESHOLD, Spawner
 from bench._common import REPO, Busy, ProcGroup, agent_cli, percentile
-from transport.messages import Provenance, State
 from transport.config import free_port
+from transport.messages import Provenance, State
 
 __all__ = [
     "OBSERVER_BATCH",
@@ -142,10 +142,10 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                      logs: Path) -> Result:
     """A chain:{K+1} fleet of agents, a supervisor and an observer node."""
     from transport.bridge import Node
-    from transport.messages import Event
     from transport.codec import decode
     from transport.config import SessionSettings
     from transport.keys import FleetKeys
+    from transport.messages import Event
 
     label = mode if variant is None else f"{mode}-{variant.name}"
     extra = list(variant.flags) if variant is not None else []
@@ -228,11 +228,12 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
                 _tell_logs(group)
                 return res
             if not args.supervisor:  # the observer starts the trajectory, as a supervisor
-                from agents.scenario.spec import resolve_scenario
-                from transport.codec import Trajectory, encode
+                from agents.scenario.catalog import resolve_scenario
+                from transport.codec import encode
+                from transport.messages import TrajectoryMsg
 
                 spec = resolve_scenario(ref).trajectory.to_spec()
-                traj = encode(Trajectory(rev=1, t0=time.time() + 0.2, spec=spec))
+                traj = encode(TrajectoryMsg(rev=1, t0=time.time() + 0.2, spec=spec))
                 for _ in range(2):  # (again, for an agent that missed the first)
                     node.publish(keys.trajectory, traj)
                     await asyncio.sleep(0.5)
@@ -276,7 +277,7 @@ def recorded_states(run_dir: Path, ref: str) -> list[tuple[float, State]]:
     arrival time at the supervisor (:func:`agents.runs.runrecord.load_run`; none if it recorded
     nothing)."""
     from agents.runs.runrecord import load_run
-    from agents.scenario.spec import resolve_scenario
+    from agents.scenario.catalog import resolve_scenario
 
     try:
         data = load_run(run_dir, resolve_scenario(ref))

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.fleet.spawner import FORK_THRESHOLD, Spawner
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from bench._common import REPO, Proc, ProcGroup, agent_cli, pss_mb, rss_mb, threads_of, wait_port
 from bench.harness import (
     Announcer,
@@ -33,10 +33,10 @@ from bench.harness import (
     sigterm_and_time,
     wait_startup,
 )
-from transport.messages import State
 from transport.codec import decode
 from transport.config import SessionSettings, free_port
 from transport.keys import FleetKeys
+from transport.messages import State
 
 __all__ = [
     "BARE",

@@ -23,10 +23,10 @@ from typing import Any
 import zenoh
 
 from bench._common import Proc, ProcGroup, cpu_seconds, machine_cpu, machine_steal
-from transport.messages import State
-from transport.codec import Trajectory, decode, encode
+from transport.codec import decode, encode
 from transport.config import SessionSettings, build_config
 from transport.keys import FleetKeys
+from transport.messages import State, TrajectoryMsg
 
 __all__ = [
     "EXIT_GRACE_S",
@@ -203,7 +203,7 @@ class Announcer:
 
     def start(self) -> None:
         """Start publishing; the trajectory begins half a second from now."""
-        traj = encode(Trajectory(rev=1, t0=time.time() + 0.5, spec=self.spec))
+        traj = encode(TrajectoryMsg(rev=1, t0=time.time() + 0.5, spec=self.spec))
 
         def loop() -> None:
             while not self._stop.is_set():

@@ -48,7 +48,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from agents.fleet.control import kill_process
 from agents.runs.rundir import read_pids
 from agents.runs.runrecord import load_run
-from agents.scenario.spec import SCENARIO_DIR, Scenario, ScenarioError, load_scenario
+from agents.scenario.catalog import SCENARIO_DIR, load_scenario
+from agents.scenario.errors import ScenarioError
+from agents.scenario.spec import Scenario
 from bench._common import cpu_seconds, exit_on_signals, fmt, machine_info, table
 from bench.paper_measure import KILLED, Run, drill, formation, hops, lags, laws, spread, traffic
 from cluster.leadfollower import LeadFollower

@@ -28,8 +28,8 @@ from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
 from cluster.simulator import simulate
 from cluster.trajectory import ShapeSchedule, StillTrajectory
-from transport.messages import Command, Provenance, State
 from transport.codec import encode, encode_state
+from transport.messages import Command, Provenance, State
 
 __all__ = [
     "KILLED",

@@ -67,8 +67,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import zenoh
 
 from agents.fleet.certs import issue_fleet, scenario_access
-from agents.fleet.control import plan_fleet
-from agents.scenario.spec import resolve_scenario
+from agents.fleet.plan import plan_fleet
+from agents.scenario.catalog import resolve_scenario
 from bench import cli
 from bench._common import (
     ProcGroup,
