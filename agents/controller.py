@@ -22,7 +22,7 @@ import numpy as np
 
 from agents.core.flags import own_settings, rate_arg, scenario_arg
 from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
-from agents.core.ordering import newer
+from agents.core.roster import Roster
 from agents.core.service import run_service
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.errors import ScenarioError
@@ -61,8 +61,7 @@ class CentralController(FleetService):
         self.law = CentralizedLaw(scenario.definition, scenario.gains, scenario.limits,
                                   controls_heading=scenario.model != "diffdrive")
         self.watch = ConditionWatch()
-        self.states: dict[int, tuple[State, float]] = {}
-        self.alive: set[int] = set()
+        self.roster = Roster(scenario.ids)  # each robot's newest state and liveness
         self.seq = 0
         self.halted_reason: str | None = None
         self.complete_once = False
@@ -94,21 +93,15 @@ class CentralController(FleetService):
         if msg is None:
             return
         self.received += 1
-        j, now = self.sc.ids.index(msg.id), time.time()
-        old = self.states.get(j)
-        if old is None or newer(msg.t, now, old[0].t, old[1]):
-            self.states[j] = (msg, now)
+        self.roster.offer(msg, time.time())
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
-        rid = self.robot_of(key)
-        if rid is None or rid not in self.sc.ids:
+        j = self.roster.index(self.robot_of(key))
+        if j is None:
             return
-        j = self.sc.ids.index(rid)
-        if alive:
-            self.alive.add(j)
-        else:
-            self.alive.discard(j)
-            self.states.pop(j, None)
+        self.roster.set_alive(j, alive)
+        if not alive:
+            self.roster.forget(j)
 
     # ----------------------------------------------------------------------------- control
     def _publish_all(self, cmds: np.ndarray, origin: float) -> None:
@@ -133,8 +126,7 @@ class CentralController(FleetService):
         """One control step over the latest states."""
         now = time.time()
         n = self.sc.n
-        missing = [self.sc.ids[j] for j in range(n)
-                   if j not in self.states or now - self.states[j][1] > self.stale_after]
+        missing = [self.sc.ids[j] for j in self.roster.missing(now, self.stale_after)]
         if missing:
             if self.complete_once:  # before the fleet was first whole, this is start-up
                 self._halt(f"no current state from robot(s) {missing}")
@@ -144,9 +136,10 @@ class CentralController(FleetService):
         if self.halted_reason is not None:
             self.event("controller_resume", {"after": self.halted_reason})
             self.halted_reason = None
-        poses = np.array([self.states[j][0].pose for j in range(n)])
-        vels = np.array([self.states[j][0].vel for j in range(n)])
-        origin = min(self.states[j][0].t for j in range(n))
+        states = [self.roster[j].state for j in range(n)]
+        poses = np.array([s.pose for s in states])
+        vels = np.array([s.vel for s in states])
+        origin = min(s.t for s in states)
         if not self.track.started:
             self._publish_all(np.zeros((n, 3)), origin)
             return

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import logging
 import sys
@@ -18,13 +19,9 @@ from collections.abc import Coroutine
 from pathlib import Path
 from typing import Any, TextIO
 
-import numpy as np
-
 from agents.core.flags import own_settings, scenario_arg
 from agents.core.fleetservice import FleetService
-from agents.core.ordering import newer, too_far_ahead
 from agents.core.service import run_service
-from agents.runs.metrics import formation_errors
 from agents.runs.recording import Recorder
 from agents.runs.report import write_report
 from agents.runs.rundir import (
@@ -41,12 +38,12 @@ from agents.views.watch import FleetWatch
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
-from transport.codec import decode, encode
+from transport.codec import decode, decode_state, encode
 from transport.config import SessionSettings
 from transport.exceptions import MessageError
 from transport.flags import add_session_args
 from transport.jsonform import json_schema, to_jsonable
-from transport.messages import KINDS, Event, Shape, State, TrajectoryMsg
+from transport.messages import KINDS, Event, Shape, TrajectoryMsg
 
 __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "add_parser", "recording_path",
            "recordings", "run"]
@@ -119,15 +116,13 @@ class Supervisor(FleetService):
         self.write_report = write_report
         self.progress = progress
         self.scenario_ref = scenario_ref or scenario.source
-        self.alive: set[int] = set()
         self.controller_alive = False
-        self.states: dict[int, State] = {}  # the newest of each robot (agents/core/ordering.py)
-        self._state_recv: dict[int, float] = {}
         self.messages = 0
         self.recorder: Recorder | None = None
         self.finished = False
         self._adopt: asyncio.Event | None = None
-        # the recording's Foxglove channels (agents/views/scene.py), the viewer's messages
+        # the fleet as the supervisor sees it (its roster: each robot's newest state and
+        # liveness), and the recording's Foxglove channels made from it (agents/views/scene.py)
         self.watch = FleetWatch(scenario)
         self.watch.track, self.watch.shape = self.track, self.shape
         self._scene = SceneWriter(self.watch, self._record_scene)
@@ -178,31 +173,26 @@ class Supervisor(FleetService):
                      t_recv, pub if isinstance(pub, float) else None)
         if isinstance(msg, Event):
             self.watch.take_event(msg)
-        if isinstance(msg, State):
-            rid = self.keys.robot_id_from_key(key)
-            if rid == msg.id and msg.id in self.sc.ids and not too_far_ahead(msg.t, t_recv):
-                self.watch.take_state(msg, t_recv)
-                j = self.sc.ids.index(msg.id)
-                old = self.states.get(j)
-                if old is None or newer(msg.t, t_recv, old.t, self._state_recv[j]):
-                    self.states[j], self._state_recv[j] = msg, t_recv
-        elif isinstance(msg, Event) and msg.what == "stats":
-            self._maybe_adopt(msg)
+            if msg.what == "stats":
+                self._maybe_adopt(msg)
         elif key == self.keys.inject:
             self._on_inject(msg)
+
+    def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
+        """Every state, on Zenoh's thread holding the node's lock: into the roster, or dropped
+        under the ordering rule as the robots drop it (the recording's own copy of the states
+        comes in batches through :meth:`_on_any`, which may drop some under a flood)."""
+        try:
+            msg = decode_state(payload, rid=self.keys.robot_id_from_key(key))
+        except MessageError:
+            return  # counted and recorded by _on_any
+        self.watch.take_state(msg, t_recv)
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         self.watch.on_alive(key, alive, t)
         rid = self.keys.robot_id_from_key(key)
         if key == self.keys.controller_alive:
             self.controller_alive = alive
-        elif rid is not None and rid in self.sc.ids:
-            j = self.sc.ids.index(rid)
-            if alive:
-                self.alive.add(j)
-            else:
-                self.alive.discard(j)
-                self.states.pop(j, None)
         self._record(LIVELINESS_TOPIC, "clusterspace.Liveliness", _LIVELINESS_SCHEMA,
                      {"key": key, "robot": rid, "alive": alive, "t": t}, t)
         who = f"robot {rid}" if rid is not None else key.rsplit("/", 2)[-2]
@@ -279,18 +269,15 @@ class Supervisor(FleetService):
 
     # -------------------------------------------------------------------------------- run
     def formation_error(self) -> float | None:
-        """Largest formation error (m) of the robots heard from, or None.
+        """Largest formation error (m) of the live robots heard from, or None.
 
-        The same errors as the report's (:func:`agents.runs.metrics.formation_errors`): None when
-        no error is defined (no robot heard from, a definition other than lead-follower
-        missing a robot, a singular shape).
+        The same errors as the report's (:func:`agents.runs.metrics.formation_errors`), over
+        the newest states of the watch's roster: None when no error is defined (no robot
+        heard from, a definition other than lead-follower missing a robot, a singular shape).
         """
-        poses = np.zeros((self.sc.n, 3))
-        for j, s in self.states.items():
-            poses[j] = s.pose
-        err = formation_errors(self.sc.definition, poses, self.shape.values(time.time()),
-                               set(self.states))
-        return None if bool(np.all(np.isnan(err))) else float(np.nanmax(err))
+        self.watch.update_errors(time.time())
+        errs = [v.error_m for v in self.watch.robots.values() if v.error_m is not None]
+        return max(errs) if errs else None
 
     async def _start(self) -> None:
         """Wait for the fleet, then announce the trajectory (unless one is adopted)."""
@@ -302,11 +289,12 @@ class Supervisor(FleetService):
         while not self.stopping:
             if self.track.started:
                 return
-            ready = len(self.alive) == self.sc.n and (self.controller_alive or not need_controller)
+            alive = self.watch.roster.alive
+            ready = len(alive) == self.sc.n and (self.controller_alive or not need_controller)
             if ready and time.monotonic() >= min(adopt_wait, deadline):
                 break
             if time.monotonic() >= deadline:
-                self._note("start_timeout", {"alive": sorted(self.sc.ids[j] for j in self.alive),
+                self._note("start_timeout", {"alive": sorted(self.sc.ids[j] for j in alive),
                                              "controller": self.controller_alive})
                 break
             if await self.sleep(0.05):
@@ -327,9 +315,10 @@ class Supervisor(FleetService):
             if ticks % 2 == 1 and self.node is not None:  # clock probe every 2 s
                 self.node.publish(self.keys.clock, encode(
                     Event(t=time.time(), what="ping", robot=None, detail={"t1": time.time()})))
-            err = self.formation_error()
+            with self._locked():  # (the roster takes states on Zenoh's thread)
+                err = self.formation_error()
             t = None if self.track.t0 is None else time.time() - self.track.t0
-            self._say(f"alive {len(self.alive)}/{self.sc.n}  formation error max "
+            self._say(f"alive {len(self.watch.roster.alive)}/{self.sc.n}  formation error max "
                       f"{'n/a' if err is None else f'{err * 100:.1f} cm'}  "
                       f"messages {self.messages}  rejected {self.rejects.total}")
             if (self.duration > 0 and t is not None and t >= self.duration
@@ -343,12 +332,18 @@ class Supervisor(FleetService):
     def token(self) -> str:
         return self.keys.supervisor_alive
 
+    def _locked(self) -> contextlib.AbstractContextManager[object]:
+        """The node's lock, or nothing to hold when there is no node."""
+        return contextlib.nullcontext() if self.node is None else self.node.lock
+
     def setup(self, node: Node) -> None:
-        # states: every 20 Hz stream of the fleet, recorded, not on any control path: in
-        # batches (no wake-up of the loop per state, which would come at the moment the
-        # state's follower needs the machine), at most BATCH_DEPTH per key and batch, so a
-        # flood on one key costs bounded work; commands: the newest per key, as the agents
-        # take them; everything else in order
+        # states: every one into the roster on Zenoh's thread (the ordering rule sees each
+        # before any is dropped, as a robot's does); and every 20 Hz stream of the fleet
+        # recorded, not on any control path: in batches (no wake-up of the loop per state,
+        # which would come at the moment the state's follower needs the machine), at most
+        # BATCH_DEPTH per key and batch, so a flood on one key costs bounded work;
+        # commands: the newest per key, as the agents take them; everything else in order
+        node.subscribe(self.keys.all_states, self._on_state, direct=True)
         node.subscribe(self.keys.all_states, self._on_any, batch=STATE_BATCH)
         node.subscribe(self.keys.all_cmds, self._on_any, latest_only=True)
         for key in (self.keys.trajectory, self.keys.shape, self.keys.events, self.keys.clock,

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import re
 import subprocess
 import sys
 import time
@@ -157,3 +158,45 @@ async def test_a_flood_on_one_key_costs_the_supervisor_bounded_work(tmp_path):
     seen = {s.seq for s in h.states[1] if rows[0]["t"] <= s.t <= rows[-1]["t"]}
     published = robot1["messages"]["published"]
     assert len(seen) <= published <= len(seen) + 5, (published, len(seen))
+
+
+def _supervisor_errors(log: str) -> list[float]:
+    """The formation errors (m) the supervisor's progress lines reported, in order."""
+    out = []
+    for line in log.splitlines():
+        m = re.search(r"formation error max (\d+(?:\.\d+)?) cm", line)
+        if m:
+            out.append(float(m.group(1)) / 100.0)
+    return out
+
+
+async def test_a_flood_of_stale_states_does_not_move_the_supervisors_formation(tmp_path):
+    """Stale copies of robot 1's state (seq 1, sent 1000 s ago) are dropped by the supervisor
+    as the robots drop them: the formation error it reports stays what the robots hold."""
+    h = FleetHarness("chain:3", tmp_path)
+    rate, seconds = 20_000, 3.0
+    try:
+        await started(h)
+        log = h.procs["supervisor"]
+        await h.wait_for(lambda: len(_supervisor_errors(log.text())) >= 2, 20,
+                         "the supervisor's formation error")
+        before = len(_supervisor_errors(log.text()))
+        real = h.states[1][-1]
+        stale = encode(State(id=1, seq=1, t=real.t - 1000.0, pose=real.pose, vel=real.vel,
+                             src=real.src, role=real.role))
+        async with Node(SessionSettings(connect=(h.seed,)), name="flood") as flood:
+            flood.declare_publisher(h.keys.state(1))
+            t_start, sent, total = time.time(), 0, int(rate * seconds)
+            while sent < total:  # paced at `rate` at most, one millisecond's worth at a time
+                for _ in range(rate // 1000):
+                    flood.publish(h.keys.state(1), stale)
+                    sent += 1
+                await asyncio.sleep(max(0.0, t_start + sent / rate - time.time()))  # pacing
+        during = len(_supervisor_errors(log.text()))
+        await h.wait_for(lambda: len(_supervisor_errors(log.text())) > during, 10,
+                         "a progress line after the flood")
+    finally:
+        await h.close()
+    errs = _supervisor_errors(log.text())[before:during + 1]
+    assert len(errs) >= 2, errs
+    assert max(errs) < 0.05, errs  # the robots hold their slots within a few cm

@@ -290,8 +290,8 @@ def test_supervisor_formation_error_is_the_reports(tmp_path: Path) -> None:
     assert sup.formation_error() is None  # nobody heard from
     P = np.array([[0.0, 0.0, 0.0], [0.5, -2.0, 0.0], [0.0, -5.0, 0.0]])
     for j in (0, 2):  # robot 2 (index 1) lost: 3 follows 1 at 4 m
-        sup.states[j] = State(id=CHAIN.ids[j], seq=0, t=0.0, pose=tuple(P[j]),
-                              vel=(0.0, 0.0, 0.0))
+        sup.watch.take_state(State(id=CHAIN.ids[j], seq=0, t=0.0, pose=tuple(P[j]),
+                                   vel=(0.0, 0.0, 0.0)), 0.0)
     want = formation_errors(CHAIN.definition, P, CHAIN.shape.base, [0, 2])
     assert np.isnan(want[1]) and want[2] == pytest.approx(1.0)
     assert sup.formation_error() == pytest.approx(float(np.nanmax(want)))

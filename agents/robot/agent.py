@@ -27,7 +27,7 @@ from typing import Any
 
 from agents.bases.sim import SimulatedBase
 from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
-from agents.core.ordering import newer
+from agents.core.roster import Roster
 from agents.robot.hardware import make_base
 from agents.robot.link import Link, LinkImpairment
 from agents.robot.loop import ControlLoop
@@ -101,7 +101,7 @@ class RobotAgent(FleetService):
         #: a real base's zero command must get out before the session closes
         self.budget_close = isinstance(self.base, SimulatedBase)
         self.turns = self.base.controls_heading
-        self.heard: dict[int, tuple[State, float]] = {}  # index -> (state, usable since)
+        self.heard = Roster(scenario.ids)  # by index: newest state and when it became usable
         self.membership: Membership | None = None
         self.member: Member | None = None
         self.leader_role: Leader | None = None
@@ -236,12 +236,10 @@ class RobotAgent(FleetService):
 
     def _accept_state(self, msg: State, t_recv: float) -> None:
         j = self.sc.ids.index(msg.id)
-        old = self.heard.get(j)
         now = t_recv if self.polled else time.time()  # (a mailbox is read after the arrival)
-        if old is not None and not newer(msg.t, now, old[0].t, old[1]):
+        if self.heard.offer(msg, now) != "newer":
             self.stale += 1  # reordered, duplicated or shadowed (agents/core/ordering.py)
             return
-        self.heard[j] = (msg, now)
         node = self.node
         if self.membership is not None and self.membership.heard(j, msg.role == "rejoining"):
             if not self.direct:
@@ -265,7 +263,7 @@ class RobotAgent(FleetService):
         if self.membership is None:  # potential field: re-wire around the lost robots
             (self.lost.discard if alive else self.lost.add)(j)
             if not alive:
-                self.heard.pop(j, None)
+                self.heard.forget(j)
             if isinstance(self.role, PotentialMember):
                 for k in self.role.rewired(frozenset(self.lost), t):
                     self._listen(k)
@@ -278,7 +276,7 @@ class RobotAgent(FleetService):
                 self._listen(j)
         else:
             self.membership.lost(j)
-            self.heard.pop(j, None)
+            self.heard.forget(j)
         self._refresh_tree(t)
 
     def _on_supervisor(self, key: str, alive: bool, t: float) -> None:
@@ -376,13 +374,12 @@ class RobotAgent(FleetService):
         for j in sorted(self._subscribed - keep):
             self._subscribed.discard(j)
             self._mail.pop(j, None)
-            self.heard.pop(j, None)
+            self.heard.forget(j)
             self.node.unsubscribe(self.keys.state(self.sc.ids[j]))
 
     def fresh(self, j: int, now: float) -> State | None:
         """Robot ``j``'s latest state if it is usable and not stale."""
-        h = self.heard.get(j)
-        return h[0] if h is not None and now - h[1] <= self.stale_after else None
+        return self.heard.fresh(j, now, self.stale_after)
 
     def heard_since(self, j: int) -> float | None:
         """When robot ``j``'s newest state was taken (None: none kept)."""

@@ -28,7 +28,7 @@ from typing import Literal
 
 import numpy as np
 
-from agents.core.ordering import newer, too_far_ahead
+from agents.core.roster import Roster
 from agents.core.shaping import ShapeState
 from agents.core.tracking import TrajectoryState
 from agents.runs.metrics import formation_errors
@@ -90,12 +90,11 @@ class RobotView:
     ----------
     id : int
         Robot id.
-    state : State or None
-        Its newest state (ordering rule of :mod:`agents.core.ordering`).
-    received : float
-        Local time (s since the epoch) that state arrived.
-    alive : bool or None
-        Its liveliness token: None before it was ever seen.
+    roster : Roster
+        The fleet's roster, which holds its newest state and liveness (:attr:`state`,
+        :attr:`received`, :attr:`alive`).
+    index : int
+        Its index in the roster.
     role : str
         From its newest state (``leader``, ``follower``, ``rejoining``...).
     leader : int or None
@@ -111,9 +110,8 @@ class RobotView:
     """
 
     id: int
-    state: State | None = None
-    received: float = 0.0
-    alive: bool | None = None
+    roster: Roster = field(repr=False)
+    index: int
     role: str = ""
     leader: int | None = None
     info_age_ms: float | None = None
@@ -124,6 +122,22 @@ class RobotView:
     arrivals: deque[float] = field(default_factory=deque)
     first_arrival: float = 0.0
     seqs: dict[int, float] = field(default_factory=dict)
+
+    @property
+    def state(self) -> State | None:
+        """Its newest state (ordering rule of :mod:`agents.core.ordering`), or None."""
+        return self.roster.state(self.index)
+
+    @property
+    def received(self) -> float:
+        """Local time (s since the epoch) its newest state arrived (0 before any)."""
+        h = self.roster.get(self.index)
+        return 0.0 if h is None else h.received
+
+    @property
+    def alive(self) -> bool | None:
+        """Its liveliness token: None before it was ever seen."""
+        return self.roster.alive_of(self.index)
 
     def liveness(self, now: float) -> Liveness:
         """How the robot is doing at local time ``now`` (see :data:`Liveness`)."""
@@ -138,8 +152,8 @@ class RobotView:
         return "alive"
 
     def rate(self, now: float) -> float:
-        """States received per second over the last :data:`_RATE_WINDOW` s (or since the
-        first, if that is more recent)."""
+        """States taken (each newer than the one before) per second over the last
+        :data:`_RATE_WINDOW` s, or since the first if that is more recent."""
         while self.arrivals and self.arrivals[0] < now - _RATE_WINDOW:
             self.arrivals.popleft()
         span = min(_RATE_WINDOW, now - self.first_arrival) if self.first_arrival else 0.0
@@ -205,6 +219,8 @@ class FleetWatch:
 
     Attributes
     ----------
+    roster : Roster
+        Each robot's newest state and liveness, by index in the scenario's order.
     robots : dict of int to RobotView
         By robot id, in the scenario's order.
     events : deque of WatchedEvent
@@ -222,7 +238,9 @@ class FleetWatch:
     def __init__(self, scenario: Scenario) -> None:
         self.sc = scenario
         self.keys = FleetKeys(scenario.fleet)
-        self.robots: dict[int, RobotView] = {rid: RobotView(rid) for rid in scenario.ids}
+        self.roster = Roster(scenario.ids)
+        self.robots: dict[int, RobotView] = {
+            rid: RobotView(rid, self.roster, j) for j, rid in enumerate(scenario.ids)}
         self.track = TrajectoryState(scenario.trajectory)
         self.shape = ShapeState(scenario.definition, scenario.shape)
         self.events: deque[WatchedEvent] = deque(maxlen=EVENTS_KEPT)
@@ -253,20 +271,18 @@ class FleetWatch:
 
     def take_state(self, msg: State, t_recv: float) -> None:
         """Take a decoded state (dropped if stale, unknown or sent from the future)."""
-        view = self.robots.get(msg.id)
-        if view is None:  # not a robot of this fleet
+        verdict = self.roster.offer(msg, t_recv)
+        if verdict == "unknown":  # not a robot of this fleet
             self.rejected += 1
+        if verdict != "newer":
             return
-        if too_far_ahead(msg.t, t_recv):
-            return
+        view = self.robots[msg.id]
         view.arrivals.append(t_recv)
         view.first_arrival = view.first_arrival or t_recv
         view.seqs[msg.seq] = msg.t
         if len(view.seqs) > _SEQS_KEPT:
             del view.seqs[next(iter(view.seqs))]
-        if view.state is not None and not newer(msg.t, t_recv, view.state.t, view.received):
-            return
-        view.state, view.received, view.role = msg, t_recv, msg.role
+        view.role = msg.role
         if msg.src is None:
             view.leader, view.hop_age_ms = None, None
             view.info_age_ms = 0.0 if msg.role == "leader" else None
@@ -324,9 +340,10 @@ class FleetWatch:
         else:
             self.processes.discard(key)
         rid = self.keys.robot_id_from_key(key)
-        view = self.robots.get(rid) if rid is not None else None
-        if view is not None:
-            was, view.alive = view.alive, alive
+        j = self.roster.index(rid)
+        if j is not None:
+            was = self.roster.alive_of(j)
+            self.roster.set_alive(j, alive)
             if was is not None or not alive:  # the first sighting is not news
                 what = "alive" if alive else "lost"
                 self._add(WatchedEvent(t, what, rid, f"robot {rid} {what.upper()}",
@@ -426,10 +443,11 @@ async def follow(watch: FleetWatch, settings: SessionSettings, stop: asyncio.Eve
                  end_when_gone: float | None = 1.0, open_wait: float = OPEN_WAIT) -> str:
     """Follow a fleet until ``stop`` is set or the fleet is gone; call ``tick`` meanwhile.
 
-    The node subscribes to states (newest per key), events, trajectory, shape and the fleet's
-    liveliness; it declares no token and publishes nothing. A session that cannot be opened
-    (the fleet's endpoint not listening yet, as when the view starts with its fleet on a
-    loaded machine) is tried again every half second for ``open_wait`` s.
+    The node subscribes to states (each taken or dropped on Zenoh's thread, holding the node's
+    lock), events, trajectory, shape and the fleet's liveliness; it declares no token and
+    publishes nothing. A session that cannot be opened (the fleet's endpoint not listening
+    yet, as when the view starts with its fleet on a loaded machine) is tried again every
+    half second for ``open_wait`` s.
 
     Parameters
     ----------
@@ -487,7 +505,8 @@ async def _follow_on(watch: FleetWatch, node: Node, stop: asyncio.Event,
                      end_when_gone: float | None) -> str:
     """The body of :func:`follow` on an open node."""
     k = watch.keys
-    node.subscribe(k.all_states, watch.on_state, latest_only=True)
+    # every state meets the ordering rule on arrival (none is dropped for a stale one first)
+    node.subscribe(k.all_states, watch.on_state, direct=True)
     node.subscribe(k.events, watch.on_event)
     node.subscribe(k.trajectory, watch.on_trajectory)
     node.subscribe(k.shape, watch.on_shape)
