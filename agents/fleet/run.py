@@ -52,6 +52,7 @@ from agents.runs.rundir import (
 )
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
+from agents.views.session import open_node
 from transport.bridge import Node
 from transport.codec import decode
 from transport.config import SessionSettings
@@ -216,27 +217,32 @@ async def _follow(f: Follower, watch: SessionSettings, stop: asyncio.Event) -> s
     """Follow the fleet until it is finished, its supervisor exits or ``stop`` is set.
 
     The session is a client of the fleet's endpoint, which a slow machine may open late (the
-    supervisor seeds a peer fleet): opening is retried for :data:`FOLLOW_OPEN_WAIT` s while
-    the supervisor runs.
+    supervisor seeds a peer fleet): opening is retried (:func:`agents.views.session.open_node`)
+    for :data:`FOLLOW_OPEN_WAIT` s while the supervisor runs.
     """
-    deadline = time.monotonic() + FOLLOW_OPEN_WAIT
-    opened = False
-    while True:
-        try:
-            async with Node(watch, name="run") as node:
-                opened = True
-                return await _watch(f, node, stop)
-        except TransportError as exc:
-            sup = f.fleet.handles().get("supervisor")
-            if (opened or stop.is_set() or time.monotonic() >= deadline or sup is None
-                    or not procs.alive(sup)):
-                f.say(f"{'lost' if opened else 'cannot follow'} the fleet: {exc}", always=True)
-                return "error"
-            f.say(f"the fleet's endpoint is not open yet ({exc}); trying again")
-            with contextlib.suppress(TimeoutError):  # a failure can be quick: not a hot loop
-                await asyncio.wait_for(stop.wait(), timeout=FOLLOW_RETRY)
-            if stop.is_set():
-                return "interrupted"
+    def supervisor_runs() -> bool:
+        sup = f.fleet.handles().get("supervisor")
+        return sup is not None and procs.alive(sup)
+
+    def retrying(exc: TransportError) -> None:
+        f.say(f"the fleet's endpoint is not open yet ({exc}); trying again")
+
+    try:
+        node = await open_node(watch, stop, name="run", open_wait=FOLLOW_OPEN_WAIT,
+                               retry=FOLLOW_RETRY, keep_trying=supervisor_runs,
+                               on_retry=retrying)
+    except TransportError as exc:
+        f.say(f"cannot follow the fleet: {exc}", always=True)
+        return "error"
+    if node is None:
+        return "interrupted"
+    try:
+        return await _watch(f, node, stop)
+    except TransportError as exc:
+        f.say(f"lost the fleet: {exc}", always=True)
+        return "error"
+    finally:
+        await node.close()
 
 
 async def _watch(f: Follower, node: Node, stop: asyncio.Event) -> str:

@@ -1,6 +1,6 @@
 """``clusterspace view``: serve a running fleet to Foxglove over its WebSocket protocol.
 
-The viewer follows the fleet read-only (:func:`agents.views.watch.follow`) and serves, through the
+The viewer follows the fleet read-only (:func:`agents.views.session.follow`) and serves, through the
 ``foxglove-sdk`` package (the ``viz`` extra), the channels of :mod:`agents.views.scene`: poses
 (``/tf``), the robots (``/scene``), the leader or neighbour graph coloured by information age
 and marked where a robot is lost or rejoining (``/graph``), the reference trajectory
@@ -23,8 +23,9 @@ from agents.core.command import EXIT_USAGE
 from agents.core.flags import port as port_number
 from agents.core.service import Service, run_service
 from agents.views import scene
+from agents.views.session import follow
 from agents.views.target import Target, target_args, target_of
-from agents.views.watch import FleetWatch, follow
+from agents.views.watch import FleetWatch
 from transport.exceptions import TransportError
 
 __all__ = ["DEFAULT_PORT", "PERIOD", "PERIOD_PER_ROBOT", "View", "ViewerError", "add_parser", "run",

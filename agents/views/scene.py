@@ -39,7 +39,8 @@ import math
 from collections.abc import Callable
 from typing import Any, Final
 
-from agents.views.watch import Edge, EdgeState, FleetWatch, WatchedEvent
+from agents.views.events import WatchedEvent
+from agents.views.watch import Edge, EdgeState, FleetWatch
 
 __all__ = [
     "AGE_RED_MS",

@@ -3,7 +3,7 @@
 One row per robot: id, role, leader, publish rate, median information age, formation error,
 messages it rejected and liveness (``alive``, ``silent``, ``rejoining``, ``LOST``), then the
 latest events. Plain ANSI (clear and home, bold and colour for lost robots) on stdout, no
-curses: it works over SSH. It follows the fleet read-only (:func:`agents.views.watch.follow`) and
+curses: it works over SSH. It follows the fleet read-only (:func:`agents.views.session.follow`) and
 ends on Ctrl-C, SIGTERM, or about a second after every process of the fleet is gone.
 """
 
@@ -15,8 +15,9 @@ import time
 from typing import IO, Any
 
 from agents.core.service import Service, run_service
+from agents.views.session import follow
 from agents.views.target import Target, target_args, target_of
-from agents.views.watch import FleetWatch, Liveness, follow
+from agents.views.watch import FleetWatch, Liveness
 from transport.exceptions import TransportError
 
 __all__ = ["EVENTS_SHOWN", "PERIOD", "Top", "add_parser", "render", "run", "run_top"]

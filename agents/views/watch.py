@@ -1,28 +1,20 @@
-"""Following a running fleet read-only: the one model of a fleet that the live views share.
+"""The one model of a running fleet that the live views and the supervisor share.
 
 :class:`FleetWatch` takes what a fleet says (states, events, trajectory, shape, liveliness)
 and keeps, per robot, what a person watching it wants to know: its newest state, role and
 leader, its publish rate, its information age and the age its last hop added, its formation
 error, how many messages it rejected, whether it is alive, lost or rejoining; and the fleet's
 graph (designed and repaired edges), the reference trajectory in force and the latest events.
-It is plain logic over decoded messages (unit-testable without Zenoh).
-
-:func:`follow` feeds a :class:`FleetWatch` from a :class:`transport.bridge.Node` that only
-subscribes: it declares no liveliness token and publishes nothing, so with ``--secure`` it
-needs only the read-only ``observer`` identity. ``clusterspace view``
-(:mod:`agents.views.foxglove`) and ``clusterspace top`` (:mod:`agents.views.top`) are both
-built on it.
+Each robot's newest state and liveness live in its :class:`agents.core.roster.Roster`. It is
+plain logic over decoded messages (unit-testable without Zenoh); :mod:`agents.views.session`
+feeds it from a read-only Zenoh session.
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
 import statistics
-import time
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -33,33 +25,24 @@ from agents.core.shaping import ShapeState
 from agents.core.tracking import TrajectoryState
 from agents.runs.metrics import formation_errors
 from agents.scenario.spec import Scenario
+from agents.views.events import WatchedEvent, watched
 from cluster.exceptions import SpecificationError
 from cluster.leadfollower import LeadFollower
-from transport.bridge import Node
 from transport.codec import decode, decode_state
-from transport.config import SessionSettings
-from transport.exceptions import MessageError, TransportError
+from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 from transport.messages import Event, Shape, State, TrajectoryMsg
 
 __all__ = [
     "EVENTS_KEPT",
-    "OPEN_WAIT",
-    "SHOWN_EVENTS",
     "SILENT_AFTER",
     "Edge",
     "EdgeState",
     "FleetWatch",
     "Liveness",
     "RobotView",
-    "WatchedEvent",
-    "follow",
 ]
 
-#: Events a view shows (besides liveliness changes): faults, repairs, injections, refusals.
-SHOWN_EVENTS = frozenset({
-    "repair", "rejoined", "placed", "resumed", "watchdog", "refused", "controller_halt",
-    "controller_resume", "inject_accepted", "inject_refused", "finished"})
 #: How many of the latest events a :class:`FleetWatch` keeps.
 EVENTS_KEPT = 200
 #: Information ages kept per robot for the running median.
@@ -70,8 +53,6 @@ _RATE_WINDOW = 2.0
 _SEQS_KEPT = 64
 #: A live robot silent for this long (s) is shown as ``silent``.
 SILENT_AFTER = 1.0
-#: How long (s) :func:`follow` keeps trying to open its session.
-OPEN_WAIT = 60.0
 
 #: How a robot is doing: ``alive`` (token and recent states), ``silent`` (token but no state
 #: for :data:`SILENT_AFTER` s), ``rejoining`` (restarted, taking its place), ``lost`` (its token
@@ -162,31 +143,6 @@ class RobotView:
     def age_p50(self) -> float | None:
         """Median information age (ms) of its last states, or None."""
         return statistics.median(self.ages) if self.ages else None
-
-
-@dataclass(frozen=True)
-class WatchedEvent:
-    """One event worth showing.
-
-    Attributes
-    ----------
-    t : float
-        When it happened (sender's time, s since the epoch).
-    what : str
-        ``lost``, ``alive`` (liveliness) or the event's ``what`` (``repair``...).
-    robot : int or None
-        The robot concerned, None for fleet-wide events.
-    text : str
-        A one-line summary.
-    level : {"info", "warning", "error"}
-        How serious it is.
-    """
-
-    t: float
-    what: str
-    robot: int | None
-    text: str
-    level: Literal["info", "warning", "error"] = "info"
 
 
 @dataclass(frozen=True)
@@ -311,9 +267,9 @@ class FleetWatch:
             if isinstance(n, int) and not isinstance(n, bool):
                 self.robots[ev.robot].rejected = n
             return
-        if ev.what not in SHOWN_EVENTS:
-            return
-        self._add(WatchedEvent(ev.t, ev.what, ev.robot, _summary(ev), _level(ev.what)))
+        shown = watched(ev)
+        if shown is not None:
+            self._add(shown)
 
     def on_trajectory(self, key: str, payload: bytes, t_recv: float) -> None:
         """A payload on ``trajectory``: take a newer revision."""
@@ -415,112 +371,3 @@ class FleetWatch:
         """The reference pose (x, y, heading) at ``now``."""
         pose, _ = self.track.sample(now)
         return (float(pose[0]), float(pose[1]), float(pose[2]))
-
-
-def _level(what: str) -> Literal["info", "warning", "error"]:
-    if what in ("watchdog", "controller_halt", "inject_refused", "refused"):
-        return "warning"
-    return "info"
-
-
-def _summary(ev: Event) -> str:
-    """One line for an event: who, what and its main details."""
-    who = f"robot {ev.robot}" if ev.robot is not None else "supervisor"
-    d = ev.detail
-    if ev.what == "repair":
-        return (f"{who} repair: leader {d.get('old_leader')} -> {d.get('new_leader')} "
-                f"(role {d.get('role')})")
-    if ev.what in ("inject_accepted", "inject_refused"):
-        rest = {k: v for k, v in d.items() if k != "what"}
-        return f"{who} {ev.what} {d.get('what')}: {rest}"
-    if ev.what == "refused":
-        return f"{who} refused {d.get('what')}: {d.get('reason')}"
-    return f"{who} {ev.what} {d}" if d else f"{who} {ev.what}"
-
-
-async def follow(watch: FleetWatch, settings: SessionSettings, stop: asyncio.Event, *,
-                 tick: Callable[[float], None], period: float, name: str = "watch",
-                 end_when_gone: float | None = 1.0, open_wait: float = OPEN_WAIT) -> str:
-    """Follow a fleet until ``stop`` is set or the fleet is gone; call ``tick`` meanwhile.
-
-    The node subscribes to states (each taken or dropped on Zenoh's thread, holding the node's
-    lock), events, trajectory, shape and the fleet's liveliness; it declares no token and
-    publishes nothing. A session that cannot be opened (the fleet's endpoint not listening
-    yet, as when the view starts with its fleet on a loaded machine) is tried again every
-    half second for ``open_wait`` s.
-
-    Parameters
-    ----------
-    watch : FleetWatch
-        The model to feed.
-    settings : SessionSettings
-        How to join the fleet.
-    stop : asyncio.Event
-        Set it to end.
-    tick : callable
-        ``tick(now)`` every ``period`` s on the event loop (``now``: ``time.time()``), holding
-        the node's lock, so the model does not change under it.
-    period : float
-        Seconds between ticks.
-    name : str
-        Node name in logs.
-    end_when_gone : float or None
-        End this many seconds after every process of the fleet is gone (None: never).
-    open_wait : float
-        How long (s) to keep trying to open the session.
-
-    Returns
-    -------
-    str
-        Why it ended: ``"stopped"`` or ``"fleet gone"``.
-
-    Raises
-    ------
-    TransportError
-        If the session cannot be opened within ``open_wait`` s.
-    """
-    deadline = time.monotonic() + open_wait
-    while True:
-        node = Node(settings, name=name)
-        try:
-            await node.open()
-        except TransportError:
-            if stop.is_set():
-                return "stopped"
-            if time.monotonic() >= deadline:
-                raise
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), timeout=0.5)
-            if stop.is_set():
-                return "stopped"
-            continue
-        try:
-            return await _follow_on(watch, node, stop, tick, period, end_when_gone)
-        finally:
-            await node.close()
-
-
-async def _follow_on(watch: FleetWatch, node: Node, stop: asyncio.Event,
-                     tick: Callable[[float], None], period: float,
-                     end_when_gone: float | None) -> str:
-    """The body of :func:`follow` on an open node."""
-    k = watch.keys
-    # every state meets the ordering rule on arrival (none is dropped for a stale one first)
-    node.subscribe(k.all_states, watch.on_state, direct=True)
-    node.subscribe(k.events, watch.on_event)
-    node.subscribe(k.trajectory, watch.on_trajectory)
-    node.subscribe(k.shape, watch.on_shape)
-    node.watch_liveliness(k.everything, watch.on_alive)
-    gone_since: float | None = None
-    while not stop.is_set():
-        now = time.time()
-        with node.lock:
-            tick(now)
-            gone = watch.fleet_gone
-        gone_since = (gone_since or time.monotonic()) if gone else None
-        if (end_when_gone is not None and gone_since is not None
-                and time.monotonic() - gone_since >= end_when_gone):
-            return "fleet gone"
-        with contextlib.suppress(TimeoutError):
-            await asyncio.wait_for(stop.wait(), timeout=period)
-    return "stopped"
