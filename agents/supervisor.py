@@ -22,7 +22,7 @@ from typing import Any, TextIO
 from agents.core.flags import own_settings, scenario_arg
 from agents.core.fleetservice import FleetService
 from agents.core.service import run_service
-from agents.runs.recording import Recorder
+from agents.runs.recorder import Recorder
 from agents.runs.report import write_report
 from agents.runs.rundir import (
     LIVELINESS_TOPIC,

@@ -1,5 +1,5 @@
-"""Tests of agents.runs.recording: MCAP round trips, truncated files and a writer killed for
-real."""
+"""Tests of agents.runs.recorder and agents.runs.recording: MCAP round trips, truncated files
+and a writer killed for real."""
 
 from __future__ import annotations
 
@@ -19,10 +19,9 @@ import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
 
+from agents.runs.recorder import DEFAULT_FLUSH_INTERVAL, Recorder
 from agents.runs.recording import (
-    DEFAULT_FLUSH_INTERVAL,
     RecordedMessage,
-    Recorder,
     read_metadata,
     read_recording,
     recording_complete,
@@ -344,7 +343,7 @@ def test_timer_hands_messages_to_the_os_within_the_flush_interval(tmp_path: Path
 CHILD = r"""
 import sys, time
 from pathlib import Path
-from agents.runs.recording import Recorder
+from agents.runs.recorder import Recorder
 
 path, mode = Path(sys.argv[1]), sys.argv[2]
 with Recorder(path) as rec:

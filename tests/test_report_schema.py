@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from agents.runs.recording import Recorder
+from agents.runs.recorder import Recorder
 from agents.runs.report import build_report, write_report
 from agents.runs.rundir import LIVELINESS_TOPIC, SUPERVISOR_TOPIC
 from agents.runs.runrecord import load_run
