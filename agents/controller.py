@@ -50,6 +50,11 @@ class CentralController(FleetService):
     settings : SessionSettings
     rate : float, optional
         Control rate (Hz), default the scenario's.
+
+    Attributes
+    ----------
+    roster : Roster
+        Each robot's newest state and liveness (a lost robot's state is forgotten).
     """
 
     close_timeout = CLOSE_TIMEOUT

@@ -50,9 +50,9 @@ __all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "add_parser", "re
 
 _log = logging.getLogger(__name__)
 
-#: Seconds between two deliveries of the fleet's states to the supervisor (each keeps its
-#: receive time): one period of a 20 Hz stream. A wake-up per state cost an event-mode hop of
-#: a recorded chain about 0.1 ms (BENCHMARKS.md, 2026-12-21, fourth session).
+#: Seconds between two deliveries of the fleet's states to the recording (each keeps its
+#: receive time): one period of a 20 Hz stream, so the loop is not woken per state
+#: (BENCHMARKS.md has what a wake-up per state costs a recorded chain's hops).
 STATE_BATCH = 0.05
 
 #: Seconds between two rounds of the recording's Foxglove channels (agents/views/scene.py), per
@@ -99,6 +99,14 @@ class Supervisor(FleetService):
         Write ``report.json``/``report.md`` and plots when stopping.
     progress : TextIO or None
         Where progress lines go (stdout by default).
+    scenario_ref : str
+        How the scenario was named (recorded in the metadata; default its source).
+
+    Attributes
+    ----------
+    watch : FleetWatch
+        The fleet as the supervisor sees it: its roster holds each robot's newest state and
+        liveness.
     """
 
     stats_period = None  # the supervisor reports in its recording, not in stats events

@@ -1,2 +1,3 @@
-"""Following a running fleet read-only: the shared watch model, Foxglove scene, target,
-``top`` and the Foxglove viewer."""
+"""Following a running fleet read-only: the shared watch model and the events it shows, the
+read-only session that feeds it, the Foxglove scene, the target finder, ``top`` and the
+Foxglove viewer."""
