@@ -1,3 +1,2 @@
-"""What every fleet process shares: the service skeleton, the ordering rule and the roster it
-keeps of states and liveness, shape and
-trajectory tracking, process handling."""
+"""What every fleet process shares: the service skeleton, the ordering rule and the roster of
+states and liveness that applies it, shape and trajectory tracking, process handling."""
