@@ -9,9 +9,9 @@ from agents.core.ordering import FUTURE_TOLERANCE
 from agents.core.roster import Roster
 from agents.scenario.spec import resolve_scenario
 from agents.supervisor import Supervisor
-from transport.messages import State
 from transport.codec import encode
 from transport.config import SessionSettings
+from transport.messages import State
 
 
 def st(rid: int, t: float, seq: int = 1, x: float = 0.0) -> State:
