@@ -7,7 +7,7 @@ from pathlib import Path
 
 from agents.core.ordering import FUTURE_TOLERANCE
 from agents.core.roster import Roster
-from agents.scenario.spec import resolve_scenario
+from agents.scenario.catalog import resolve_scenario
 from agents.supervisor import Supervisor
 from transport.codec import encode
 from transport.config import SessionSettings
