@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import random
+import socket
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -47,6 +48,7 @@ from transport import (
     settings_from_args,
     to_jsonable,
 )
+from transport.config import _ephemeral_low
 
 __all__: list[str] = []
 
@@ -831,9 +833,14 @@ def test_build_config_from_file(tmp_path: Path) -> None:
         build_config(SessionSettings(config_file=bad))
 
 
-def test_free_port() -> None:
-    port = free_port()
-    assert 0 < port < 65536
+def test_free_port_is_bindable_and_below_the_ephemeral_range() -> None:
+    low = _ephemeral_low()
+    ports = {free_port() for _ in range(20)}
+    for port in ports:
+        assert max(1024, low - 12000) <= port < low, (port, low)
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+            sock.bind(("127.0.0.1", port))  # free: it binds
+    assert len(ports) > 1  # picked at random, not one fixed port
 
 
 def test_float_fields_stay_finite() -> None:

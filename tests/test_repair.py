@@ -90,9 +90,13 @@ def test_membership_tracks_loss_return_and_rejoin():
     assert m.heard(2, rejoining=True) is False  # still rejoining: nothing changes
     assert m.heard(2, rejoining=False) is True  # in its place again
     assert m.tree(shape, 1).leader_of(3) == 2
-    assert m.tree(shape, 2) is not m.tree(shape, 1) or True  # a new version rebuilds
-    t2 = m.tree(shape, 3)
-    assert t2 is m.tree(shape, 3) and t2 is not t1
+    now = m.tree(shape, 1)
+    t2 = m.tree(shape, 2)
+    assert t2 is not now  # a new shape version rebuilds, with the same members
+    assert t2 is m.tree(shape, 2)  # and is cached again
+    m.lost(2)
+    t3 = m.tree(shape, 2)
+    assert t3 is not t2 and t3.leader_of(3) == 1  # a membership change rebuilds too
 
 
 @settings(max_examples=200, deadline=None)

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from hypothesis import given
+from hypothesis import assume, given
 from hypothesis import strategies as st
 
 from bench.fleetrun import STEADY_MS, STEADY_SHARE, settled
@@ -21,11 +21,11 @@ def test_a_tail_age_that_does_not_fall_is_steady(head, before, rise):
     assert settled([*head, before, before + rise])
 
 
-@given(st.lists(ages), ages, st.floats(min_value=1.001, max_value=100.0))
+@given(st.lists(ages), ages, st.floats(min_value=1.001, max_value=9.9))
 def test_a_tail_age_that_falls_by_more_than_the_tolerance_is_not(head, before, factor):
     drop = factor * max(STEADY_MS, STEADY_SHARE * before)
-    if drop <= before:
-        assert not settled([*head, before, before - drop])
+    assume(drop <= before)  # an age cannot fall below 0
+    assert not settled([*head, before, before - drop])
 
 
 def test_a_catch_up_seen_at_n50_settles_only_once_it_is_over():

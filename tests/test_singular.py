@@ -67,11 +67,9 @@ def finite_or_singular(f: Callable[[], FloatArray | float]) -> bool:
     try:
         out = np.asarray(f(), dtype=np.float64)
     except SingularityError as err:
-        assert isinstance(err, ValueError)
         assert isinstance(err.condition, float)
         assert not math.isnan(err.condition) and err.condition > 0
-        assert str(err)  # a message, with the condition number in it
-        assert "condition number" in str(err)
+        assert f"(condition number {err.condition:.3g})" in str(err)  # the one it carries
         return False
     assert np.all(np.isfinite(out)), out
     return True
@@ -83,6 +81,10 @@ def test_approaching_a_singularity_never_gives_nan(
     make: Callable[[], ClusterDefinition], path: Callable[[float], FloatArray]
 ) -> None:
     D = make()
+    far = path(EPSILONS[0])  # well away from the singularity: everything is finite
+    assert finite_or_singular(lambda: D.jacobian(far))
+    assert finite_or_singular(lambda: D.condition(far))
+    assert finite_or_singular(lambda: D.kin(far))
     for eps in EPSILONS:
         r = path(eps)
         finite_or_singular(lambda r=r: D.jacobian(r))  # type: ignore[misc]
