@@ -12,6 +12,7 @@ from typing import Any
 
 import pytest
 
+from agents.runs.markdown import render_markdown
 from agents.runs.recorder import Recorder
 from agents.runs.report import build_report, write_report
 from agents.runs.rundir import LIVELINESS_TOPIC, SUPERVISOR_TOPIC
@@ -160,6 +161,17 @@ def test_lags_of_4_and_6_s_are_measured_not_clipped(tmp_path: Path) -> None:
     for r in rep["robots"]:
         assert r["motion_lag_range_s"] == pytest.approx(28.0 / 3, abs=0.1)
         assert not r["motion_lag_at_edge"] and not r["motion_lag_behind_root_at_edge"]
+        assert r["motion_lag_window_s"] == pytest.approx(28.0, abs=0.2)
+        assert r["motion_lag_short"] is None and r["motion_lag_behind_root_short"] is None
+    for r, key, true in ((r2, "motion_lag", 4.0), (r3, "motion_lag", 2.0),
+                         (r3, "motion_lag_behind_root", 6.0)):
+        low, high = r[key + "_ci_s"]
+        assert low <= r[key + "_s"] <= high and high - low < 0.1
+        assert low - 0.05 <= true <= high + 0.05  # the paths are interpolated at 20 Hz
+    assert r1["motion_lag_behind_root_ci_s"] is None  # the root: no lag behind itself
+    md = render_markdown(rep)
+    low, high = r3["motion_lag_behind_root_ci_s"]
+    assert f"[{low:.3f}, {high:.3f}]" in md and "(short)" not in md
 
 
 def test_motion_lags_are_measured_on_the_supervisors_clock(
@@ -184,6 +196,8 @@ def test_a_lag_at_the_edge_of_the_range_is_flagged_and_said(tmp_path: Path) -> N
     rng = r3["motion_lag_behind_root_range_s"]
     assert rng == pytest.approx(14.0 / 3, abs=0.1)
     assert r3["motion_lag_behind_root_s"] == pytest.approx(rng, abs=0.06)
+    assert "edge of the range" in r3["motion_lag_behind_root_short"]
+    assert r2["motion_lag_short"] is None
     md = (tmp_path / "report.md").read_text(encoding="utf-8")
     assert "**Motion lag at the edge of its search range**" in md
     assert "robot 3 (behind the root" in md and "(edge)" in md

@@ -80,8 +80,7 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
             f"| {r['id']} | {r['depth']} | {r['leader'] if r['leader'] is not None else '-'} "
             f"| {_fmt(a['p50'])} / {_fmt(a['p95'])} / {_fmt(a['p99'])} "
             f"| {_fmt(h['p50'])} / {_fmt(h['p99'])} "
-            f"| {_lag_cell(r['motion_lag_s'], r['motion_lag_at_edge'])} / "
-            f"{_lag_cell(r['motion_lag_behind_root_s'], r['motion_lag_behind_root_at_edge'])} "
+            f"| {_lag_cell(r, 'motion_lag')} / {_lag_cell(r, 'motion_lag_behind_root')} "
             f"| {_fmt(e['rms'], 100, 2)} / {_fmt(e['max'], 100, 2)} | {m['published']} "
             f"| {m['received'] if m['received'] is not None else '-'} | {m['rejected']} |")
     hops = [r["hop_latency_ms"]["p50"] for r in rep["robots"]
@@ -121,8 +120,10 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
     lines += ["", "Information age: a state's send time minus the root's origin time carried by "
               "its provenance. Hop: its send time minus the send time of the leader state it "
               "used. Motion lag: delay of the robot's y(t) behind its leader's (the root's: "
-              "behind the reference), by cross-correlation after the transient, searched "
-              "over +- a third of the settled part each robot was present for."]
+              "behind the reference), the shift of the least-squares fit of one path to the "
+              "other with a gain (the peak of their normalised cross-correlation) after the "
+              "transient, searched over +- a third of the settled part each robot was present "
+              "for, +- half its 95% interval (a block bootstrap of the fit's residuals)."]
     edge = [f"robot {r['id']} (behind {what}, searched +- {rng:.2f} s)"
             for r in rep["robots"]
             for what, flag, rng in (
@@ -134,6 +135,14 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
         lines += ["", "**Motion lag at the edge of its search range** (marked (edge)): the "
                   "best shift is the range's limit, so the true lag may lie beyond it, for "
                   + ", ".join(edge) + "."]
+    short = [f"robot {r['id']} (behind {what}: {r[key + '_short']})"
+             for r in rep["robots"]
+             for what, key in (("its leader or the reference", "motion_lag"),
+                               ("the root", "motion_lag_behind_root"))
+             if r.get(key + "_short") and not r[key + "_at_edge"]]
+    if short:
+        lines += ["", "**Window too short for the lag** (marked (short)): a lag needs a window "
+                  "of at least 3 x the lag, for " + ", ".join(short) + "."]
     if rep["definition"] == "LeadFollower":
         lines += _lag_section(rep)
     lines.append("")
@@ -189,16 +198,19 @@ def _lag_section(rep: Mapping[str, Any]) -> list[str]:
     """The motion lag along the tree: measured, in the reference simulator, first-order."""
     k = rep["follower_knowledge"]
     lines = ["", "## Motion lag along the tree", "",
-             "| id | depth | behind leader: run / first-order (s) "
-             "| behind root: run / reference / first-order (s) |", "|---|---|---|---|"]
+             "| id | depth | behind leader: run [95% interval] / first-order (s) "
+             "| behind root: run [95% interval] / reference / first-order (s) "
+             "| window behind leader / root (s) |", "|---|---|---|---|---|"]
     for r in sorted(rep["robots"], key=lambda r: (r["depth"], r["id"])):
         lines.append(
             f"| {r['id']} | {r['depth']} "
-            f"| {_lag_cell(r['motion_lag_s'], r['motion_lag_at_edge'])} / "
+            f"| {_lag_cell(r, 'motion_lag', interval=True)} / "
             f"{_fmt(r['motion_lag_first_order_s'], 1, 3)} "
-            f"| {_lag_cell(r['motion_lag_behind_root_s'], r['motion_lag_behind_root_at_edge'])}"
+            f"| {_lag_cell(r, 'motion_lag_behind_root', interval=True)}"
             f" / {_fmt(r['motion_lag_behind_root_reference_s'], 1, 3)} / "
-            f"{_fmt(r['motion_lag_behind_root_first_order_s'], 1, 3)} |")
+            f"{_fmt(r['motion_lag_behind_root_first_order_s'], 1, 3)} "
+            f"| {_fmt(r.get('motion_lag_window_s'), 1, 1)} / "
+            f"{_fmt(r.get('motion_lag_behind_root_window_s'), 1, 1)} |")
     hop = k["first_order_hop_lag_s"]
     if hop is None:
         lines += ["", "No first-order value: it needs a distributed lead-follower cluster on "
@@ -213,7 +225,16 @@ def _lag_section(rep: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def _lag_cell(v: float | None, at_edge: bool) -> str:
-    """A motion lag (s) for the robots' table, marked ``(edge)`` at its search range's edge."""
+def _lag_cell(r: Mapping[str, Any], key: str, interval: bool = False) -> str:
+    """A robot's motion lag ``key`` (s) for a table: ``lag +- half its interval`` (or
+    ``lag [low, high]`` with ``interval``), marked ``(edge)`` at its search range's edge and
+    ``(short)`` when the window is too short for it."""
+    v = r[key + "_s"]
     text = _fmt(v, 1, 3)
-    return f"{text} (edge)" if at_edge and v is not None else text
+    ci = r.get(key + "_ci_s")
+    if v is not None and ci is not None:
+        text = (f"{text} [{ci[0]:.3f}, {ci[1]:.3f}]" if interval
+                else f"{text} +- {(ci[1] - ci[0]) / 2:.3f}")
+    if v is not None and r[key + "_at_edge"]:
+        return f"{text} (edge)"
+    return f"{text} (short)" if v is not None and r.get(key + "_short") else text

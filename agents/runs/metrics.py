@@ -3,8 +3,9 @@
 Clock offsets (NTP-style, from the ``pong`` events that answer the supervisor's probes),
 percentiles, paths resampled on a uniform grid, formation errors (the one function the
 supervisor's live formation error and the report share), the settled part of a run, and
-the motion-lag estimator (the shift that best aligns two paths, searched over a range that
-follows from the signals' length, with a flag when the best shift lies at the range's edge).
+the motion-lag estimator, which lives in :mod:`agents.lag` (re-exported here: the shift and
+gain that best fit one path to another, with a confidence interval and a flag when the
+window is too short for the lag).
 
 Clock convention
 ----------------
@@ -16,14 +17,13 @@ robot's timestamps.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
-from dataclasses import dataclass
 from typing import Any, TypedDict
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from agents.lag import LAG_RANGE_FRACTION, LagEstimate, motion_lag
 from cluster.base import ClusterDefinition
 from cluster.exceptions import SingularityError, SpecificationError
 from cluster.formation import effective_tree
@@ -33,7 +33,6 @@ __all__ = [
     "ABSENT_AFTER",
     "GRID_HZ",
     "LAG_RANGE_FRACTION",
-    "LAG_STEP",
     "ClockOffset",
     "LagEstimate",
     "clock_offsets",
@@ -79,14 +78,6 @@ def published_count(rows: Sequence[Mapping[str, Any]]) -> int:
 GRID_HZ = 20.0
 #: Robots silent for longer than this (s) count as absent at a grid time.
 ABSENT_AFTER = 0.5
-#: The lag search covers +- this fraction of the signals' duration.
-LAG_RANGE_FRACTION = 1.0 / 3.0
-#: Resolution (s) of the fine lag search (before the parabolic refinement).
-LAG_STEP = 0.005
-#: Fewest seconds of overlap a shift must leave for its cost to count.
-_MIN_OVERLAP_S = 3.0
-#: Fewest seconds of signal the lag estimator works on.
-_MIN_SIGNAL_S = 5.0
 
 
 class ClockOffset(TypedDict):
@@ -330,102 +321,3 @@ def final_error(err: ArrayLike, t: ArrayLike, start: float) -> float | None:
 def settled_start(duration: float) -> float:
     """Start (s) of the settled part of a run lasting ``duration`` s: the transient before."""
     return min(20.0, 0.3 * duration)
-
-
-@dataclass(frozen=True)
-class LagEstimate:
-    """A motion lag and the range it was searched over.
-
-    Attributes
-    ----------
-    lag_s : float
-        Delay (s) of the follower's signal behind the leader's (negative: ahead).
-    range_s : float
-        The search covered shifts in ``[-range_s, range_s]`` (s).
-    at_edge : bool
-        The best shift lies at the range's edge (within one fine step): the true lag may
-        be outside the range, and ``lag_s`` is then a bound, not an estimate.
-    """
-
-    lag_s: float
-    range_s: float
-    at_edge: bool
-
-
-def _cost(lead: FloatArray, follow: FloatArray, t: FloatArray, tau: float,
-          min_overlap: int) -> float:
-    """Mean squared difference of the mean-removed signals, ``lead`` delayed by ``tau``."""
-    ts = t - tau
-    ok = (ts >= 0) & (ts <= t[-1])
-    if int(ok.sum()) < min_overlap:
-        return math.inf
-    a = np.interp(ts[ok], t, lead)
-    b = follow[ok]
-    return float(np.mean(((a - a.mean()) - (b - b.mean())) ** 2))
-
-
-def motion_lag(lead: ArrayLike, follow: ArrayLike, hz: float = GRID_HZ,
-               max_lag: float | None = None, step: float = LAG_STEP) -> LagEstimate | None:
-    """Delay of ``follow`` behind ``lead``, two signals sampled together at ``hz``.
-
-    The shift that best aligns the two mean-removed signals (least squares over their
-    overlap, the optimum of the normalised cross-correlation): first over whole samples
-    across the range, then every ``step`` s (linear interpolation) within a sample of the
-    best, refined by a parabola through the best three shifts.
-
-    Parameters
-    ----------
-    lead, follow : array_like, shape (T,)
-        The two signals (for example y in m), same length, at the same times.
-    hz : float
-        Sampling rate (Hz).
-    max_lag : float, optional
-        Largest shift (s) searched either way. Default :data:`LAG_RANGE_FRACTION` of the
-        signals' duration ``(T - 1) / hz``, so every shift leaves two thirds of them to
-        compare.
-    step : float
-        Resolution (s) of the fine search.
-
-    Returns
-    -------
-    LagEstimate or None
-        None when the signals are shorter than 5 s, differ in length, or one of them is
-        (nearly) constant.
-    """
-    a = np.asarray(lead, dtype=np.float64).reshape(-1)
-    b = np.asarray(follow, dtype=np.float64).reshape(-1)
-    if a.size < hz * _MIN_SIGNAL_S or b.size != a.size:
-        return None
-    if np.std(a) < 1e-6 or np.std(b) < 1e-6:
-        return None
-    t = np.arange(a.size) / hz
-    rng = LAG_RANGE_FRACTION * float(t[-1]) if max_lag is None else float(max_lag)
-    min_overlap = math.ceil(hz * _MIN_OVERLAP_S)
-    # coarse: whole samples over the range
-    m = math.floor(rng * hz + 1e-9)
-    coarse = np.arange(-m, m + 1) / hz
-    ccost = np.array([_cost(a, b, t, float(s), min_overlap) for s in coarse])
-    kc = int(np.argmin(ccost))
-    if not np.isfinite(ccost[kc]):
-        return None
-    # fine: every step within a sample of the coarse optimum, inside the range
-    per = max(1, round(1.0 / (hz * step)))
-    centre = round(float(coarse[kc]) / step)
-    lo = max(centre - per, -round(rng / step))
-    hi = min(centre + per, round(rng / step))
-    shifts = np.arange(lo, hi + 1) * step
-    cost = np.array([_cost(a, b, t, float(s), min_overlap) for s in shifts])
-    k = int(np.argmin(cost))
-    if not np.isfinite(cost[k]):
-        return None
-    best = float(shifts[k])
-    # at the edge: the range's, or where a shift further out leaves too little overlap
-    outward = best + math.copysign(step, best)
-    at_edge = (abs(best) >= rng - step * 1.001
-               or not math.isfinite(_cost(a, b, t, outward, min_overlap)))
-    if 0 < k < shifts.size - 1 and np.isfinite(cost[k - 1]) and np.isfinite(cost[k + 1]):
-        c0, c1, c2 = cost[k - 1], cost[k], cost[k + 1]
-        den = c0 - 2 * c1 + c2
-        if den > 0:
-            best += 0.5 * step * float(c0 - c2) / float(den)
-    return LagEstimate(lag_s=best, range_s=rng, at_edge=bool(at_edge))

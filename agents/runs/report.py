@@ -6,8 +6,10 @@ simulator on the same scenario with zero delay, and writes ``report.json`` (docu
 ``docs/report.schema.json``), ``report.md`` (:mod:`agents.runs.markdown`) and PNG plots
 (:mod:`agents.runs.plots`). Per robot it reports depth and leader, information age (send time
 minus the root's origin time, which the provenance chain carries), the latency each hop
-adds, the motion lag behind its leader (cross-correlation of paths, with the range searched
-and whether the best shift lay at its edge), formation error RMS/max, message counts, and
+adds, the motion lag behind its leader (the shift and gain that best fit its path to its
+leader's, :mod:`agents.lag`, with the range searched, whether the best shift lay at its
+edge, a 95% interval, the window and whether it is too short for the lag), formation error
+RMS/max, message counts, and
 the fleet's events with detection times.
 """
 
@@ -79,10 +81,14 @@ def _resample_rows(rows: list[StateRow], grid: FloatArray,
 
 
 def _lag_fields(est: LagEstimate | None, prefix: str) -> dict[str, Any]:
-    """A robot's motion-lag keys of ``report.json`` from an estimate."""
+    """A robot's motion-lag keys of ``report.json`` from an estimate: the lag, its 95%
+    interval, the window it was measured on and why that is too short (or None)."""
     return {f"{prefix}_s": None if est is None else est.lag_s,
             f"{prefix}_range_s": None if est is None else est.range_s,
-            f"{prefix}_at_edge": False if est is None else est.at_edge}
+            f"{prefix}_at_edge": False if est is None else est.at_edge,
+            f"{prefix}_ci_s": None if est is None else [est.ci_low_s, est.ci_high_s],
+            f"{prefix}_window_s": None if est is None else est.window_s,
+            f"{prefix}_short": None if est is None else est.short}
 
 
 def first_order_hop(sc: Scenario) -> float | None:
