@@ -203,7 +203,8 @@ def feedforward_velocity(mode: Feedforward, sample: Sensed[T]) -> Vec3:
     return _ZERO
 
 
-def hop_lag(knowledge: Knowledge, kp: float, omega: float, control_period: float) -> float | None:
+def hop_lag(knowledge: Knowledge, kp: float, omega: float, control_period: float, *,
+            aligned: bool = False) -> float | None:
     """The first-order motion lag (s) of a follower behind its leader on a sine of angular
     frequency ``omega`` (rad/s): what one hop of a chain adds.
 
@@ -217,10 +218,29 @@ def hop_lag(knowledge: Knowledge, kp: float, omega: float, control_period: float
         lag = atan(omega / kp) / omega + a.
 
     With feed-forward (published or estimated velocity) the loop's lag cancels and only the
-    age remains. The age is the sensing delay plus the mean hold of the samples as the
-    control steps (period ``h``) see them: a sample taken every ``1/rate`` s is used
-    ``0, h, 2h, ...`` after it was taken, on average ``(1/rate - h) / 2`` (0 with every
-    state received, or with ``1/rate <= h``). The robots' first-order velocity response
+    age remains: the mean over control steps (period ``h``) of the step's time minus the
+    stamp of the leader state it uses. A follower's steps fall on its leader's stamps (the
+    reference simulator; the agents, phase-locked, step just after each state arrives), and
+    with a sensing ``rate`` it samples at the instants ``k / rate`` of its own clock, taking
+    the newest state at least ``delay`` old at the instant. A step thus uses a state
+    ``(t - I) + delay + u`` old: ``t - I`` since the sample instant ``I``, and ``u`` from
+    the cut ``I - delay`` back to the newest stamp before it.
+
+    - *Unaligned* (the agents: their clock's grid has any phase to the leader's stamps; and
+      any rate, 7 or 13 Hz at 20 Hz control): the steps fall on the stamps, so the age is
+      ``h ceil((x + delay) / h)`` for ``x = t - I``, which is spread evenly over a sample
+      period ``P = 1/rate``. Its mean is ``(G(delay + P) - G(delay)) / P`` with
+      ``G(y) = h^2 k (k + 1) / 2 + h (k + 1) (y - k h)``, ``k = floor(y / h)`` (the integral
+      of ``h ceil(y / h)``); for ``P`` and ``delay`` whole periods that is
+      ``delay + (1/rate + h) / 2``, and it holds for every fixed phase but 0.
+    - *Aligned* (``aligned=True``: the instants fall on the stamps, ``1/rate`` and ``delay``
+      whole control periods, as in the reference simulator with ``clock_offset=0``):
+      ``u = 0`` and a sample is used ``0, h, 2h, ...`` after it was taken, so the age is
+      ``delay + (1/rate - h) / 2`` (``delay`` with ``1/rate <= h``), one period less.
+
+    With every state received (no ``rate``) the age is ``delay`` (the newest state at least
+    ``delay`` old, with ``delay`` whole control periods), plus the hop's transport in the
+    agents. The robots' first-order velocity response
     (``tau``) sits inside the loop and adds only ``tau (omega/kp)^2 / (1 + (omega/kp)^2)``,
     about 4.5 ms at the defaults (``tau = 0.05`` s, ``kp = 1``, a 20 s period), which is
     left out.
@@ -234,6 +254,9 @@ def hop_lag(knowledge: Knowledge, kp: float, omega: float, control_period: float
         Angular frequency (rad/s) of the leader's motion, > 0.
     control_period : float
         The followers' control period (s).
+    aligned : bool
+        The sample instants fall on the leader's stamps (see above); default the agents'
+        unaligned sampling.
 
     Returns
     -------
@@ -242,12 +265,24 @@ def hop_lag(knowledge: Knowledge, kp: float, omega: float, control_period: float
     """
     if not (omega > 0 and control_period > 0):
         return None
-    hold = 0.0
-    if knowledge.rate is not None:
-        hold = max(1.0 / knowledge.rate - control_period, 0.0) / 2.0
-    age = knowledge.delay + hold
+    age = knowledge.delay
+    if knowledge.rate is not None and aligned:
+        age += max(1.0 / knowledge.rate - control_period, 0.0) / 2.0
+    elif knowledge.rate is not None:
+        age = _unaligned_age(knowledge.delay, 1.0 / knowledge.rate, control_period)
     if knowledge.feedforward != "none":
         return age
     if not kp > 0:
         return None
     return math.atan(omega / kp) / omega + age
+
+
+def _unaligned_age(delay: float, period: float, h: float) -> float:
+    """Mean of ``h ceil((x + delay) / h)`` (s) over ``x`` spread evenly over ``[0, period)``:
+    the sensing age of unaligned sampling (:func:`hop_lag`)."""
+
+    def integral(y: float) -> float:  # of h ceil(u / h) du from 0 to y
+        k = math.floor(y / h + 1e-9)
+        return h * h * k * (k + 1) / 2.0 + h * (k + 1) * max(y - k * h, 0.0)
+
+    return (integral(delay + period) - integral(delay)) / period

@@ -70,6 +70,7 @@ def simulate(
     substeps: int = 5,
     record_every: int = 1,
     knowledge: Knowledge | None = None,
+    clock_offset: float = 0.0,
 ) -> SimResult:
     """Run a formation with zero communication delay.
 
@@ -98,7 +99,13 @@ def simulate(
     knowledge : Knowledge, optional
         What followers of a distributed lead-follower cluster know of their leader
         (feed-forward and sensing, :mod:`cluster.sensing`); default everything, exactly.
-        Sensors sample at the control steps' times.
+        Sensors sample at the instants ``k / rate`` of the followers' clock.
+    clock_offset : float
+        The followers' clock minus the simulated time (s). With 0 the sample instants fall
+        on the control steps and the leader's stamps when ``1/rate`` is a whole number of
+        periods (aligned); any other offset puts them off the stamps as in the robot
+        agents, whose clocks have any phase to their leader's states
+        (:func:`cluster.sensing.hop_lag`).
     """
     if not (duration > 0 and control_period > 0 and substeps >= 1 and record_every >= 1):
         raise SpecificationError("simulate: duration, control_period, substeps must be positive")
@@ -129,7 +136,7 @@ def simulate(
         if k == steps:
             break
         if sensed is not None:
-            sensed.observe(t, pose, vel)
+            sensed.observe(t + clock_offset, pose, vel)
         cmd = law.command(pose, vel, ref, rate, values, rates, control_period)
         for _ in range(substeps):
             robots.step(cmd, h)

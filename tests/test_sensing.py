@@ -142,22 +142,61 @@ def test_knowledge_refuses_bad_values(kw: dict[str, object], match: str) -> None
 @PROPS
 @given(kp=st.floats(0.2, 5.0), period=st.floats(5.0, 60.0), delay=delays,
        rate=st.one_of(st.none(), st.floats(1.0, 40.0)))
-def test_hop_lag_is_the_first_order_phase_plus_the_sensing_age(
+def test_hop_lag_adds_the_loop_s_lag_without_feedforward(
         kp: float, period: float, delay: float, rate: float | None) -> None:
     w = 2 * math.pi / period
-    h = 0.05
-    none = hop_lag(Knowledge("none", rate, delay), kp, w, h)
-    fed = hop_lag(Knowledge("leader_velocity", rate, delay), kp, w, h)
+    none = hop_lag(Knowledge("none", rate, delay), kp, w, 0.05)
+    fed = hop_lag(Knowledge("leader_velocity", rate, delay), kp, w, 0.05)
     assert none is not None and fed is not None
-    hold = 0.0 if rate is None else max(1 / rate - h, 0.0) / 2
-    assert fed == pytest.approx(delay + hold)
-    assert none - fed == pytest.approx(math.atan(w / kp) / w)
     assert 0 < none - fed < 1 / kp  # below the time constant, towards it at low frequency
-    assert hop_lag(Knowledge("none"), 0.0, w, h) is None
+    assert hop_lag(Knowledge("none"), 0.0, w, 0.05) is None
+
+
+def measured_age(rate: float, delay: float, phase: float, h: float = 0.05,
+                 steps: int = 3000) -> float:
+    """Mean age (s) of what a LeaderSensor senses at control steps that fall on its
+    leader's stamps ``phase + j h`` (on the sensor's clock, whose sample instants are
+    ``k / rate``): the agents' sampling, phase-locked to their leader."""
+    sensor: LeaderSensor[None] = LeaderSensor(Knowledge("leader_velocity", rate, delay), 1)
+    ages = []
+    for j in range(steps):
+        t = phase + j * h
+        sensor.observe(t, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None)
+        got = sensor.sensed(t)
+        if got is not None and j * h > delay + 2.0:
+            ages.append(t - got.t)
+    return float(np.mean(ages))
+
+
+@settings(max_examples=30, deadline=None)
+@given(rate=st.sampled_from([1.0, 3.0, 7.0, 9.0, 10.0, 13.0, 17.0, 20.0, 29.0, 40.0]),
+       periods=st.integers(0, 20), phase=st.floats(0.002, 0.048))
+def test_hop_lag_is_the_age_a_sensor_sampling_off_the_stamps_gives(
+        rate: float, periods: int, phase: float) -> None:
+    """The sensing age of unaligned sampling (any phase of the sample grid to the stamps,
+    rates that do not divide the control rate) against the sensor the agents run."""
+    delay = 0.05 * periods
+    age = hop_lag(Knowledge("leader_velocity", rate, delay), 1.0, 0.3, 0.05)
+    assert age is not None
+    assert measured_age(rate, delay, phase) == pytest.approx(age, abs=0.001)
+
+
+@pytest.mark.parametrize("rate", [1.0, 4.0, 5.0, 10.0, 20.0])
+@pytest.mark.parametrize("periods", [0, 6])
+def test_hop_lag_aligned_is_the_age_on_the_stamps(rate: float, periods: int) -> None:
+    """Sample instants on the stamps (phase 0, 1/rate whole periods): one period younger."""
+    delay = 0.05 * periods
+    k = Knowledge("leader_velocity", rate, delay)
+    age = hop_lag(k, 1.0, 0.3, 0.05, aligned=True)
+    assert age is not None
+    assert measured_age(rate, delay, 0.0) == pytest.approx(age, abs=0.001)
+    unaligned = hop_lag(k, 1.0, 0.3, 0.05)
+    assert unaligned == pytest.approx(age + 0.05)
 
 
 def test_hop_lag_matches_a_simulated_first_order_follower() -> None:
-    """The formula against a direct simulation of rdot = kp (y_l(t - a) - y) at 20 Hz."""
+    """The formula against a direct simulation of rdot = kp (y_l(t - a) - y) at 20 Hz, its
+    samples taken on the leader's stamps (aligned)."""
     kp, w, h, delay, rate = 1.0, 2 * math.pi / 20, 0.05, 0.3, 10.0
     t = np.arange(0, 200, h)
     y = np.zeros_like(t)
@@ -169,5 +208,5 @@ def test_hop_lag_matches_a_simulated_first_order_follower() -> None:
     A = np.column_stack([np.sin(w * t[late]), np.cos(w * t[late])])
     s, c = np.linalg.lstsq(A, y[late], rcond=None)[0]
     lag = -math.atan2(c, s) / w
-    want = hop_lag(Knowledge("none", rate, delay), kp, w, h)
+    want = hop_lag(Knowledge("none", rate, delay), kp, w, h, aligned=True)
     assert want is not None and lag == pytest.approx(want, abs=0.01)

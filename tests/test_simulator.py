@@ -236,15 +236,17 @@ def test_simulator_refuses_bad_runs() -> None:
 
 
 # ------------------------------------------------- follower knowledge: the paper's followers
-def run_scenario(name: str, **knowledge: object) -> tuple[SimResult, Scenario]:
+def run_scenario(name: str, clock_offset: float = 0.0,
+                 **knowledge: object) -> tuple[SimResult, Scenario]:
     """A shipped scenario in the reference simulator, its follower knowledge changed by
-    ``knowledge`` (fields of :class:`Knowledge`)."""
+    ``knowledge`` (fields of :class:`Knowledge`), the followers' clock ``clock_offset`` s
+    ahead of the simulated time (0: samples on the leader's stamps)."""
     sc = resolve_scenario(name)
     k = dataclasses.replace(sc.knowledge, **knowledge)  # type: ignore[arg-type]
     sc = sc.with_overrides(knowledge=k)
     return simulate(sc.definition, sc.trajectory, sc.shape, sc.initial, duration=sc.duration,
                     model=sc.model, gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead,
-                    control_period=1.0 / sc.rate, knowledge=k), sc
+                    control_period=1.0 / sc.rate, knowledge=k, clock_offset=clock_offset), sc
 
 
 def lags(res: SimResult, pairs: list[tuple[int, int]]) -> list[float]:
@@ -262,10 +264,11 @@ def lags(res: SimResult, pairs: list[tuple[int, int]]) -> list[float]:
     return out
 
 
-def per_hop(sc: Scenario) -> float:
+def per_hop(sc: Scenario, aligned: bool = True) -> float:
     traj = sc.trajectory
     assert isinstance(traj, SineTrajectory)
-    lag = hop_lag(sc.knowledge, sc.gains.kp, 2 * PI / traj.period, 1.0 / sc.rate)
+    lag = hop_lag(sc.knowledge, sc.gains.kp, 2 * PI / traj.period, 1.0 / sc.rate,
+                  aligned=aligned)
     assert lag is not None
     return lag
 
@@ -307,6 +310,30 @@ def test_feedforward_leaves_only_the_sensing_age(feedforward: str) -> None:
     age = per_hop(sc)
     assert age == pytest.approx(0.325)
     assert l12 == pytest.approx(age, abs=0.03) and l23 == pytest.approx(age, abs=0.03)
+
+
+@pytest.mark.parametrize(("rate", "clock_offset"), [(7.0, 0.0137), (10.0, 0.0311),
+                                                   (13.0, 0.0423)])
+def test_sampling_off_the_stamps_ages_as_the_unaligned_formula_says(
+        rate: float, clock_offset: float) -> None:
+    """The agents' sampling: their sample grid has any phase to the leader's stamps, and
+    7 or 13 Hz do not divide the 20 Hz control rate. With feed-forward each hop trails by
+    the unaligned sensing age, about a control period more than the aligned one."""
+    res, sc = run_scenario("paper_chain_faithful", clock_offset, feedforward="leader_velocity",
+                           rate=rate)
+    age, aligned = per_hop(sc, aligned=False), per_hop(sc, aligned=True)
+    for lag in lags(res, [(0, 1), (1, 2)]):
+        assert lag == pytest.approx(age, abs=0.015)
+        assert abs(lag - aligned) > 0.03
+
+
+def test_without_feedforward_unaligned_sampling_adds_its_age_to_the_loop_s_lag() -> None:
+    res, sc = run_scenario("paper_chain_faithful", 0.0311)  # no feed-forward, 10 Hz, 0.3 s
+    hop = per_hop(sc, aligned=False)
+    assert hop == pytest.approx(1.344, abs=0.001)
+    l12, l23 = lags(res, [(0, 1), (1, 2)])
+    assert l12 == pytest.approx(hop, rel=0.02) and l23 == pytest.approx(hop, rel=0.02)
+    assert l12 > per_hop(sc, aligned=True) + 0.02
 
 
 def test_the_default_shipped_chain_still_lags_by_milliseconds() -> None:

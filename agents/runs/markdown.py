@@ -220,8 +220,10 @@ def _lag_section(rep: Mapping[str, Any]) -> list[str]:
             else "a (the feed-forward cancels the loop's own lag)")
     lines += ["", f"First-order value per hop: {form} = {hop:.3f} s, with omega the sine's "
               "angular frequency, kp the gain and a the sensing age (delay plus the mean hold "
-              "of the samples, (1/rate - control period)/2); behind the root: depth x that. "
-              "Reference: the zero-delay simulator with the same follower knowledge."]
+              "of the samples as the agents sample, off their leader's stamps: "
+              "(1/rate + control period)/2 when 1/rate is whole control periods); behind the "
+              "root: depth x that. Reference: the zero-delay simulator with the same "
+              "follower knowledge, sampling as the agents do."]
     return lines
 
 

@@ -53,6 +53,9 @@ __all__ = ["REFERENCE_TOLERANCE", "RunData", "build_report", "load_run", "write_
 
 #: Final formation errors of run and reference may differ by at most this (m).
 REFERENCE_TOLERANCE = 0.05
+#: The reference's followers sample off their leader's stamps, as the agents do (any phase
+#: but 0 gives the same sensing age, cluster.sensing.hop_lag): this share of a period.
+_REFERENCE_CLOCK_OFFSET = 0.0137
 #: Fewest seconds of common presence for a motion lag to be estimated.
 _LAG_MIN_S = 5.0
 
@@ -369,7 +372,8 @@ def _reference(sc: Scenario, run_final: float | None, recorded: float) -> dict[s
     res = simulate(sc.definition, sc.trajectory, sc.shape, sc.initial, duration=duration,
                    model=sc.model, gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead,
                    mode="centralized" if sc.centralized else "auto",
-                   control_period=1.0 / sc.rate, knowledge=sc.knowledge)
+                   control_period=1.0 / sc.rate, knowledge=sc.knowledge,
+                   clock_offset=_REFERENCE_CLOCK_OFFSET)
     transient = settled_start(duration)
     sim_final = final_error(res.error, res.t, max(transient, 0.8 * duration))
     root_lags = _root_lags(sc, res, transient)
