@@ -1,4 +1,4 @@
-"""The motion-lag estimator (agents.lag) on seeded synthetic sines of the paper's 20 s period:
+"""The motion-lag estimator (agents.runs.lag) on seeded synthetic sines of the paper's 20 s period:
 followers that attenuate (a first-order loop's gain and phase) or are purely delayed, lags of
 0-6 s, windows of 0.4-3 periods, amplitude ratios 0.2-1, up to 1 cm of noise. Its bias, the
 coverage of its 95% interval, and the rule that says when a window is too short."""
@@ -12,7 +12,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from agents.lag import CI_LEVEL, LagEstimate, motion_lag
+from agents.runs.lag import CI_LEVEL, LagEstimate, motion_lag
 
 HZ = 20.0
 PERIOD = 20.0

@@ -12,13 +12,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agents.runs.lag import LAG_RANGE_FRACTION, motion_lag
 from agents.runs.metrics import (
     GRID_HZ,
-    LAG_RANGE_FRACTION,
     clock_offsets,
     formation_error_series,
     formation_errors,
-    motion_lag,
     ntp_samples,
 )
 from agents.scenario.catalog import resolve_scenario

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from agents.runs.metrics import motion_lag
+from agents.runs.lag import motion_lag
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from cluster.base import ClusterDefinition
@@ -251,7 +251,7 @@ def run_scenario(name: str, clock_offset: float = 0.0,
 
 def lags(res: SimResult, pairs: list[tuple[int, int]]) -> list[float]:
     """Delays (s) of robot j's y(t) behind robot i's after the transient, by least squares
-    over the shifted overlap (:func:`agents.runs.metrics.motion_lag`, which the report uses: the
+    over the shifted overlap (:func:`agents.runs.lag.motion_lag`, which the report uses: the
     plain cross-correlation of :func:`path_lag` is biased towards 0 for lags of seconds)."""
     late = res.t >= SETTLED_AFTER
     y = res.poses[late][:, :, 1]

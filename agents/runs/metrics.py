@@ -2,10 +2,8 @@
 
 Clock offsets (NTP-style, from the ``pong`` events that answer the supervisor's probes),
 percentiles, paths resampled on a uniform grid, formation errors (the one function the
-supervisor's live formation error and the report share), the settled part of a run, and
-the motion-lag estimator, which lives in :mod:`agents.lag` (re-exported here: the shift and
-gain that best fit one path to another, with a confidence interval and a flag when the
-window is too short for the lag).
+supervisor's live formation error and the report share) and the settled part of a run.
+The motion-lag estimator is :mod:`agents.runs.lag`.
 
 Clock convention
 ----------------
@@ -23,7 +21,6 @@ from typing import Any, TypedDict
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from agents.lag import LAG_RANGE_FRACTION, LagEstimate, motion_lag
 from cluster.base import ClusterDefinition
 from cluster.exceptions import SingularityError, SpecificationError
 from cluster.formation import effective_tree
@@ -32,15 +29,12 @@ from cluster.leadfollower import LeadFollower
 __all__ = [
     "ABSENT_AFTER",
     "GRID_HZ",
-    "LAG_RANGE_FRACTION",
     "ClockOffset",
-    "LagEstimate",
     "clock_offsets",
     "clock_shift",
     "final_error",
     "formation_error_series",
     "formation_errors",
-    "motion_lag",
     "ntp_samples",
     "percentile",
     "published_count",

@@ -7,7 +7,7 @@ simulator on the same scenario with zero delay, and writes ``report.json`` (docu
 (:mod:`agents.runs.plots`). Per robot it reports depth and leader, information age (send time
 minus the root's origin time, which the provenance chain carries), the latency each hop
 adds, the motion lag behind its leader (the shift and gain that best fit its path to its
-leader's, :mod:`agents.lag`, with the range searched, whether the best shift lay at its
+leader's, :mod:`agents.runs.lag`, with the range searched, whether the best shift lay at its
 edge, a 95% interval, the window and whether it is too short for the lag), formation error
 RMS/max, message counts, and
 the fleet's events with detection times.
@@ -24,16 +24,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.runs.lag import LagEstimate, motion_lag
 from agents.runs.markdown import render_markdown
 from agents.runs.metrics import (
     GRID_HZ,
     ClockOffset,
-    LagEstimate,
     clock_offsets,
     clock_shift,
     final_error,
     formation_error_series,
-    motion_lag,
     percentile,
     published_count,
     resample,
