@@ -70,7 +70,7 @@ class FollowerTick:
         sc = resolve_scenario(scenario)
         self.agent = agent = RobotAgent(sc, robot, SessionSettings())
         agent.node = _NoNode()  # type: ignore[assignment]
-        agent._refresh_tree(time.time())
+        agent.refresh_tree(time.time())
         lead = agent.current_leader
         if lead is None:
             raise ValueError(f"robot {robot} of {scenario} is not a follower")
@@ -91,7 +91,7 @@ class FollowerTick:
     def run(self) -> None:
         """The follower's tick on the prepared state."""
         agent = self.agent
-        agent._on_state(self.key, self.payload, time.time())
+        agent.on_state(self.key, self.payload, time.time())
         agent.last_step = time.time() - 0.05
         agent.step()
 

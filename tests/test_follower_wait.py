@@ -57,7 +57,7 @@ def agent(monkeypatch: pytest.MonkeyPatch) -> RobotAgent:
     a = RobotAgent(sc, sc.ids[2], SessionSettings())
     a.node = _Node()  # type: ignore[assignment]
     a.supervisor_seen = True  # (a quorum: it may be repaired)
-    a._refresh_tree(time.time())
+    a.refresh_tree(time.time())
     assert a.current_leader == 1
     return a
 
@@ -71,13 +71,13 @@ def _arrive(agent: RobotAgent, index: int, seq: int, *, rid: int | None = None,
         payload = encode_state(State(own if rid is None else rid, seq,
                                      time.time() if t is None else t,
                                      (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), role="follower"))
-    agent._mail[index].keep(agent.keys.state(own), payload, time.time())
+    agent.mailboxes[index].keep(agent.keys.state(own), payload, time.time())
 
 
 def _wait_in_thread(agent: RobotAgent, earliest: float, deadline: float) -> tuple[
         threading.Thread, list[tuple[str, float]]]:
     out: list[tuple[str, float]] = []
-    box = agent._mail[agent.current_leader]  # type: ignore[index]
+    box = agent.mailboxes[agent.current_leader]  # type: ignore[index]
 
     def run() -> None:
         out.append((agent.loop.await_leader(box, earliest, deadline), time.monotonic()))
@@ -106,12 +106,12 @@ def test_it_gives_up_at_its_deadline_when_no_state_comes(agent):
 
 def test_a_repair_wakes_it_and_it_waits_on_the_new_leaders_mailbox(agent):
     now = time.monotonic()
-    old = agent._mail[1]
+    old = agent.mailboxes[1]
     t, out = _wait_in_thread(agent, now, now + 60.0)
-    agent._on_alive(agent.keys.alive(agent.sc.ids[1]), False, time.time())  # its leader died
-    assert agent.current_leader == 0 and 0 in agent._mail and 1 not in agent._mail
+    agent.on_alive(agent.keys.alive(agent.sc.ids[1]), False, time.time())  # its leader died
+    assert agent.current_leader == 0 and 0 in agent.mailboxes and 1 not in agent.mailboxes
     until(lambda: not old._armed, PROMPT, "the follower to leave the old leader's mailbox")
-    until(lambda: agent._mail[0]._armed, PROMPT, "the follower to sleep on the new one")
+    until(lambda: agent.mailboxes[0]._armed, PROMPT, "the follower to sleep on the new one")
     assert t.is_alive()  # (no state from the new leader yet: still waiting)
     _arrive(agent, 0, 1)
     t.join(PROMPT)
@@ -143,7 +143,7 @@ def test_only_an_accepted_leader_state_ends_the_wait(agent):
     stale = agent.stale
     _arrive(agent, 1, 4, t=time.time() - 10.0)  # older than the one held
     until(lambda: agent.stale == stale + 1, PROMPT, "the stale one counted")
-    until(lambda: agent._mail[1]._armed, PROMPT, "the follower to sleep on")
+    until(lambda: agent.mailboxes[1]._armed, PROMPT, "the follower to sleep on")
     assert t.is_alive() and not out
     _arrive(agent, 1, 6)
     t.join(PROMPT)

@@ -29,12 +29,14 @@ from agents.bases.sim import SimulatedBase
 from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.core.roster import Roster
 from agents.robot.hardware import make_base
+from agents.robot.inbox import Inbox
 from agents.robot.link import Link, LinkImpairment
 from agents.robot.loop import ControlLoop
 from agents.robot.potential import PotentialMember
 from agents.robot.repair import Membership, Rejoin
 from agents.robot.roles import Follower, Leader, Member, Role
 from agents.robot.timing import TIMINGS, Timing
+from agents.robot.tree import TreeRepair
 from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import CONTROL_MODES, ControlMode, Scenario
 from cluster.leadfollower import LeadFollower
@@ -54,7 +56,7 @@ _log = logging.getLogger(__name__)
 #: A neighbour state older than this many control periods (at least 0.5 s) is stale.
 STALE_PERIODS = 10
 
-class RobotAgent(FleetService):
+class RobotAgent(Inbox, TreeRepair, FleetService):
     """One robot of a fleet.
 
     Parameters
@@ -124,7 +126,7 @@ class RobotAgent(FleetService):
         #: otherwise the states of each robot wait in a mailbox until the control tick takes
         #: them (no hand-over to the loop per state); a delaying link needs the loop
         self.polled = not self.direct and not self.link.delays
-        self._mail: dict[int, Mailbox] = {}
+        self.mailboxes: dict[int, Mailbox] = {}
         self.current_leader: int | None = None
         #: the supervisor's token is seen (with a majority of robots, a quorum: see quorum)
         self.supervisor_seen = False
@@ -133,8 +135,8 @@ class RobotAgent(FleetService):
         self.halted: str | None = None  # why the robot is braked to rest, if it is
         #: robots lost (their token went): a potential-field member re-wires around them
         self.lost: set[int] = set()
-        self._subscribed: set[int] = set()
-        self._tree_known = False
+        self.subscribed: set[int] = set()
+        self.tree_known = False
         self.arrival: float | None = None  # monotonic time the current leader's state came
         self.seq = self.stale = 0
         #: a follower's steps that took no new leader state (at its deadline, or on its
@@ -158,13 +160,13 @@ class RobotAgent(FleetService):
             node.subscribe(self.keys.cmd(self.id), self._on_command, latest_only=True)
         elif self.membership is None:
             for j in sorted(self.dependencies):
-                self._listen(j)
-            node.watch_liveliness(self.keys.supervisor_alive, self._on_supervisor)
-            node.watch_liveliness(self.keys.all_alive, self._on_alive)
+                self.listen(j)
+            node.watch_liveliness(self.keys.supervisor_alive, self.on_supervisor)
+            node.watch_liveliness(self.keys.all_alive, self.on_alive)
         else:
-            node.watch_liveliness(self.keys.supervisor_alive, self._on_supervisor)
-            node.watch_liveliness(self.keys.all_alive, self._on_alive)
-            self._refresh_tree(time.time())
+            node.watch_liveliness(self.keys.supervisor_alive, self.on_supervisor)
+            node.watch_liveliness(self.keys.all_alive, self.on_alive)
+            self.refresh_tree(time.time())
         self.event("started", {
             "role": self.role.name, "mode": self.mode, "rate": self.rate, "timing": self.timing,
             "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
@@ -177,47 +179,6 @@ class RobotAgent(FleetService):
     def finish(self) -> None:
         self.base.stop()  # a real robot is left at rest
 
-    def _listen(self, index: int) -> None:
-        """Subscribe to robot ``index``'s state (once); an event-mode follower handles it on
-        the Zenoh thread."""
-        if index in self._subscribed or self.node is None:
-            return
-        self._subscribed.add(index)
-        key = self.keys.state(self.sc.ids[index])
-        if self.polled:
-            self._mail[index] = self.node.mailbox(key)
-        else:
-            self.node.subscribe(key, self._on_state, latest_only=not self.direct,
-                                direct=self.direct)
-
-    def collect(self) -> None:
-        """Take the states that arrived since the last tick from the mailboxes, each robot's
-        in order (on the control thread, holding the node's lock): every one is checked, as
-        if it had been handled on arrival."""
-        node = self.node
-        for box in list(self._mail.values()):
-            for key, payload, t_recv in box.take():
-                try:
-                    self._on_state(key, payload, t_recv)
-                except Exception:  # counted and logged; the stream and the step go on
-                    if node is not None:
-                        node.handler_failed(key)
-
-    # ---------------------------------------------------------------------------- handlers
-    def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
-        rid = self.robot_of(key)
-        if rid is None:
-            self.reject("id_mismatch", key, "not a robot key")
-            return
-        msg = self.decode_or_reject(key, payload, State, rid=rid, received=t_recv)
-        if msg is None:
-            return
-        self.received += 1
-        # a delayed state is accepted later on the loop: holding the node's lock there, as
-        # everything does that the control thread may be reading
-        self.link.deliver(self._accept_locked if self.link.delays else self._accept_state,
-                          msg, t_recv)
-
     def _on_command(self, key: str, payload: bytes, t_recv: float) -> None:
         """This robot's ``cmd`` key (a centralized member): decode, check, keep the newest."""
         msg = self.decode_or_reject(key, payload, Command, rid=self.id, received=t_recv)
@@ -226,169 +187,6 @@ class RobotAgent(FleetService):
         self.received += 1
         if not self.member.take(msg, time.time()):
             self.stale += 1
-
-    def _accept_locked(self, msg: State, t_recv: float) -> None:
-        node = self.node
-        if node is None:
-            return
-        with node.lock:
-            self._accept_state(msg, t_recv)
-
-    def _accept_state(self, msg: State, t_recv: float) -> None:
-        j = self.sc.ids.index(msg.id)
-        now = t_recv if self.polled else time.time()  # (a mailbox is read after the arrival)
-        if self.heard.offer(msg, now) != "newer":
-            self.stale += 1  # reordered, duplicated or shadowed (agents/core/ordering.py)
-            return
-        node = self.node
-        if self.membership is not None and self.membership.heard(j, msg.role == "rejoining"):
-            if not self.direct:
-                self._refresh_tree(now)  # on the loop: apply the repair before stepping
-            elif node is not None:  # on a Zenoh thread: repair (and subscribe) on the loop,
-                node.call_soon(lambda: self._refresh_tree(time.time()))
-                return  # and do not step against a tree not applied yet
-        if j == self.current_leader and self.role is self.follower_role:
-            self.arrival = time.monotonic() - max(0.0, time.time() - t_recv)
-            self.news += 1
-            if self.mode == "event":
-                self.step()  # event-driven: act on the new leader state right away
-
-    def _on_alive(self, key: str, alive: bool, t: float) -> None:
-        if self.stopping:
-            return  # a fleet stopping together: no repair (and no subscribing) on the way out
-        rid = self.robot_of(key)
-        if rid is None or rid not in self.sc.ids or rid == self.id:
-            return
-        j = self.sc.ids.index(rid)
-        if self.membership is None:  # potential field: re-wire around the lost robots
-            (self.lost.discard if alive else self.lost.add)(j)
-            if not alive:
-                self.heard.forget(j)
-            if isinstance(self.role, PotentialMember):
-                for k in self.role.rewired(frozenset(self.lost), t):
-                    self._listen(k)
-            return
-        if alive:
-            self.membership.appeared(j)
-            if j in self.membership.pending:
-                # hear it say it is back in its place: any robot, not only an ancestor (a
-                # replacement root may be a sibling), until it has rejoined
-                self._listen(j)
-        else:
-            self.membership.lost(j)
-            self.heard.forget(j)
-        self._refresh_tree(t)
-
-    def _on_supervisor(self, key: str, alive: bool, t: float) -> None:
-        if self.stopping:
-            return
-        self.supervisor_seen = alive
-        if self.membership is not None:
-            self._refresh_tree(t)
-
-    @property
-    def ancestors(self) -> frozenset[int]:
-        """This robot's ancestors in the designed tree (the robots it may come to follow)."""
-        d = self.membership.definition if self.membership is not None else None
-        out: set[int] = set()
-        if d is not None:
-            p = int(d.parents[self.index])
-            while p >= 0:
-                out.add(p)
-                p = int(d.parents[p])
-        return frozenset(out)
-
-    def quorum(self) -> bool:
-        """Whether this robot may lead: it sees the supervisor or a strict majority of the
-        fleet's robots (itself included). A robot cut off from both (a partitioned host) must
-        not take over the trajectory on its own: it halts and rejoins when it is back."""
-        if self.membership is None:
-            seen = self.sc.n - len(self.lost - {self.index})
-        else:
-            seen = len(self.membership.alive | {self.index})
-        return self.supervisor_seen or 2 * seen > self.sc.n
-
-    def halt(self, reason: str, detail: dict[str, object]) -> None:
-        """The robot brakes to rest (its command is zero) because of ``reason``: say so once."""
-        if not self.track.started:
-            return  # at rest anyway; a halt that lasts into the run is said once it starts
-        if self.halted != reason:
-            # the event may not get out (a partitioned host): the log says it too
-            _log.warning("%s: halt (%s): braking to rest; %s", self.name, reason, detail)
-            self.event("halt", {"reason": reason, "brake_after_s": self.stale_after, **detail})
-        self.halted = reason
-
-    def unhalt(self) -> None:
-        """The robot has fresh information again."""
-        self.halted = None
-
-    # ----------------------------------------------------------------------------- repair
-    def _refresh_tree(self, t_detect: float) -> None:
-        """Apply the repair rule; follow the new leader and announce a change."""
-        if self.membership is None or self.leader_role is None or self.follower_role is None:
-            return
-        values, _, version = self.shape.current(time.time())
-        lead = self.membership.tree(values, version).leader_of(self.index)
-        quorum = self.quorum()
-        if not quorum and not self.cut_off:
-            self.cut_off = True
-            self.rejoin.resumed()  # back in the fleet, it must first earn its place again
-            self.halt("no_quorum", {
-                "sees": sorted(self.sc.ids[j] for j in self.membership.alive | {self.index}),
-                "of": self.sc.n, "supervisor": self.supervisor_seen})
-        elif quorum and self.cut_off:
-            self.cut_off = False
-        halted = lead is None and not quorum  # no leader and no right to lead: stand still
-        role = self.follower_role if lead is not None or halted else self.leader_role
-        if lead == self.current_leader and role is self.role and (
-                lead is None or lead in self._subscribed):
-            self._prune()  # (a robot that rejoined is no longer heard)
-            return
-        old = self.current_leader
-        old_box = self._mail.get(old) if old is not None else None
-        if lead is not None:
-            self._listen(lead)  # (its mailbox first: the control thread looks for it)
-        self.current_leader = lead
-        self.news = 0  # (counted against the leader followed)
-        self._prune()
-        self.role = role
-        if old_box is not None:
-            old_box.wake()  # a control thread asleep on it follows the new leader now
-        first, self._tree_known = not self._tree_known, True
-        if first and lead == self.membership.definition.leader_of(self.index):
-            return  # the tree as designed: nothing was repaired
-        self.event("repair", {
-            "old_leader": None if old is None else self.sc.ids[old],
-            "new_leader": None if lead is None else self.sc.ids[lead],
-            "role": self.role.name, "detect_ms": max(0.0, (time.time() - t_detect) * 1000.0),
-            "alive": sorted(self.sc.ids[j] for j in self.membership.alive | {self.index})})
-
-    def _prune(self) -> None:
-        """Drop the subscriptions a repair made that the tree no longer needs: keep the
-        leader and the robots still rejoining (to hear them say they are back)."""
-        if self.membership is None or self.node is None:
-            return
-        keep = set(self.membership.pending)
-        if self.current_leader is not None:
-            keep.add(self.current_leader)
-        for j in sorted(self._subscribed - keep):
-            self._subscribed.discard(j)
-            self._mail.pop(j, None)
-            self.heard.forget(j)
-            self.node.unsubscribe(self.keys.state(self.sc.ids[j]))
-
-    def fresh(self, j: int, now: float) -> State | None:
-        """Robot ``j``'s latest state if it is usable and not stale."""
-        return self.heard.fresh(j, now, self.stale_after)
-
-    def heard_since(self, j: int) -> float | None:
-        """When robot ``j``'s newest state was taken (None: none kept)."""
-        h = self.heard.get(j)
-        return None if h is None else h[1]
-
-    def leader_state(self, now: float) -> State | None:
-        """The current leader's fresh state, or None."""
-        return None if self.current_leader is None else self.fresh(self.current_leader, now)
 
     # ---------------------------------------------------------------------------- control
     def step(self) -> None:
@@ -452,11 +250,11 @@ class RobotAgent(FleetService):
     def leader_mailbox(self) -> Mailbox | None:
         """The mailbox of the current leader's states (None: no leader, or not polled)."""
         lead = self.current_leader
-        return None if lead is None else self._mail.get(lead)
+        return None if lead is None else self.mailboxes.get(lead)
 
     def stop(self, reason: str = "requested", exit_code: int | None = None) -> None:
         super().stop(reason, exit_code)
-        for box in list(self._mail.values()):
+        for box in list(self.mailboxes.values()):
             box.wake()  # the control thread sees the stop now, not at its next slice
 
     def stats_detail(self) -> dict[str, object]:
