@@ -24,7 +24,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agents.fleet.drill import parse_clock, parse_fault, run_drill
+from agents.fleet.drill import run_drill
+from agents.fleet.faultspec import parse_clock, parse_fault
 from agents.runs.faults import measure
 from agents.runs.rundir import read_faults
 from agents.scenario.catalog import resolve_scenario

@@ -25,7 +25,7 @@ from typing import Any
 
 import pytest
 
-from agents.fleet.drill import check_overlaps, parse_clock, parse_fault
+from agents.fleet.faultspec import check_overlaps, parse_clock, parse_fault
 from agents.fleet.netns import NetnsError, check_tools
 from agents.runs.rundir import read_faults
 from agents.scenario.errors import ScenarioError
