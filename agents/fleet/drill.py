@@ -1,17 +1,17 @@
 """A fleet across three hosts (network namespaces) with network faults injected while it runs:
 ``clusterspace hosts``.
 
-:func:`run_drill` builds the hosts (:class:`agents.fleet.netns.Hosts`), starts one Zenoh router per
-host, connected to each other (or one router on host A, ``--one-router``), the supervisor on
+:func:`run_drill` builds the hosts (:class:`agents.fleet.netns.Hosts`), starts one Zenoh router
+per host, connected to each other (or one router on host A, ``--one-router``), the supervisor on
 host A and the robots round robin over the hosts (robot index k on host ``HOSTS[k % 3]``, so
-every edge of a chain crosses hosts), each process a client of its host's router. An observer
-in the hub waits until every robot runs the trajectory; from then on the faults are applied on
-schedule (:class:`~agents.fleet.faultspec.NetFault`): a host partitioned and healed, packet loss on a host's link, a
-host's router killed and restarted. A host's clock can be shifted from its processes' start
-(libfaketime, ``--clock B=+0.25``). Each fault is a line of ``faults.jsonl``, so the report's
-timeline shows it. The observer also samples the fleet's formation error and writes
-``drill.json``: per fault its detection, repair and rejoin times, peak and final formation
-error and the messages lost (bench/netfaults.py prints them).
+every edge of a chain crosses hosts), each process a client of its host's router. An observer in
+the hub waits until every robot runs the trajectory; from then on the faults are applied on
+schedule (:class:`~agents.fleet.faultspec.NetFault`): a host partitioned and healed, packet loss
+on a host's link, a host's router killed and restarted. A host's clock can be shifted from its
+processes' start (libfaketime, ``--clock B=+0.25``). Each fault is a line of ``faults.jsonl``,
+so the report's timeline shows it. The observer also samples the fleet's formation error and
+writes ``drill.json``: per fault its detection, repair and rejoin times, peak and final
+formation error and the messages lost (bench/netfaults.py prints them).
 
 Every exit path (the end of the run, an error, SIGINT or SIGTERM) stops the processes, the
 supervisor writing its report, and removes the namespaces, links and nftables tables.
