@@ -29,7 +29,6 @@ from agents.runs.rundir import (
     REJECTED_TOPIC,
     SUPERVISOR_TOPIC,
     recording_path,
-    recordings,
 )
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
@@ -45,8 +44,7 @@ from transport.flags import add_session_args
 from transport.jsonform import json_schema, to_jsonable
 from transport.messages import KINDS, Event, Shape, TrajectoryMsg
 
-__all__ = ["LIVELINESS_TOPIC", "REJECTED_TOPIC", "Supervisor", "add_parser", "recording_path",
-           "recordings", "run"]
+__all__ = ["Supervisor", "add_parser", "run"]
 
 _log = logging.getLogger(__name__)
 

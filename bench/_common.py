@@ -26,6 +26,7 @@ from types import FrameType
 
 from agents.core import procs as _procs
 from agents.fleet.spawner import Spawner
+from agents.runs import metrics
 
 __all__ = [
     "REPO",
@@ -57,14 +58,10 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 # ------------------------------------------------------------------------------ statistics
 def percentile(values: Sequence[float], q: float) -> float:
-    """The ``q``-th percentile (0..100) with linear interpolation; NaN when empty."""
-    if not values:
-        return math.nan
-    xs = sorted(values)
-    pos = (len(xs) - 1) * q / 100.0
-    lo = math.floor(pos)
-    hi = min(lo + 1, len(xs) - 1)
-    return xs[lo] + (xs[hi] - xs[lo]) * (pos - lo)
+    """The report's ``q``-th percentile (0..100, :func:`agents.runs.metrics.percentile`), as
+    NaN when ``values`` is empty: the tables print it as ``-`` and a ratio with it is NaN."""
+    p = metrics.percentile(values, q)
+    return math.nan if p is None else p
 
 
 def median(xs: Sequence[float]) -> float:

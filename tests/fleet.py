@@ -24,13 +24,14 @@ from pathlib import Path
 from typing import Literal
 
 from agents.core import procs
-from agents.runs.rundir import FleetKeys, read_faults, read_pids
+from agents.runs.rundir import read_faults, read_pids
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from tests.waiting import until_async
 from transport.bridge import Node
 from transport.codec import decode
 from transport.config import SessionSettings, free_port
+from transport.keys import FleetKeys
 from transport.messages import Event, State, TrajectoryMsg
 
 __all__ = ["REPO", "FleetHarness", "RunFleet", "ScriptFleet"]

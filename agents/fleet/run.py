@@ -43,7 +43,6 @@ from agents.fleet.plan import FleetError, Plan, TopologyChoice, plan_fleet
 from agents.robot.link import link_argv
 from agents.runs.rundir import (
     REPORT_MD,
-    FleetKeys,
     RunDirError,
     log_path,
     new_run_dir,
@@ -57,9 +56,10 @@ from transport.bridge import Node
 from transport.codec import decode
 from transport.config import SessionSettings
 from transport.exceptions import MessageError, TransportError
+from transport.keys import FleetKeys
 from transport.messages import Event, TrajectoryMsg
 
-__all__ = ["FINISH_NOTE_WAIT", "Follower", "add_parser", "run", "run_fleet", "viewer_line"]
+__all__ = ["FINISH_NOTE_WAIT", "RunProgress", "add_parser", "run", "run_fleet", "viewer_line"]
 
 #: Longest wait (s), once the run is over by the clock, for the supervisor to note it.
 FINISH_NOTE_WAIT = 3.0
@@ -100,7 +100,7 @@ class _Tail:
 
 
 @dataclass
-class Follower:
+class RunProgress:
     """What ``run`` knows about its fleet while it runs.
 
     Attributes
@@ -213,7 +213,7 @@ class Follower:
         return ""
 
 
-async def _follow(f: Follower, watch: SessionSettings, stop: asyncio.Event) -> str:
+async def _follow(f: RunProgress, watch: SessionSettings, stop: asyncio.Event) -> str:
     """Follow the fleet until it is finished, its supervisor exits or ``stop`` is set.
 
     The session is a client of the fleet's endpoint, which a slow machine may open late (the
@@ -245,7 +245,7 @@ async def _follow(f: Follower, watch: SessionSettings, stop: asyncio.Event) -> s
         await node.close()
 
 
-async def _watch(f: Follower, node: Node, stop: asyncio.Event) -> str:
+async def _watch(f: RunProgress, node: Node, stop: asyncio.Event) -> str:
     """The body of :func:`_follow` on an open session."""
     node.subscribe(f.keys.trajectory, f.on_trajectory)
     node.subscribe(f.keys.events, f.on_event)
@@ -362,7 +362,7 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
     if view_port is not None:
         out.write(f"[run] {viewer_line(view_port, run_dir)}\n")
         out.flush()
-    f = Follower(fleet, length, out, quiet)
+    f = RunProgress(fleet, length, out, quiet)
     interrupted = False
     why = "error"
 

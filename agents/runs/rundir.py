@@ -16,8 +16,8 @@ and ``runs/current`` is a symlink to the latest run folder (``clusterspace run``
 ``clusterspace fleet start`` both set it), which the launch scripts use by default.
 
 It also names the recording's own topics (liveliness changes, rejected messages, supervisor
-notes) and re-exports :class:`transport.keys.FleetKeys`, the fleet's Zenoh keys, so that
-nothing outside ``transport/`` rebuilds key strings.
+notes); a run's Zenoh keys come from :class:`transport.keys.FleetKeys`
+(:attr:`FleetRecord.keys`), so nothing outside ``transport/`` builds key strings.
 """
 
 from __future__ import annotations
@@ -44,7 +44,6 @@ __all__ = [
     "SUPERVISOR_TOPIC",
     "Fault",
     "FaultKind",
-    "FleetKeys",
     "FleetRecord",
     "ProcEntry",
     "RunDirError",
