@@ -55,7 +55,7 @@ __all__ = [
 
 #: Zenoh's thread pools for a small process (a robot agent), as ``ZENOH_RUNTIME``: one worker
 #: thread for the application pool and one for the network pool, with the accept, receive and
-#: transmit work handed over to the application pool (BENCHMARKS.md, 2026-12-21). Receiving
+#: transmit work handed over to the application pool (measured in BENCHMARKS.md). Receiving
 #: and sending then share one thread: a handler that waits (for ``Node.lock``, say) holds up
 #: the session's sending and keep-alives too, which is why a handler must never block for
 #: long and why a put under the lock must not use ``congestion="block"`` (no agent does).

@@ -1,21 +1,18 @@
 """Keeping a Python thread state on the Zenoh threads that run Python callbacks.
 
-zenoh-python runs a callback declared with ``indirect=False`` (a :class:`transport.bridge.
-Mailbox`, a ``direct`` subscription) on the Zenoh thread that received the sample. That
-thread is not a Python thread: each call takes the GIL with ``PyGILState_Ensure`` and gives it
-back with ``PyGILState_Release``, and since nothing else holds the thread's Python state, the
-release deletes it and the next call builds a new one. :func:`keep_thread_state`, called at
-the top of such a callback, takes one more ``PyGILState_Ensure`` reference on the calling
-thread, once, and never gives it back: the release after each call then only drops the GIL,
-and the state is reused (``bench/threadstate.py``: medians of 152 and 202 us of CPU per
-message, both ends, against 374 and 373 us, on loopback; BENCHMARKS.md). The states are
-freed with the interpreter at exit, when every session is closed and no callback runs any
-more; the state of a Zenoh thread that ends before that would not be freed (one small
-object per such thread). None was seen to end: with the agents' pools
-(:data:`transport.config.SMALL_RUNTIME`) and with Zenoh's defaults, a subscriber's
-``indirect=False`` callbacks ran on the same one (two) native thread ids over five bursts of
-50 samples 14 s apart (eclipse-zenoh 1.10.2, 2026-12-21). The threads that did end in the
-idle gaps, two in each run, never ran a callback.
+zenoh-python runs a callback declared with ``indirect=False`` (a
+:class:`transport.mailbox.Mailbox`, a ``direct`` subscription) on the Zenoh thread that
+received the sample. That thread is not a Python thread: each call takes the GIL with
+``PyGILState_Ensure`` and gives it back with ``PyGILState_Release``, and since nothing else
+holds the thread's Python state, the release deletes it and the next call builds a new one.
+:func:`keep_thread_state`, called at the top of such a callback, takes one more
+``PyGILState_Ensure`` reference on the calling thread, once, and never gives it back: the
+release after each call then only drops the GIL, and the state is reused
+(``bench/threadstate.py`` measures the saving; BENCHMARKS.md). The states are freed with the
+interpreter at exit, when every session is closed and no callback runs any more; the state of a
+Zenoh thread that ends before that would not be freed (one small object per such thread). With
+the agents' pools (:data:`transport.config.SMALL_RUNTIME`) and with Zenoh's defaults, the
+threads that run ``indirect=False`` callbacks are long-lived (BENCHMARKS.md records the check).
 """
 
 from __future__ import annotations
