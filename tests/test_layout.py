@@ -69,3 +69,39 @@ def test_no_module_grows_past_the_house_limit() -> None:
             if n > SHORTER.get(rel, LIMIT):
                 long[rel] = n
     assert long == {}
+
+
+#: What each package of agents/ may import (besides itself, cluster and transport), as its
+#: ``__init__`` docstring says; cluster imports nothing of the project, transport only cluster.
+ALLOWED = {
+    "agents.scenario": set(),
+    "agents.core": {"agents.scenario"},
+    "agents.bases": {"agents.core", "agents.scenario"},
+    "agents.robot": {"agents.core", "agents.scenario", "agents.bases"},
+    "agents.runs": {"agents.core", "agents.scenario"},
+    "agents.views": {"agents.core", "agents.scenario", "agents.runs"},
+    "agents.controller": {"agents.core", "agents.scenario"},
+    "agents.supervisor": {"agents.core", "agents.scenario", "agents.runs", "agents.views"},
+    "agents.fleet": {"agents.core", "agents.scenario", "agents.bases", "agents.robot",
+                     "agents.runs", "agents.views"},
+}
+
+
+def _package(module: str) -> str:
+    parts = module.split(".")
+    return ".".join(parts[:2]) if parts[0] == "agents" and len(parts) > 1 else parts[0]
+
+
+def test_each_package_imports_only_what_it_may() -> None:
+    bad = set()
+    for mod, outs in import_graph(REPO).items():
+        here = _package(mod)
+        allowed = {here, "cluster", "transport"} | ALLOWED.get(here, set())
+        if here == "transport":
+            allowed = {"transport", "cluster"}
+        elif here == "cluster":
+            allowed = {"cluster"}
+        elif here in ("agents.cli", "agents"):
+            continue
+        bad |= {(mod, o) for o in outs if _package(o) not in allowed}
+    assert bad == set()

@@ -1,2 +1,5 @@
 """Robot bases an agent drives: the interface, the simulated base, the ROS 2 base and its
-stand-in robot."""
+stand-in robot.
+
+May import: ``agents.core``, ``agents.scenario``, ``cluster``, ``transport``.
+"""

@@ -14,7 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from agents.runs.rundir import RunDirError
+from agents.core.errors import UsageError
 from cluster.exceptions import SpecificationError
 from transport.exceptions import ConfigError
 from transport.security import KeysError
@@ -25,9 +25,10 @@ __all__ = ["EXIT_USAGE", "USAGE_ERRORS", "AddParser", "build_parser", "main_of"]
 EXIT_USAGE = 2
 
 #: What a command raises for bad input: the message names the file, key or flag
-#: (:class:`~agents.scenario.errors.ScenarioError` is a SpecificationError).
+#: (:class:`~agents.scenario.errors.ScenarioError` is a SpecificationError,
+#: :class:`~agents.runs.rundir.RunDirError` a UsageError).
 USAGE_ERRORS: tuple[type[Exception], ...] = (SpecificationError, ConfigError, KeysError,
-                                             RunDirError, FileNotFoundError)
+                                             UsageError, FileNotFoundError)
 
 
 #: A command module's ``add_parser``: adds its subcommand(s) to ``ArgumentParser.add_subparsers()``.

@@ -29,6 +29,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
+from agents.core.errors import UsageError
 from transport.keys import FleetKeys
 
 __all__ = [
@@ -93,7 +94,7 @@ FaultKind = Literal["KILL", "STOP", "TERM", "CONT", "INT", "RESTART", "PARTITION
                     "LOSS", "CLOCK"]
 
 
-class RunDirError(ValueError):
+class RunDirError(UsageError):
     """A run folder's file is missing or malformed; the message names the file and key."""
 
 

@@ -1,1 +1,5 @@
-"""Scenario files: the dataclasses, parsing and the shipped catalogue of fleet runs."""
+"""Scenario files: the dataclasses, parsing, the ``[bases]`` table, and the catalogue of shipped
+(``shipped/*.toml``) and generated (``chain:N``) fleet runs.
+
+May import: ``cluster``, ``transport`` (its errors). Nothing else of ``agents``.
+"""
