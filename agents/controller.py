@@ -34,7 +34,7 @@ from transport.bridge import Node
 from transport.codec import encode
 from transport.config import SessionSettings
 from transport.flags import add_session_args
-from transport.messages import Command, State
+from transport.messages import Command
 
 __all__ = ["CentralController", "add_parser", "run"]
 
@@ -90,15 +90,9 @@ class CentralController(FleetService):
 
     # ---------------------------------------------------------------------------- handlers
     def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
-        rid = self.robot_of(key)
-        if rid is None:
-            self.reject("id_mismatch", key, "not a robot key")
-            return
-        msg = self.decode_or_reject(key, payload, State, rid=rid, received=t_recv)
-        if msg is None:
-            return
-        self.received += 1
-        self.roster.offer(msg, time.time())
+        msg = self.state_of(key, payload, t_recv)
+        if msg is not None:
+            self.roster.offer(msg, time.time())
 
     def _on_alive(self, key: str, alive: bool, t: float) -> None:
         j = self.roster.index(self.robot_of(key))

@@ -226,9 +226,7 @@ class Node(Session):
             if direct:
                 raise ConfigError(f"subscribe {key_expr!r}: batch and direct exclude each other")
         session = self._require_open("subscribe")
-        loop = self._loop
-        if loop is None:
-            raise TransportError(f"node {self.name!r}: subscribe: no event loop")
+        loop = self._require_loop("subscribe")
         callback: Any
         if batch is not None:
             self._subscribe_batched(session, loop, key_expr, handler, float(batch),
@@ -322,9 +320,7 @@ class Node(Session):
             If the node is not open or Zenoh refuses the key expression.
         """
         session = self._require_open("subscribe_attached")
-        loop = self._loop
-        if loop is None:
-            raise TransportError(f"node {self.name!r}: subscribe_attached: no event loop")
+        loop = self._require_loop("subscribe_attached")
         self._declare_subscriber(session, key_expr,
                                  fifo_callback(loop, self.stats, self._deliver, attached=handler))
 
@@ -422,9 +418,7 @@ class Node(Session):
             If the node is not open or Zenoh refuses the key expression.
         """
         session = self._require_open("watch_liveliness")
-        loop = self._loop
-        if loop is None:
-            raise TransportError(f"node {self.name!r}: watch_liveliness: no event loop")
+        loop = self._require_loop("watch_liveliness")
         on_sample = liveliness_callback(loop, self._deliver_liveliness, on_change)
         try:
             subscriber = session.liveliness().declare_subscriber(key_expr, on_sample, history=True)

@@ -271,8 +271,11 @@ class Session:
             raise TransportError(f"node {self.name!r}: {what}: the node is {state}")
         return session
 
-
-    # --- logging ---
+    def _require_loop(self, what: str) -> asyncio.AbstractEventLoop:
+        loop = self._loop
+        if loop is None:
+            raise TransportError(f"node {self.name!r}: {what}: no event loop")
+        return loop
 
     # --- logging ---
 

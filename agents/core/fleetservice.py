@@ -216,6 +216,19 @@ class FleetService(Service):
             return None
         return msg
 
+    def state_of(self, key: str, payload: bytes, t_recv: float) -> State | None:
+        """The state a sample on a robot's state key carries, counted as received; None (the
+        reason counted) when the key names no robot or the payload is refused
+        (:meth:`decode_or_reject`)."""
+        rid = self.robot_of(key)
+        if rid is None:
+            self.reject("id_mismatch", key, "not a robot key")
+            return None
+        msg = self.decode_or_reject(key, payload, State, rid=rid, received=t_recv)
+        if msg is not None:
+            self.received += 1
+        return msg
+
     def robot_of(self, key: str) -> int | None:
         """The robot id a state/command key names (None if it names none)."""
         try:

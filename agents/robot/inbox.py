@@ -42,18 +42,11 @@ class InboxHost(Protocol):
     subscribed: set[int]
     mailboxes: dict[int, Mailbox]
     stale_after: float
-    received: int
     stale: int
     arrival: float | None
     news: int
 
-    def robot_of(self, key: str) -> int | None: ...
-
-    def reject(self, reason: str, key: str, detail: str = "") -> None: ...
-
-    def decode_or_reject(self, key: str, payload: bytes, expect: type[State], *,
-                         rid: int | None = None, received: float | None = None
-                         ) -> State | None: ...
+    def state_of(self, key: str, payload: bytes, t_recv: float) -> State | None: ...
 
     def on_state(self, key: str, payload: bytes, t_recv: float) -> None: ...
 
@@ -111,14 +104,9 @@ class Inbox:
                         node.handler_failed(key)
 
     def on_state(self: InboxHost, key: str, payload: bytes, t_recv: float) -> None:
-        rid = self.robot_of(key)
-        if rid is None:
-            self.reject("id_mismatch", key, "not a robot key")
-            return
-        msg = self.decode_or_reject(key, payload, State, rid=rid, received=t_recv)
+        msg = self.state_of(key, payload, t_recv)
         if msg is None:
             return
-        self.received += 1
         # a delayed state is accepted later on the loop: holding the node's lock there, as
         # everything does that the control thread may be reading
         self.link.deliver(self.accept_locked if self.link.delays else self.accept_state,
