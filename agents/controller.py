@@ -76,6 +76,10 @@ class CentralController(FleetService):
     def token(self) -> str:
         return self.keys.controller_alive
 
+    @property
+    def events_key(self) -> str:
+        return self.keys.controller_events
+
     def setup(self, node: Node) -> None:
         node.subscribe(self.keys.all_states, self._on_state, latest_only=True)
         self.follow_plan(node)

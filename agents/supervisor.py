@@ -21,6 +21,7 @@ from typing import Any, TextIO
 
 from agents.core.flags import own_settings, scenario_arg
 from agents.core.fleetservice import FleetService
+from agents.core.probes import ProbeBook
 from agents.core.service import run_service
 from agents.runs.recorder import Recorder
 from agents.runs.report import write_report
@@ -39,6 +40,7 @@ from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
 from transport.codec import decode, decode_state, encode
 from transport.config import SessionSettings
+from transport.events import decode_event
 from transport.exceptions import MessageError
 from transport.flags import add_session_args
 from transport.jsonform import json_schema, to_jsonable
@@ -127,6 +129,7 @@ class Supervisor(FleetService):
         self.recorder: Recorder | None = None
         self.finished = False
         self._adopt: asyncio.Event | None = None
+        self.probes = ProbeBook()  # the pings sent, and which sender answered each
         # the fleet as the supervisor sees it (its roster: each robot's newest state and
         # liveness), and the recording's Foxglove channels made from it (agents/views/scene.py)
         self.watch = FleetWatch(scenario)
@@ -166,7 +169,14 @@ class Supervisor(FleetService):
         if key.endswith("/alive"):
             return
         try:
-            msg = decode(payload)
+            # an event is its key's sender's: its robot field must be the key's (rejected and
+            # counted if not), and a pong counts only once per ping it answers
+            msg = (decode_event(self.keys, key, payload)[0] if key.endswith("/events")
+                   else decode(payload))
+            if isinstance(msg, Event) and msg.what == "pong":
+                why = self.probes.answer(key, msg.detail.get("t1"), t_recv)
+                if why:
+                    raise MessageError("value", "detail.t1", f"pong: {why}")
         except MessageError as exc:
             self.rejects.add(exc.reason)
             self._record(REJECTED_TOPIC, "clusterspace.Rejected", _REJECTED_SCHEMA,
@@ -319,8 +329,10 @@ class Supervisor(FleetService):
             ticks += 1
             self._publish_trajectory()
             if ticks % 2 == 1 and self.node is not None:  # clock probe every 2 s
+                t1 = time.time()
+                self.probes.sent(t1, t1)  # (pongs are taken on this loop too)
                 self.node.publish(self.keys.clock, encode(
-                    Event(t=time.time(), what="ping", robot=None, detail={"t1": time.time()})))
+                    Event(t=t1, what="ping", robot=None, detail={"t1": t1})))
             with self._locked():  # (the roster takes states on Zenoh's thread)
                 err = self.formation_error()
             t = None if self.track.t0 is None else time.time() - self.track.t0
@@ -338,6 +350,10 @@ class Supervisor(FleetService):
     def token(self) -> str:
         return self.keys.supervisor_alive
 
+    @property
+    def events_key(self) -> str:
+        return self.keys.supervisor_events
+
     def _locked(self) -> contextlib.AbstractContextManager[object]:
         """The node's lock, or nothing to hold when there is no node."""
         return contextlib.nullcontext() if self.node is None else self.node.lock
@@ -352,8 +368,8 @@ class Supervisor(FleetService):
         node.subscribe(self.keys.all_states, self._on_state, direct=True)
         node.subscribe(self.keys.all_states, self._on_any, batch=STATE_BATCH)
         node.subscribe(self.keys.all_cmds, self._on_any, latest_only=True)
-        for key in (self.keys.trajectory, self.keys.shape, self.keys.events, self.keys.clock,
-                    self.keys.inject):
+        for key in (self.keys.trajectory, self.keys.shape, *self.keys.event_keys,
+                    self.keys.clock, self.keys.inject):
             node.subscribe(key, self._on_any)
         node.watch_liveliness(self.keys.all_alive, self._on_alive)
         node.watch_liveliness(self.keys.controller_alive, self._on_alive)

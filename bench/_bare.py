@@ -14,7 +14,7 @@ strict codec, the controller or the plant.
   ``/clock`` (callbacks that only keep the bytes);
 - it declares the liveliness token ``<prefix>/robot/<id>/alive`` and subscribes to the fleet's
   tokens ``<prefix>/robot/*/alive`` (with history), as a lead-follower agent does;
-- it publishes a stats event on ``<prefix>/events`` every 2 s, as an agent does.
+- it publishes a stats event on ``<prefix>/robot/<ID>/events`` every 2 s, as an agent does.
 
 ``--role router`` is a plain Zenoh router listening on ``--listen``. ``--role check`` opens
 and closes one session and exits 0: ``scale.py`` runs it to validate a ``ZENOH_RUNTIME``
@@ -104,7 +104,8 @@ class Robot:
                                                         cb(self._state_callback(f))))
         drop = zenoh.CongestionControl.DROP
         self.pub = session.declare_publisher(f"{p}/robot/{ns.id}/state", congestion_control=drop)
-        self.events = session.declare_publisher(f"{p}/events", congestion_control=drop)
+        self.events = session.declare_publisher(f"{p}/robot/{ns.id}/events",
+                                                congestion_control=drop)
         self.seq = 0
         self.sent = 0
         self.role = "follower" if ns.follow else "leader"

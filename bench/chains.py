@@ -198,7 +198,8 @@ async def run_agents(K: int, mode: str, variant: Variant | None, args: argparse.
             # would come at the moment the state's follower needs the machine
             watched = keys.all_states if args.observer == "all" else keys.state(tail_id)
             node.subscribe(watched, on_state, batch=OBSERVER_BATCH)
-            node.subscribe(keys.events, on_event)
+            for key in keys.event_keys:
+                node.subscribe(key, on_event)
             if args.spawn == "fork" or (args.spawn == "auto" and n > FORK_THRESHOLD):
                 # as clusterspace run starts a fleet this large
                 group.spawner = Spawner(group.log_dir / "spawner.log", cwd=REPO)

@@ -653,7 +653,15 @@ def test_fleet_keys() -> None:
     assert keys.supervisor_alive == "clusterspace/demo-1_a/supervisor/alive"
     assert keys.trajectory == "clusterspace/demo-1_a/trajectory"
     assert keys.shape == "clusterspace/demo-1_a/shape"
-    assert keys.events == "clusterspace/demo-1_a/events"
+    assert keys.robot_events(3) == "clusterspace/demo-1_a/robot/3/events"
+    assert keys.controller_events == "clusterspace/demo-1_a/controller/events"
+    assert keys.supervisor_events == "clusterspace/demo-1_a/supervisor/events"
+    assert keys.event_sender(keys.robot_events(3)) == ("robot", 3)
+    assert keys.event_sender(keys.supervisor_events) == ("supervisor", None)
+    assert keys.event_sender(keys.controller_events) == ("controller", None)
+    for other in (keys.state(3), keys.all_robot_events, "clusterspace/demo-1_a/events",
+                  "clusterspace/other/supervisor/events", keys.robot(3) + "/events/x"):
+        assert keys.event_sender(other) is None, other
     assert keys.inject == "clusterspace/demo-1_a/inject"
     assert keys.all_cmds == "clusterspace/demo-1_a/robot/*/cmd"
     assert keys.everything == "clusterspace/demo-1_a/**"

@@ -26,11 +26,12 @@ from cluster.formation import effective_tree
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
 from tests.fleet import REPO
+from transport.access import access_control, fleet_grants
 from transport.config import SessionSettings, build_config
 from transport.exceptions import ConfigError
 from transport.flags import add_session_args, settings_from_args
 from transport.keys import FleetKeys
-from transport.security import access_control, check_identity, fleet_grants
+from transport.security import check_identity
 
 SC = resolve_scenario("chain:3")
 
@@ -173,7 +174,7 @@ def test_access_control_rights_per_identity():
     ids = [r["id"] for r in acl["rules"]]
     assert len(ids) == len(set(ids))
     r2 = _rules_of(acl, "robot2")
-    assert r2["put"]["key_exprs"] == [keys.state(2), keys.events]
+    assert r2["put"]["key_exprs"] == [keys.state(2), keys.robot_events(2)]
     assert r2["put"]["flows"] == ["ingress"] and r2["put"]["messages"] == ["put"]
     assert r2["token"]["key_exprs"] == [keys.alive(2)]
     assert keys.state(1) in r2["subscribe"]["key_exprs"]
@@ -187,7 +188,8 @@ def test_access_control_rights_per_identity():
     central = scenario_access(resolve_scenario("paper_centralized_line"))
     ckeys = FleetKeys(resolve_scenario("paper_centralized_line").fleet)
     ctrl = _rules_of(central, "controller")
-    assert all(k.endswith("/cmd") or k == ckeys.events for k in ctrl["put"]["key_exprs"])
+    assert all(k.endswith("/cmd") or k == ckeys.controller_events
+               for k in ctrl["put"]["key_exprs"])
     assert ctrl["subscribe"]["key_exprs"][0] == ckeys.all_states
     for subject in acl["subjects"]:
         assert subject["cert_common_names"] == [subject["id"]]

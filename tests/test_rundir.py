@@ -42,7 +42,7 @@ def test_pids_round_trip(tmp_path):
     back = read_pids(tmp_path)
     assert back == rec
     assert list(back.procs) == ["router", "agent1"]  # start order kept
-    assert back.keys.events == "clusterspace/chain3/events"
+    assert back.keys.supervisor_events == "clusterspace/chain3/supervisor/events"
     doc = json.loads((tmp_path / PIDS).read_text())
     assert doc["format"] == 1 and doc["procs"]["agent1"]["pid"] == 11
     assert not list(tmp_path.glob(".*tmp"))  # the temporary file is gone

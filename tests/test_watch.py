@@ -75,9 +75,15 @@ def test_malformed_and_foreign_messages_are_dropped_and_counted():
     keys = w.keys
     w.on_state(keys.state(1), b"\xc1", 1.0)
     w.on_state(keys.state(1), encode_state(_state(2, 1, 1.0, (0.0, 0.0, 0.0))), 1.0)  # id
-    w.on_event(keys.events, b"not msgpack", 1.0)
+    w.on_event(keys.robot_events(1), b"not msgpack", 1.0)
     w.on_state(keys.state(7), encode_state(_state(7, 1, 1.0, (0.0, 0.0, 0.0))), 1.0)
-    assert w.rejected == 4
+    # an event in another robot's name, or in a robot's on the supervisor's key
+    w.on_event(keys.robot_events(1), encode(Event(t=1.0, what="stats", robot=2,
+                                                   detail={"rejected": 9})), 1.0)
+    w.on_event(keys.supervisor_events, encode(Event(t=1.0, what="stats", robot=2,
+                                                    detail={"rejected": 9})), 1.0)
+    assert w.rejected == 6
+    assert w.robots[2].rejected != 9
     assert all(v.state is None for v in w.robots.values())
 
 
@@ -104,9 +110,10 @@ def test_rejoining_and_silent_robots():
 
 def test_events_shown_and_stats_counted():
     w = _chain_watch(2)
-    w.on_event(w.keys.events, encode(Event(t=1.0, what="stats", robot=2,
-                                           detail={"rejected": 7})), 1.0)
-    w.on_event(w.keys.events, encode(Event(t=2.0, what="pong", robot=2, detail={})), 2.0)
+    w.on_event(w.keys.robot_events(2), encode(Event(t=1.0, what="stats", robot=2,
+                                                    detail={"rejected": 7})), 1.0)
+    w.on_event(w.keys.robot_events(2), encode(Event(t=2.0, what="pong", robot=2, detail={})),
+               2.0)
     w.take_event(Event(t=3.0, what="repair", robot=2,
                        detail={"old_leader": 1, "new_leader": None, "role": "leader"}))
     w.take_event(Event(t=4.0, what="inject_refused", robot=None,

@@ -13,7 +13,9 @@ Modules
 ``keys``         the key expressions of a fleet (:class:`FleetKeys`)
 ``config``       :class:`SessionSettings` and the ``zenoh.Config`` they build
 ``flags``        the session's command-line flags (:func:`add_session_args`)
-``security``     mutual TLS and the router's access rules (``--secure``)
+``security``     mutual TLS and the identities of a secure fleet (``--secure``)
+``access``       what each identity may do: the router's access rules (``--secure``)
+``events``       events bound to their sender's key
 ``session``      a session's life cycle from asyncio: open, close, exit hook
 ``bridge``       :class:`Node`: publishing, subscribing and liveliness on a session
 ``callbacks``    the Zenoh-thread callbacks of the subscriptions, the handler types
@@ -42,17 +44,24 @@ Everything of one fleet lives under ``clusterspace/<fleet>`` (:class:`FleetKeys`
     clusterspace/<fleet>/robot/<id>/state    State     robot <id>, at its control rate
     clusterspace/<fleet>/robot/<id>/cmd      Command   centralized controller -> robot <id>
     clusterspace/<fleet>/robot/<id>/alive    liveliness token of robot <id>
+    clusterspace/<fleet>/robot/<id>/events   Event       robot <id> (robot = <id>) -> recorder
     clusterspace/<fleet>/controller/alive    liveliness token of the centralized controller
+    clusterspace/<fleet>/controller/events   Event       controller (robot = nil)
     clusterspace/<fleet>/supervisor/alive    liveliness token of the supervisor
+    clusterspace/<fleet>/supervisor/events   Event       supervisor (robot = nil): finished,
+                                                         inject_accepted / inject_refused
     clusterspace/<fleet>/trajectory          TrajectoryMsg  supervisor -> leaders / controller
     clusterspace/<fleet>/shape               Shape       supervisor -> controllers
-    clusterspace/<fleet>/events              Event       anyone -> supervisor / recorder
+    clusterspace/<fleet>/clock               Event       ping, supervisor -> all (each answers
+                                                         with a pong on its own events key)
     clusterspace/<fleet>/inject              TrajectoryMsg or Shape requested at run time;
                                              the supervisor checks and relays it
 
 A robot subscribes only to the state keys of the robots its controller block depends on (its
 leader, its graph neighbours); the centralized controller subscribes to
-``clusterspace/<fleet>/robot/*/state``; a recorder to ``clusterspace/<fleet>/**``.
+``clusterspace/<fleet>/robot/*/state``; a recorder to ``clusterspace/<fleet>/**``. Every event
+is on its sender's key, and a receiver takes the sender from the key (:mod:`transport.events`):
+an event whose ``robot`` disagrees with its key is rejected (``id_mismatch``).
 
 Messages
 --------

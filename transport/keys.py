@@ -7,16 +7,24 @@ fleet::
     clusterspace/<fleet>/robot/<id>/state    State of robot <id>, published by that robot
     clusterspace/<fleet>/robot/<id>/cmd      Command for robot <id> (centralized controller)
     clusterspace/<fleet>/robot/<id>/alive    liveliness token of robot <id>
+    clusterspace/<fleet>/robot/<id>/events   Event of robot <id> (its agent; ``robot`` = <id>)
     clusterspace/<fleet>/controller/alive    liveliness token of the centralized controller
+    clusterspace/<fleet>/controller/events   Event of the controller (``robot`` = nil)
     clusterspace/<fleet>/supervisor/alive    liveliness token of the supervisor
+    clusterspace/<fleet>/supervisor/events   Event of the supervisor (``robot`` = nil):
+                                             ``finished``, ``inject_accepted``/``_refused``
     clusterspace/<fleet>/trajectory          Trajectory (supervisor -> leaders)
     clusterspace/<fleet>/shape               Shape (supervisor -> controllers)
-    clusterspace/<fleet>/events              Event (anyone -> supervisor / recorder)
     clusterspace/<fleet>/clock               Event "ping" (supervisor -> all; answered by
-                                             "pong" events, NTP-style clock offsets)
+                                             "pong" events on each sender's events key,
+                                             NTP-style clock offsets)
     clusterspace/<fleet>/inject              Trajectory or Shape to validate and apply
                                              (clusterspace inject -> supervisor)
-    clusterspace/<fleet>/inject              run-time injection requests (-> supervisor)
+
+Every event is on its sender's key: a receiver takes the sender from the key
+(:meth:`FleetKeys.event_sender`), never from the payload, so the router's rules bind each event
+to the identity that sent it. :attr:`FleetKeys.event_keys` are the three key expressions a
+follower subscribes to.
 
 Robot ids are integers >= 0, written in plain decimal (no sign, no leading zeros).
 """
@@ -24,16 +32,32 @@ Robot ids are integers >= 0, written in plain decimal (no sign, no leading zeros
 from __future__ import annotations
 
 import re
+from typing import Literal, NamedTuple
 
 from transport.exceptions import ConfigError
 
-__all__ = ["ROOT", "FleetKeys"]
+__all__ = ["ROOT", "EventSender", "FleetKeys"]
 
 #: First chunk of every clusterspace key expression.
 ROOT = "clusterspace"
 
 _FLEET_RE = re.compile(r"[A-Za-z0-9_-]+")
 _RID_RE = re.compile(r"0|[1-9][0-9]*")
+
+
+class EventSender(NamedTuple):
+    """Who sent an event, as its key says: ``kind`` and, for a robot, its id.
+
+    Attributes
+    ----------
+    kind : {"robot", "controller", "supervisor"}
+    robot : int or None
+        The robot id (``kind == "robot"``), else None: what the event's ``robot`` field must
+        hold.
+    """
+
+    kind: Literal["robot", "controller", "supervisor"]
+    robot: int | None = None
 
 
 def _check_rid(rid: object) -> int:
@@ -196,10 +220,53 @@ class FleetKeys:
         """Key of formation-shape updates, ``.../shape``."""
         return f"{self._prefix}/shape"
 
+    def robot_events(self, rid: int) -> str:
+        """Key of robot ``rid``'s events (its agent's, only), ``.../robot/<rid>/events``."""
+        return f"{self.robot(rid)}/events"
+
     @property
-    def events(self) -> str:
-        """Key of events (faults, mode changes, notes), ``.../events``."""
-        return f"{self._prefix}/events"
+    def all_robot_events(self) -> str:
+        """Key expression matching every robot's events, ``.../robot/*/events``."""
+        return f"{self._prefix}/robot/*/events"
+
+    @property
+    def controller_events(self) -> str:
+        """Key of the centralized controller's events, ``.../controller/events``."""
+        return f"{self._prefix}/controller/events"
+
+    @property
+    def supervisor_events(self) -> str:
+        """Key of the supervisor's events, ``.../supervisor/events``."""
+        return f"{self._prefix}/supervisor/events"
+
+    @property
+    def event_keys(self) -> tuple[str, str, str]:
+        """What a follower of every event subscribes to: every robot's, the controller's and
+        the supervisor's events keys."""
+        return (self.all_robot_events, self.controller_events, self.supervisor_events)
+
+    def event_sender(self, key: str) -> EventSender | None:
+        """Who may send events on ``key``, or None when it is no events key of this fleet.
+
+        Parameters
+        ----------
+        key : str
+            A key, for example ``"clusterspace/demo/robot/3/events"``.
+
+        Returns
+        -------
+        EventSender or None
+            ``EventSender("robot", 3)``, ``EventSender("controller")`` or
+            ``EventSender("supervisor")``.
+        """
+        if key == self.supervisor_events:
+            return EventSender("supervisor")
+        if key == self.controller_events:
+            return EventSender("controller")
+        rid = self.robot_id_from_key(key)
+        if rid is not None and key == self.robot_events(rid):
+            return EventSender("robot", rid)
+        return None
 
     @property
     def clock(self) -> str:

@@ -113,6 +113,15 @@ class FleetService(Service):
         """Key of this process's liveliness token."""
         raise NotImplementedError
 
+    @property
+    def events_key(self) -> str:
+        """Key this process publishes its events on: its own (``robot/<id>/events`` for a
+        robot's agent), so the router's rules bind each event to its sender."""
+        if self.robot is None:
+            raise NotImplementedError(f"{type(self).__name__}: a process without a robot id "
+                                      "names its events key")
+        return self.keys.robot_events(self.robot)
+
     def setup(self, node: Node) -> None:
         """Declare this process's subscriptions (the node is open, the token declared)."""
 
@@ -132,7 +141,7 @@ class FleetService(Service):
         async with Node(self.settings, name=self.name,
                         close_timeout=self.close_timeout) as node:
             self.node = node
-            node.declare_publisher(self.keys.events)
+            node.declare_publisher(self.events_key)
             node.declare_token(self.token)
             with node.lock:
                 self.setup(node)
@@ -240,13 +249,13 @@ class FleetService(Service):
             return rid
 
     def event(self, what: str, detail: dict[str, object]) -> None:
-        """Publish an event on the fleet's ``events`` key."""
+        """Publish an event on this process's :attr:`events_key`."""
         node = self.node
         if node is None:
             return
         ev = Event(t=time.time(), what=what, robot=self.robot, detail=dict(detail))
         try:
-            node.publish(self.keys.events, encode(ev))
+            node.publish(self.events_key, encode(ev))
         except MessageError:
             _log.exception("%s: could not encode event %s", self.name, what)
 
@@ -262,7 +271,8 @@ class FleetService(Service):
         node.subscribe(self.keys.clock, self.on_ping)
 
     def on_ping(self, key: str, payload: bytes, t_recv: float) -> None:
-        """Answer a clock probe on ``events`` (NTP-style: t1 sent, t2 received, t3 answered)."""
+        """Answer a clock probe with a pong on :attr:`events_key` (NTP-style: t1 sent, t2
+        received, t3 answered)."""
         msg = self.decode_or_reject(key, payload, Event)
         if msg is None:
             return

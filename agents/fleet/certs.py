@@ -2,7 +2,8 @@
 
 ``clusterspace keys SCENARIO --out DIR`` (:func:`issue_fleet`) writes into DIR a fleet CA
 (``ca.pem``, ``ca.key``) and one certificate and private key per identity, the identity being
-the certificate's common name: ``robot<ID>`` for each robot of the scenario, ``controller``,
+the certificate's common name: ``robot<ID>`` for each robot of the scenario, ``base<ID>`` for
+each ROS 2 robot's base (its stand-in or its own rmw_zenoh session), ``controller``,
 ``supervisor``, ``router``, ``observer`` (read-only) and ``operator`` (``clusterspace inject``).
 Private keys are mode 0600; nothing is overwritten without ``force``. :func:`issue_robot`
 adds a certificate for one more robot id from the CA already in DIR.
@@ -38,6 +39,7 @@ from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from cluster.leadfollower import LeadFollower
 from cluster.potential import PotentialField
+from transport.access import RosBase, access_control, fleet_grants, ros2_base
 from transport.keys import FleetKeys
 from transport.security import (
     ACCESS_FILE,
@@ -45,9 +47,8 @@ from transport.security import (
     CA_KEY,
     FIXED_IDENTITIES,
     KeysError,
-    access_control,
+    base_identity,
     check_identity,
-    fleet_grants,
     robot_identity,
     router_config,
     write_router_config,
@@ -61,6 +62,7 @@ __all__ = [
     "issue_fleet",
     "issue_robot",
     "robot_sources",
+    "ros2_bases",
     "run",
     "scenario_access",
 ]
@@ -73,8 +75,21 @@ _LOOPBACK_IPS = ("127.0.0.1", "::1")
 
 
 def fleet_identities(sc: Scenario) -> list[str]:
-    """Every identity of ``sc``'s fleet: its robots, then the fixed identities."""
-    return [*(robot_identity(r) for r in sc.ids), *FIXED_IDENTITIES]
+    """Every identity of ``sc``'s fleet: its robots, its ROS 2 robots' bases (``base<ID>``),
+    then the fixed identities."""
+    return [*(robot_identity(r) for r in sc.ids),
+            *(base_identity(r) for r in sorted(ros2_bases(sc))), *FIXED_IDENTITIES]
+
+
+def ros2_bases(sc: Scenario) -> dict[int, RosBase]:
+    """The ROS 2 keys of each ROS 2 robot of ``sc`` (``[bases]`` with ``base = "ros2"``)."""
+    out = {}
+    for i, rid in enumerate(sc.ids):
+        b = sc.base_of(i)
+        if b.is_ros2:
+            out[rid] = ros2_base(b.key_format, b.domain_id, b.namespace, b.cmd_vel, b.odom,
+                                 b.bridge_prefix)
+    return out
 
 
 # ------------------------------------------------------------------------------ issuing
@@ -220,7 +235,7 @@ def issue_fleet(sc: Scenario, out: Path, *, force: bool = False, days: int = DEF
 
 
 def issue_robot(out: Path, rid: int, fleet: str, *, force: bool = False,
-                days: int = DEFAULT_DAYS) -> list[Path]:
+                days: int = DEFAULT_DAYS, base: bool = False) -> list[Path]:
     """Issue a certificate for robot ``rid`` from the CA already in ``out``.
 
     Parameters
@@ -233,6 +248,8 @@ def issue_robot(out: Path, rid: int, fleet: str, *, force: bool = False,
         Fleet name (the certificate's organization).
     force, days
         As for :func:`issue_fleet`.
+    base : bool, default False
+        Issue the certificate of the robot's ROS 2 base (``base<rid>``) instead.
 
     Returns
     -------
@@ -246,7 +263,7 @@ def issue_robot(out: Path, rid: int, fleet: str, *, force: bool = False,
     """
     days = _check_days(days)
     out = Path(out)
-    ident = check_identity(robot_identity(rid))
+    ident = check_identity(base_identity(rid) if base else robot_identity(rid))
     try:
         ca_cert = x509.load_pem_x509_certificate((out / CA_CERT).read_bytes())
         ca_key = serialization.load_pem_private_key((out / CA_KEY).read_bytes(), None)
@@ -308,7 +325,8 @@ def scenario_access(sc: Scenario) -> dict[str, Any]:
     """The router's ``access_control`` object for ``sc`` (default deny); see
     :func:`transport.security.fleet_grants` for what each identity may do."""
     keys = FleetKeys(sc.fleet)
-    return access_control(fleet_grants(keys, robot_sources(sc), commands=sc.centralized), keys)
+    return access_control(fleet_grants(keys, robot_sources(sc), commands=sc.centralized,
+                                       ros2=ros2_bases(sc)), keys)
 
 
 def add_parser(sub: Any) -> None:
@@ -342,6 +360,9 @@ def run(ns: argparse.Namespace) -> int:
         written = []
         for rid in ns.robot:
             written += issue_robot(ns.out, rid, sc.fleet, force=ns.force, days=ns.days)
+            if rid in ros2_bases(sc):  # and its ROS 2 base's
+                written += issue_robot(ns.out, rid, sc.fleet, force=ns.force, days=ns.days,
+                                       base=True)
             if rid not in sc.ids:
                 print(f"note: robot {rid} is not in {sc.source}'s robots.ids: the router's "
                       "rules grant it nothing until the scenario lists it", file=sys.stderr)

@@ -17,7 +17,8 @@ from agents.scenario.errors import ScenarioError
 from cluster.exceptions import SpecificationError
 from cluster.trajectory import check_speed, trajectory_from_spec
 from transport.bridge import Node
-from transport.codec import decode, encode
+from transport.codec import encode
+from transport.events import decode_event
 from transport.flags import add_session_args
 from transport.keys import FleetKeys
 from transport.messages import Event, Shape, TrajectoryMsg
@@ -88,15 +89,15 @@ def run(ns: argparse.Namespace) -> int:
         answer: asyncio.Future[Event] = asyncio.get_running_loop().create_future()
 
         def on_event(key: str, payload: bytes, t: float) -> None:
-            try:
-                ev = decode(payload, Event)
+            try:  # the supervisor's answer, on its own key
+                ev, _ = decode_event(keys, key, payload)
             except ValueError:
                 return
             if ev.what in ("inject_accepted", "inject_refused") and not answer.done():
                 answer.set_result(ev)
 
         async with Node(settings, name="inject") as node:
-            node.subscribe(keys.events, on_event)
+            node.subscribe(keys.supervisor_events, on_event)
             deadline = time.monotonic() + ns.timeout
             while time.monotonic() < deadline and not answer.done():
                 node.publish(keys.inject, encode(msg))

@@ -9,6 +9,7 @@ from typing import Any
 
 from agents.core.flags import own_settings
 from agents.core.service import Service, run_service
+from transport.access import rules_problem
 from transport.bridge import Node
 from transport.config import SessionSettings
 from transport.flags import add_session_args
@@ -36,6 +37,9 @@ def add_parser(sub: Any) -> None:
     """The ``clusterspace router`` subcommand."""
     p = sub.add_parser("router", help="run a Zenoh router for fleets across machines")
     add_session_args(p)
+    p.add_argument("--allow-any-certificate", action="store_true",
+                   help="with --secure but no access rules: let any certificate of the CA put "
+                        "and subscribe anything (without it such a router is refused)")
     p.set_defaults(run=run)
 
 
@@ -44,10 +48,13 @@ def run(ns: argparse.Namespace) -> int:
     if ns.mode is None and ns.secure is not None:
         ns.mode = "router"
     settings = own_settings(ns, "router")
-    if settings.secure is not None and (
-            settings.config_file is None
-            or "access_control" not in settings.config_file.read_text(encoding="utf-8")):
-        print("clusterspace router: warning: --secure without access rules (--config "
-              "DIR/access.json5 from `clusterspace keys`): any certificate of the CA may put "
-              "and subscribe anything", file=sys.stderr)
+    problem = rules_problem(settings.config_file) if settings.secure is not None else ""
+    if problem and not ns.allow_any_certificate:
+        print(f"clusterspace router: --secure without access rules ({problem}): give --config "
+              "DIR/access.json5 from `clusterspace keys`, or --allow-any-certificate to let "
+              "any certificate of the CA put and subscribe anything", file=sys.stderr)
+        return 2
+    if problem:
+        print(f"clusterspace router: warning: --allow-any-certificate ({problem}): any "
+              "certificate of the CA may put and subscribe anything", file=sys.stderr)
     return run_service(Router(settings))

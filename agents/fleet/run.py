@@ -55,9 +55,10 @@ from agents.views.session import open_node
 from transport.bridge import Node
 from transport.codec import decode
 from transport.config import SessionSettings
+from transport.events import decode_event
 from transport.exceptions import MessageError, TransportError
 from transport.keys import FleetKeys
-from transport.messages import Event, TrajectoryMsg
+from transport.messages import TrajectoryMsg
 
 __all__ = ["FINISH_NOTE_WAIT", "RunProgress", "add_parser", "run", "run_fleet", "viewer_line"]
 
@@ -155,11 +156,11 @@ class RunProgress:
         # for the supervisor
 
     def on_event(self, key: str, payload: bytes, t: float) -> None:
-        try:
-            ev = decode(payload, Event)
+        try:  # the sender is the key's: `finished` counts only from the supervisor's
+            ev, sender = decode_event(self.keys, key, payload)
         except MessageError:
             return
-        if ev.what == "finished" and ev.robot is None and not self.finished:
+        if ev.what == "finished" and sender.kind == "supervisor" and not self.finished:
             self.finished = "the supervisor's finished event"
         elif ev.what in _RELAYED:
             who = f"robot {ev.robot}" if ev.robot is not None else "controller"
@@ -248,7 +249,8 @@ async def _follow(f: RunProgress, watch: SessionSettings, stop: asyncio.Event) -
 async def _watch(f: RunProgress, node: Node, stop: asyncio.Event) -> str:
     """The body of :func:`_follow` on an open session."""
     node.subscribe(f.keys.trajectory, f.on_trajectory)
-    node.subscribe(f.keys.events, f.on_event)
+    for key in f.keys.event_keys:
+        node.subscribe(key, f.on_event)
     node.watch_liveliness(f.keys.everything, f.on_alive)
     last_check = last_note = 0.0
     while not stop.is_set():

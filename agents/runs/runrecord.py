@@ -209,6 +209,7 @@ def load_run(run_dir: Path, scenario: Scenario | None = None) -> RunRecord:
     metadata = read_metadata(files[0])
     sc = scenario or scenario_from_metadata(run_dir, metadata)
     keys = FleetKeys(sc.fleet)
+    legacy_events = f"{keys.prefix}/events"
     rec = RunRecord(scenario=sc, t0=None, complete=all(recording_complete(f) for f in files),
                     metadata=metadata, files=files)
     for m in (m for f in files for m in read_recording(f)):
@@ -228,7 +229,12 @@ def load_run(run_dir: Path, scenario: Scenario | None = None) -> RunRecord:
         elif m.topic == keys.trajectory:
             if rec.t0 is None or int(d.get("rev", 0)) == 1:
                 rec.t0 = float(d["t0"]) if rec.t0 is None else min(rec.t0, float(d["t0"]))
-        elif m.topic == keys.events:
+        elif (sender := keys.event_sender(m.topic)) is not None or m.topic == legacy_events:
+            # the sender is the key's (the supervisor records only events that agree with
+            # their key; a recording made before per-sender keys has them all on one key)
+            if sender is not None and d.get("robot") != sender.robot:
+                rec.rejected["id_mismatch"] += 1
+                continue
             rec.events.append(cast(EventRow, {**d, "recv": m.log_time}))
         elif m.topic == LIVELINESS_TOPIC:
             rec.liveliness.append(cast(LivelinessRow, dict(d)))

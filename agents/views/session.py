@@ -138,7 +138,8 @@ async def _follow_on(watch: FleetWatch, node: Node, stop: asyncio.Event,
     k = watch.keys
     # every state meets the ordering rule on arrival (none is dropped for a stale one first)
     node.subscribe(k.all_states, watch.on_state, direct=True)
-    node.subscribe(k.events, watch.on_event)
+    for key in k.event_keys:  # every sender's own events key
+        node.subscribe(key, watch.on_event)
     node.subscribe(k.trajectory, watch.on_trajectory)
     node.subscribe(k.shape, watch.on_shape)
     node.watch_liveliness(k.everything, watch.on_alive)

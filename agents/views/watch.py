@@ -29,6 +29,7 @@ from agents.views.events import WatchedEvent, watched
 from cluster.exceptions import SpecificationError
 from cluster.leadfollower import LeadFollower
 from transport.codec import decode, decode_state
+from transport.events import decode_event
 from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 from transport.messages import Event, Shape, State, TrajectoryMsg
@@ -252,9 +253,10 @@ class FleetWatch:
             view.ages.append(view.info_age_ms)
 
     def on_event(self, key: str, payload: bytes, t_recv: float) -> None:
-        """A payload on ``events``."""
+        """A payload on an events key: taken as its key's sender's (one whose ``robot`` field
+        names another sender is counted in :attr:`rejected`)."""
         try:
-            ev = decode(payload, Event)
+            ev, _ = decode_event(self.keys, key, payload)
         except MessageError:
             self.rejected += 1
             return
