@@ -154,8 +154,7 @@ class FleetHarness:
         await node.open()
         self.node = node
         node.subscribe(self.keys.all_states, self._on_state)
-        for key in self.keys.event_keys:
-            node.subscribe(key, self._on_event)
+        node.subscribe(f"{self.keys.prefix}/**/events", self._on_event)  # every sender's
         node.subscribe(self.keys.trajectory, self._on_trajectory)
         node.watch_liveliness(self.keys.prefix + "/**", self._on_alive)
         return node

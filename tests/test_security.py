@@ -67,8 +67,7 @@ def _start_router(keys_dir: Path, log: Path, rules: bool) -> tuple[subprocess.Po
     endpoint = f"tls/127.0.0.1:{port}"
     cmd = [sys.executable, "-m", "agents.cli", "router", "--secure", str(keys_dir),
            "--listen", endpoint]
-    if rules:
-        cmd += ["--config", str(keys_dir / ACCESS_FILE)]
+    cmd += ["--config", str(keys_dir / ACCESS_FILE)] if rules else ["--allow-any-certificate"]
     proc = procs.start(cmd, log, cwd=REPO)
     def listening() -> bool:
         with socket.socket() as s:
@@ -97,7 +96,7 @@ def router(keys_dir: Path) -> Iterator[str]:
 @pytest.fixture
 def open_router(keys_dir: Path, tmp_path: Path) -> Iterator[str]:
     """Control: a router with the same TLS but no access rules."""
-    proc, endpoint = _start_router(keys_dir, tmp_path / "router.log", rules=False)
+    proc, endpoint = _start_router(keys_dir, tmp_path / "router.log", rules=False)  # on purpose
     try:
         yield endpoint
     finally:
@@ -318,8 +317,7 @@ class SecureRunFleet(RunFleet):
         await node.open()
         self.node = node
         node.subscribe(self.keys.all_states, self._on_state)
-        for key in self.keys.event_keys:
-            node.subscribe(key, self._on_event)
+        node.subscribe(f"{self.keys.prefix}/**/events", self._on_event)  # every sender's
         node.subscribe(self.keys.trajectory, self._on_trajectory)
         node.watch_liveliness(self.keys.prefix + "/**", self._on_alive)
         return node

@@ -41,6 +41,7 @@ from transport.ros2 import (
     encode_odometry,
 )
 from transport.roslink import RosLink
+from transport.security import base_identity
 
 if TYPE_CHECKING:
     from agents.scenario.spec import Scenario
@@ -265,6 +266,10 @@ def add_parser(sub: Any) -> None:
 def run(ns: argparse.Namespace) -> int:
     """Run ``clusterspace ros2-sim-robot`` (exit status 2 on bad flags)."""
     settings = settings_from_args(ns)
+    if settings.secure is not None and settings.identity is None and ns.id is not None:
+        # a secure stand-in shows its base's certificate: it may take its cmd_vel, publish
+        # its odometry and declare its graph tokens, nothing else (transport/access.py)
+        settings = replace(settings, identity=base_identity(ns.id))
     from agents.scenario.catalog import resolve_scenario
     from agents.scenario.errors import ScenarioError
 

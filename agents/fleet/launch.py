@@ -159,9 +159,6 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
         If the router does not come up (it is stopped again).
     """
     run_dir = Path(run_dir).resolve()  # command lines that work from any folder (restarts)
-    if plan.member.secure is not None and any(b.standin for b in sc.bases):
-        raise FleetError("stand-in ROS 2 robots (standin = true in [bases]) do not run in a "
-                         "secure fleet: they have no certificate")
     _secure_plan(sc, run_dir, plan)
     if ref.endswith(".toml") and Path(ref).is_file():
         ref = str(Path(ref).resolve())
