@@ -265,3 +265,62 @@ def test_scenario_security_dir_is_relative_to_the_file(tmp_path):
     assert resolve_scenario("paper_chain").security_dir is None
     with pytest.raises(ValueError, match="security"):
         parse_scenario_text(text + '\n[security]\nfolder = "keys"\n', "x.toml")
+
+
+def test_ros2_bases_get_exactly_their_cmd_vel_odometry_and_graph_tokens():
+    from agents.fleet.certs import fleet_identities, ros2_bases
+
+    sc = resolve_scenario("paper_chain_ros2")
+    keys = FleetKeys(sc.fleet)
+    assert [i for i in fleet_identities(sc) if i.startswith("base")] == ["base1", "base2",
+                                                                          "base3"]
+    base = ros2_bases(sc)[2]
+    assert base.cmd_vel.startswith("0/robot2/cmd_vel/geometry_msgs::msg::dds_::Twist_/")
+    assert base.odom.startswith("0/robot2/odom/nav_msgs::msg::dds_::Odometry_/")
+    acl = scenario_access(sc)
+    b2 = _rules_of(acl, "base2")
+    assert set(b2) == {"put", "put-matching", "subscribe", "receive", "token"}
+    assert b2["put"]["key_exprs"] == [base.odom]
+    assert b2["put-matching"]["key_exprs"] == [base.odom]  # nothing of the fleet's
+    assert b2["subscribe"]["key_exprs"] == b2["receive"]["key_exprs"] == [base.cmd_vel]
+    assert all(t.startswith("@ros2_lv/0/*/*/*/") and "/%robot2/" in t
+               for t in b2["token"]["key_exprs"])
+    r2 = _rules_of(acl, "robot2")
+    assert base.cmd_vel in r2["put"]["key_exprs"] and base.odom in r2["subscribe"]["key_exprs"]
+    assert base.cmd_vel in r2["put-matching"]["key_exprs"]
+    assert keys.everything in r2["put-matching"]["key_exprs"]
+    assert set(b2["token"]["key_exprs"]).isdisjoint({base.odom, base.cmd_vel})
+    assert not any(base.cmd_vel in _rules_of(acl, f"robot{r}").get("put", {}).get(
+        "key_exprs", []) for r in (1, 3))
+
+
+def test_clock_probes_count_once_per_sender_for_an_outstanding_ping():
+    from agents.core.probes import PROBE_TIMEOUT, ProbeBook
+
+    book = ProbeBook()
+    book.sent(100.0, 100.0)
+    assert book.answer("robot/2/events", 100.0, 100.01) == ""
+    assert book.answer("robot/2/events", 100.0, 100.02) == "answered"
+    assert book.answer("robot/3/events", 100.0, 100.02) == ""
+    assert book.answer("robot/2/events", 99.0, 100.02) == "unknown ping"
+    assert book.answer("robot/2/events", "100.0", 100.02) == "unknown ping"
+    book.sent(102.0, 102.0)
+    assert book.answer("robot/2/events", 102.0, 102.0 + PROBE_TIMEOUT + 0.01) == "late"
+    assert (book.accepted, book.refused) == (2, 4)
+
+
+def test_rules_problem_loads_the_configuration(tmp_path):
+    from transport.access import rules_problem
+    from transport.security import router_config
+
+    good = tmp_path / "access.json5"
+    good.write_text("// rules\n" + json.dumps(router_config(scenario_access(SC))))
+    assert rules_problem(good) == ""
+    said = tmp_path / "said.json5"
+    said.write_text('// access_control: { enabled: true }\n{ mode: "router", }\n')
+    assert "not enabled" in rules_problem(said)
+    allow = tmp_path / "allow.json5"
+    allow.write_text('{ access_control: { enabled: true, default_permission: "allow", }, }')
+    assert "default_permission" in rules_problem(allow)
+    assert "does not load" in rules_problem(tmp_path / "missing.json5")
+    assert rules_problem(None) == "no --config file"
