@@ -204,8 +204,7 @@ async def _drill(f: _Fleet, sc: Scenario, faults: list[NetFault], duration: floa
         f"tcp/{host_address('A')}:{ROUTER_PORT}",), lease_ms=lease_ms), name="drill")
     await node.open()
     try:
-        for key in keys.event_keys:
-            node.subscribe(key, watch.on_event)
+        node.subscribe(f"{keys.prefix}/**/events", watch.on_event)  # each sender's own key
         f.spawn("supervisor", "A", ["supervisor", "--scenario", f.record.scenario,
                                     "--run-dir", str(f.run_dir), "--duration", "0",
                                     *_client_args("A", one_router, lease_ms)])
