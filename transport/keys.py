@@ -141,48 +141,15 @@ class FleetKeys:
         return f"{self._prefix}/robot/{_check_rid(rid)}"
 
     def state(self, rid: int) -> str:
-        """Key of robot ``rid``'s state stream, ``.../robot/<rid>/state``.
-
-        Parameters
-        ----------
-        rid : int
-            Robot id, >= 0.
-
-        Returns
-        -------
-        str
-            The key expression.
-        """
+        """Key of robot ``rid``'s state stream, ``.../robot/<rid>/state``."""
         return f"{self.robot(rid)}/state"
 
     def cmd(self, rid: int) -> str:
-        """Key of the commands for robot ``rid``, ``.../robot/<rid>/cmd``.
-
-        Parameters
-        ----------
-        rid : int
-            Robot id, >= 0.
-
-        Returns
-        -------
-        str
-            The key expression.
-        """
+        """Key of the commands for robot ``rid``, ``.../robot/<rid>/cmd``."""
         return f"{self.robot(rid)}/cmd"
 
     def alive(self, rid: int) -> str:
-        """Key of robot ``rid``'s liveliness token, ``.../robot/<rid>/alive``.
-
-        Parameters
-        ----------
-        rid : int
-            Robot id, >= 0.
-
-        Returns
-        -------
-        str
-            The key expression.
-        """
+        """Key of robot ``rid``'s liveliness token, ``.../robot/<rid>/alive``."""
         return f"{self.robot(rid)}/alive"
 
     @property
