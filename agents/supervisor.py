@@ -33,6 +33,7 @@ from agents.runs.rundir import (
 )
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
+from agents.views.events import watched
 from agents.views.scene import SCHEMAS, SceneWriter
 from agents.views.watch import FleetWatch
 from cluster.exceptions import SpecificationError
@@ -191,6 +192,10 @@ class Supervisor(FleetService):
             self.watch.take_event(msg)
             if msg.what == "stats":
                 self._maybe_adopt(msg)
+            elif msg.robot is not None or key == self.keys.controller_events:
+                shown = watched(msg)  # a robot's or the controller's repair, rejoin, halt...
+                if shown is not None:
+                    self._say(shown.text)
         elif key == self.keys.inject:
             self._on_inject(msg)
 

@@ -143,6 +143,10 @@ async def test_chain_middle_follower(tmp_path, sig):
                          "stats of robot 3 after the chain is restored")
         subs = next(e for e in h.events_of("stats", 3) if e.t > t_ok).detail["subscriptions"]
         assert [k for k in subs if k.endswith("/state")] == [h.keys.state(2)], subs
+        # the supervisor's log says what happened, as it says alive and LOST
+        log = (h.run_dir / "logs" / "supervisor.log").read_text()
+        assert "robot 2 LOST" in log
+        assert "robot 3 repair: leader 2 -> 1" in log and "robot 2 rejoined" in log, log[-2000:]
     finally:
         await h.close()
 

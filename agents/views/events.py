@@ -11,8 +11,8 @@ __all__ = ["SHOWN_EVENTS", "WatchedEvent", "watched"]
 
 #: Events a view shows (besides liveliness changes): faults, repairs, injections, refusals.
 SHOWN_EVENTS = frozenset({
-    "repair", "rejoined", "placed", "resumed", "watchdog", "refused", "controller_halt",
-    "controller_resume", "inject_accepted", "inject_refused", "finished"})
+    "repair", "rejoined", "placed", "resumed", "halt", "rewired", "watchdog", "refused",
+    "controller_halt", "controller_resume", "inject_accepted", "inject_refused", "finished"})
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ def watched(ev: Event) -> WatchedEvent | None:
 
 
 def _level(what: str) -> Literal["info", "warning", "error"]:
-    if what in ("watchdog", "controller_halt", "inject_refused", "refused"):
+    if what in ("watchdog", "halt", "controller_halt", "inject_refused", "refused"):
         return "warning"
     return "info"
 
@@ -63,6 +63,11 @@ def _summary(ev: Event) -> str:
     if ev.what in ("inject_accepted", "inject_refused"):
         rest = {k: v for k, v in d.items() if k != "what"}
         return f"{who} {ev.what} {d.get('what')}: {rest}"
+    if ev.what == "halt":
+        rest = {k: v for k, v in d.items() if k != "reason"}
+        return f"{who} halt: {d.get('reason')} {rest}" if rest else f"{who} halt: {d.get('reason')}"
+    if ev.what == "rejoined":
+        return f"{who} rejoined (error {d.get('error_m')} m)"
     if ev.what == "refused":
         return f"{who} refused {d.get('what')}: {d.get('reason')}"
     return f"{who} {ev.what} {d}" if d else f"{who} {ev.what}"
