@@ -15,6 +15,7 @@ import pytest
 from agents.robot import loop
 from agents.robot.agent import RobotAgent
 from agents.scenario.catalog import resolve_scenario
+from tests.fakes import FakeNode
 from tests.waiting import until
 from transport.codec import encode_state
 from transport.config import SessionSettings
@@ -26,36 +27,13 @@ from transport.stats import NodeStats
 PROMPT = 2.0
 
 
-class _Node:
-    """What the agent calls on its node: real mailboxes, no session."""
-
-    def __init__(self) -> None:
-        self.lock = threading.RLock()
-        self.stats = NodeStats()
-        self.boxes: dict[str, Mailbox] = {}
-        self.subscriptions: list[str] = []
-
-    def mailbox(self, key: str, size: int = 32) -> Mailbox:
-        self.boxes[key] = Mailbox(key, self.stats, size)
-        return self.boxes[key]
-
-    def unsubscribe(self, key: str) -> bool:
-        return self.boxes.pop(key, None) is not None
-
-    def publish(self, key: str, payload: bytes) -> None:
-        pass
-
-    def call_soon(self, fn: Callable[[], Any]) -> None:
-        fn()
-
-
 @pytest.fixture
 def agent(monkeypatch: pytest.MonkeyPatch) -> RobotAgent:
     # slices far longer than the test: only an arrival, a wake or the deadline end a wait
     monkeypatch.setattr(loop, "ARRIVAL_SLICE", 30.0)
     sc = resolve_scenario("chain:3")
     a = RobotAgent(sc, sc.ids[2], SessionSettings())
-    a.node = _Node()  # type: ignore[assignment]
+    a.node = FakeNode()  # type: ignore[assignment]
     a.supervisor_seen = True  # (a quorum: it may be repaired)
     a.refresh_tree(time.time())
     assert a.current_leader == 1

@@ -95,6 +95,7 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
             raise ScenarioError(f"control rate must be > 0 Hz, got {rate!r}")
         self.period = 1.0 / self.rate
         self.stale_after = max(0.5, STALE_PERIODS / self.rate)
+        self.lease_s = settings.lease_ms / 1000.0
         self.link = Link(link or LinkImpairment(), self.id)
         d = scenario.definition
         #: robot indices whose state this block needs (derived from the Jacobian's sparsity)
@@ -194,6 +195,8 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         now = time.time()
         dt = min(max(now - self.last_step, 0.0), 30.0)
         self.last_step = now
+        if self.held is not None:
+            self.announce_repair()  # (one lease at the latest after it was held)
         if self.role is self.follower_role:
             news, self.news = self.news, 0
             if news == 0:

@@ -47,6 +47,9 @@ class Membership:
         self.alive: set[int] = set(range(definition.n))
         #: back (their token is alive again) but not yet holding their place
         self.pending: set[int] = set()
+        #: back, and no state heard from them since: whether they are rejoining (pending
+        #: rightly) or were only out of this robot's sight (a partition) is not known yet
+        self.unheard: set[int] = set()
         self._changes = 0  # bumped on every change of the members: the tree cache's key
         self._cache: tuple[int, int, RepairedTree] | None = None
 
@@ -61,6 +64,7 @@ class Membership:
             self._changes += 1  # it was a member (``me`` always is)
         self.alive.discard(j)
         self.pending.discard(j)
+        self.unheard.discard(j)
 
     def appeared(self, j: int) -> None:
         """Robot ``j``'s token is alive (again): a robot that was lost must first rejoin.
@@ -73,6 +77,7 @@ class Membership:
         # until it has rejoined, and the tree does not change yet
         self.alive.add(j)
         self.pending.add(j)
+        self.unheard.add(j)
 
     def heard(self, j: int, rejoining: bool) -> bool:
         """Robot ``j`` published a state with or without role ``rejoining``.
@@ -84,6 +89,7 @@ class Membership:
         """
         if j not in self.alive or j == self.me:
             return False
+        self.unheard.discard(j)
         if rejoining and j not in self.pending:
             self.pending.add(j)
         elif not rejoining and j in self.pending:

@@ -54,6 +54,8 @@ class TreeHost(Protocol):
     tree_known: bool
     news: int
     stale_after: float
+    lease_s: float
+    held: tuple[int | None, Role, float, float] | None
 
     @property
     def stopping(self) -> bool: ...
@@ -69,6 +71,8 @@ class TreeHost(Protocol):
     def halt(self, reason: str, detail: dict[str, object]) -> None: ...
 
     def refresh_tree(self, t_detect: float) -> None: ...
+
+    def announce_repair(self) -> None: ...
 
     def prune(self) -> None: ...
 
@@ -100,6 +104,9 @@ class TreeRepair:
     tree_known: bool
     halted: str | None
     news: int
+    #: a repair not announced yet: the leader and role before it, when it was detected, and
+    #: the latest it may wait (the view had robots back whose states were not heard yet)
+    held: tuple[int | None, Role, float, float] | None = None
 
     def on_alive(self: TreeHost, key: str, alive: bool, t: float) -> None:
         if self.stopping:
@@ -178,8 +185,9 @@ class TreeRepair:
         if lead == self.current_leader and role is self.role and (
                 lead is None or lead in self.subscribed):
             self.prune()  # (a robot that rejoined is no longer heard)
+            self.announce_repair()  # (a view made consistent may release a held one)
             return
-        old = self.current_leader
+        old, old_role = self.current_leader, self.role
         old_box = self.mailboxes.get(old) if old is not None else None
         if lead is not None:
             self.listen(lead)  # (its mailbox first: the control thread looks for it)
@@ -192,11 +200,30 @@ class TreeRepair:
         first, self.tree_known = not self.tree_known, True
         if first and lead == self.membership.definition.leader_of(self.index):
             return  # the tree as designed: nothing was repaired
+        if self.held is None:
+            self.held = (old, old_role, t_detect, time.time() + self.lease_s)
+        self.announce_repair()
+
+    def announce_repair(self: TreeHost) -> None:
+        """Announce the repair held, once the view is consistent: every robot that came back
+        has been heard (it says whether it is rejoining), or one lease has passed. A robot
+        returning from a partition so announces no leader it would not follow once it knows
+        who is rejoining. Nothing is announced when the leader and role ended as they were."""
+        held, m = self.held, self.membership
+        if held is None or m is None:
+            return
+        old, old_role, t_detect, deadline = held
+        if m.unheard and time.time() < deadline:
+            return
+        self.held = None
+        lead = self.current_leader
+        if lead == old and self.role is old_role:
+            return
         self.event("repair", {
             "old_leader": None if old is None else self.sc.ids[old],
             "new_leader": None if lead is None else self.sc.ids[lead],
             "role": self.role.name, "detect_ms": max(0.0, (time.time() - t_detect) * 1000.0),
-            "alive": sorted(self.sc.ids[j] for j in self.membership.alive | {self.index})})
+            "alive": sorted(self.sc.ids[j] for j in m.alive | {self.index})})
 
     def prune(self: TreeHost) -> None:
         """Drop the subscriptions a repair made that the tree no longer needs: keep the
