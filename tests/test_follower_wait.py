@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
-from typing import Any
 
 import pytest
 
@@ -19,9 +17,7 @@ from tests.fakes import FakeNode
 from tests.waiting import until
 from transport.codec import encode_state
 from transport.config import SessionSettings
-from transport.mailbox import Mailbox
 from transport.messages import State
-from transport.stats import NodeStats
 
 #: A bound far above any wake-up here, far below the deadlines the tests set (s).
 PROMPT = 2.0

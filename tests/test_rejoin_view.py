@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 from agents.robot.agent import RobotAgent
 from agents.scenario.catalog import resolve_scenario
 from cluster.formation import effective_tree
-from transport.codec import decode, encode_state
+from tests.fakes import FakeNode
+from transport.codec import decode
 from transport.config import SessionSettings
 from transport.messages import Event, State
-from tests.fakes import FakeNode
 
 
 def _agent() -> tuple[RobotAgent, FakeNode]:
@@ -87,7 +87,7 @@ def test_a_repair_held_for_an_unheard_robot_is_announced_within_one_lease() -> N
     a.on_alive(a.keys.alive(a.sc.ids[0]), True, time.time())
     a.on_supervisor(a.keys.supervisor_alive, True, time.time())
     assert _repairs(a, node, back) == [] and a.held is not None
-    old, role, t_detect, deadline = a.held
+    old, role, t_detect, _ = a.held
     a.held = (old, role, t_detect, time.time() - 0.001)  # one lease later
     a.announce_repair()
     evs = _repairs(a, node, back)
