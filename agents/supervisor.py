@@ -25,11 +25,14 @@ from agents.core.probes import ProbeBook
 from agents.core.service import run_service
 from agents.runs.recorder import Recorder
 from agents.runs.report import write_report
-from agents.runs.rundir import (
+from agents.runs.rundir import recording_path
+from agents.runs.topics import (
+    LIVELINESS_SCHEMA,
     LIVELINESS_TOPIC,
+    REJECTED_SCHEMA,
     REJECTED_TOPIC,
+    SUPERVISOR_SCHEMA,
     SUPERVISOR_TOPIC,
-    recording_path,
 )
 from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
@@ -60,21 +63,6 @@ STATE_BATCH = 0.05
 #: robot (a round costs about 0.35 ms of CPU per robot), and at least.
 SCENE_PERIOD_PER_ROBOT = 0.01
 SCENE_PERIOD_MIN = 0.2
-
-_LIVELINESS_SCHEMA: dict[str, Any] = {
-    "type": "object", "title": "clusterspace.Liveliness",
-    "properties": {"key": {"type": "string"}, "robot": {"type": ["integer", "null"]},
-                   "alive": {"type": "boolean"}, "t": {"type": "number"}},
-}
-_REJECTED_SCHEMA: dict[str, Any] = {
-    "type": "object", "title": "clusterspace.Rejected",
-    "properties": {"key": {"type": "string"}, "reason": {"type": "string"},
-                   "detail": {"type": "string"}, "size": {"type": "integer"}},
-}
-_SUPERVISOR_SCHEMA: dict[str, Any] = {
-    "type": "object", "title": "clusterspace.SupervisorEvent",
-    "properties": {"what": {"type": "string"}, "detail": {"type": "object"}},
-}
 
 
 class Supervisor(FleetService):
@@ -155,7 +143,7 @@ class Supervisor(FleetService):
     def _note(self, what: str, detail: dict[str, Any]) -> None:
         """Record (and print) a supervisor event."""
         now = time.time()
-        self._record(SUPERVISOR_TOPIC, "clusterspace.SupervisorEvent", _SUPERVISOR_SCHEMA,
+        self._record(SUPERVISOR_TOPIC, "clusterspace.SupervisorEvent", SUPERVISOR_SCHEMA,
                      {"what": what, "detail": {"t": now, **detail}}, now)
         self._say(f"{what} {json.dumps(detail, default=str)}")
 
@@ -180,7 +168,7 @@ class Supervisor(FleetService):
                     raise MessageError("value", "detail.t1", f"pong: {why}")
         except MessageError as exc:
             self.rejects.add(exc.reason)
-            self._record(REJECTED_TOPIC, "clusterspace.Rejected", _REJECTED_SCHEMA,
+            self._record(REJECTED_TOPIC, "clusterspace.Rejected", REJECTED_SCHEMA,
                          {"key": key, "reason": exc.reason, "detail": str(exc)[:200],
                           "size": len(payload)}, t_recv)
             return
@@ -214,7 +202,7 @@ class Supervisor(FleetService):
         rid = self.keys.robot_id_from_key(key)
         if key == self.keys.controller_alive:
             self.controller_alive = alive
-        self._record(LIVELINESS_TOPIC, "clusterspace.Liveliness", _LIVELINESS_SCHEMA,
+        self._record(LIVELINESS_TOPIC, "clusterspace.Liveliness", LIVELINESS_SCHEMA,
                      {"key": key, "robot": rid, "alive": alive, "t": t}, t)
         who = f"robot {rid}" if rid is not None else key.rsplit("/", 2)[-2]
         self._say(f"{who} {'alive' if alive else 'LOST'}")

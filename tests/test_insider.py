@@ -21,7 +21,7 @@ import msgpack
 import pytest
 
 from agents.runs.recording import read_recording
-from agents.runs.rundir import REJECTED_TOPIC
+from agents.runs.topics import REJECTED_TOPIC
 from tests.fleet import REPO, RunFleet
 from tests.report_schema import check_report_file
 from transport.bridge import Node

@@ -15,8 +15,8 @@ import pytest
 from agents.runs.markdown import render_markdown
 from agents.runs.recorder import Recorder
 from agents.runs.report import build_report, write_report
-from agents.runs.rundir import LIVELINESS_TOPIC, SUPERVISOR_TOPIC
 from agents.runs.runrecord import load_run
+from agents.runs.topics import LIVELINESS_TOPIC, SUPERVISOR_TOPIC
 from agents.scenario.catalog import parse_scenario_text
 from agents.scenario.spec import Scenario
 from tests.report_schema import SCHEMA_PATH, check_report_file, report_errors
@@ -74,8 +74,8 @@ def _record(run_dir: Path, sc: Scenario, clock: dict[int, float]) -> None:
         rec.add_metadata("scenario", {"ref": "", "source": "synthetic",
                                       "toml": TOML.format(duration=sc.duration),
                                       "fleet": sc.fleet, "kinds": ""})
-        for topic in (keys.trajectory, keys.events, LIVELINESS_TOPIC, SUPERVISOR_TOPIC,
-                      *(keys.state(r) for r in sc.ids)):
+        for topic in (keys.trajectory, LIVELINESS_TOPIC, SUPERVISOR_TOPIC,
+                      *(keys.state(r) for r in sc.ids), *(keys.robot_events(r) for r in sc.ids)):
             rec.add_channel(topic, "synthetic", {"type": "object"})
         for rid in sc.ids:
             rec.write(LIVELINESS_TOPIC, {"key": keys.alive(rid), "robot": rid, "alive": True,
@@ -99,14 +99,14 @@ def _record(run_dir: Path, sc: Scenario, clock: dict[int, float]) -> None:
                     t1 = t0 + k / HZ
                     t2 = t1 + 0.001 + clock[rid]
                     t3 = t2 + 0.0002
-                    rec.write(keys.events, {"t": t3, "what": "pong", "robot": rid,
+                    rec.write(keys.robot_events(rid), {"t": t3, "what": "pong", "robot": rid,
                                             "detail": {"t1": t1, "t2": t2, "t3": t3}},
                               log_time=t3 - clock[rid] + 0.001)
-        rec.write(keys.events, {"t": t0 + 10.0, "what": "repaired", "robot": 3,
+        rec.write(keys.robot_events(3), {"t": t0 + 10.0, "what": "repaired", "robot": 3,
                                 "detail": {"detect_ms": 12.5, "leader": 1}}, log_time=t0 + 10)
         end = t0 + sc.duration
         for rid in sc.ids[:2]:  # robot 3 never reports stats: its counts are unknown
-            rec.write(keys.events, {"t": end, "what": "stats", "robot": rid, "detail": {
+            rec.write(keys.robot_events(rid), {"t": end, "what": "stats", "robot": rid, "detail": {
                 "role": "leader" if rid == 1 else "follower", "sent": steps,
                 "received": 0 if rid == 1 else steps, "rejected": 0,
                 "rejected_by_reason": {}, "dropped_link": 0}}, log_time=end)

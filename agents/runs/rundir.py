@@ -15,9 +15,9 @@ A run folder ``runs/<scenario>-<YYYYmmdd-HHMMSS>[-k]/`` holds::
 and ``runs/current`` is a symlink to the latest run folder (``clusterspace run`` and
 ``clusterspace fleet start`` both set it), which the launch scripts use by default.
 
-It also names the recording's own topics (liveliness changes, rejected messages, supervisor
-notes); a run's Zenoh keys come from :class:`transport.keys.FleetKeys`
-(:attr:`FleetRecord.keys`), so nothing outside ``transport/`` builds key strings.
+The recording's own topics are :mod:`agents.runs.topics`; a run's Zenoh keys come from
+:class:`transport.keys.FleetKeys` (:attr:`FleetRecord.keys`), so nothing outside
+``transport/`` builds key strings.
 """
 
 from __future__ import annotations
@@ -35,14 +35,11 @@ from transport.keys import FleetKeys
 __all__ = [
     "CURRENT",
     "FAULTS",
-    "LIVELINESS_TOPIC",
     "LOGS",
     "PIDS",
     "PIDS_FORMAT",
-    "REJECTED_TOPIC",
     "REPORT_JSON",
     "REPORT_MD",
-    "SUPERVISOR_TOPIC",
     "Fault",
     "FaultKind",
     "FleetRecord",
@@ -62,6 +59,7 @@ __all__ = [
     "write_pids",
 ]
 
+
 #: Name of the file listing the fleet's processes.
 PIDS = "pids.json"
 #: Name of the fault log (JSON lines).
@@ -76,12 +74,6 @@ CURRENT = "current"
 #: Version of the ``pids.json`` format written by :func:`write_pids`.
 PIDS_FORMAT = 1
 
-#: Recording topic of liveliness changes seen by the supervisor.
-LIVELINESS_TOPIC = "liveliness"
-#: Recording topic of messages the supervisor could not decode.
-REJECTED_TOPIC = "rejected"
-#: Recording topic of the supervisor's own notes (trajectory_start, finished, stopped, ...).
-SUPERVISOR_TOPIC = "supervisor"
 
 #: How a fleet's processes reach each other: ``"peer"`` (a mesh seeded by the supervisor) or
 #: ``"router"`` (every process a client of one Zenoh router).

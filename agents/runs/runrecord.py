@@ -23,7 +23,8 @@ from typing import Any, TypedDict, cast
 
 from agents.core.ordering import newer
 from agents.runs.recording import read_metadata, read_recording, recording_complete
-from agents.runs.rundir import LIVELINESS_TOPIC, REJECTED_TOPIC, SUPERVISOR_TOPIC, recordings
+from agents.runs.rundir import recordings
+from agents.runs.topics import LIVELINESS_TOPIC, REJECTED_TOPIC, SUPERVISOR_TOPIC
 from agents.scenario.catalog import parse_scenario_text, resolve_scenario
 from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import Scenario
