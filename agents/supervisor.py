@@ -59,6 +59,10 @@ _log = logging.getLogger(__name__)
 #: (BENCHMARKS.md has what a wake-up per state costs a recorded chain's hops).
 STATE_BATCH = 0.05
 
+#: How many of the latest events the supervisor remembers, to record an event sent again
+#: after a partition only once.
+EVENTS_REMEMBERED = 4096
+
 #: Seconds between two rounds of the recording's Foxglove channels (agents/views/scene.py), per
 #: robot (a round costs about 0.35 ms of CPU per robot), and at least.
 SCENE_PERIOD_PER_ROBOT = 0.01
@@ -119,6 +123,9 @@ class Supervisor(FleetService):
         self.finished = False
         self._adopt: asyncio.Event | None = None
         self.probes = ProbeBook()  # the pings sent, and which sender answered each
+        #: the latest events recorded, by (key, sender's time, what): one sent again is not
+        #: recorded twice
+        self._events_seen: dict[tuple[str, float, str], None] = {}
         # the fleet as the supervisor sees it (its roster: each robot's newest state and
         # liveness), and the recording's Foxglove channels made from it (agents/views/scene.py)
         self.watch = FleetWatch(scenario)
@@ -172,6 +179,8 @@ class Supervisor(FleetService):
                          {"key": key, "reason": exc.reason, "detail": str(exc)[:200],
                           "size": len(payload)}, t_recv)
             return
+        if isinstance(msg, Event) and not self._first_time(key, msg):
+            return  # sent again after a partition, and it got through the first time too
         kind = type(msg)
         pub = getattr(msg, "t", None)
         self._record(key, f"clusterspace.{kind.__name__}", json_schema(kind), to_jsonable(msg),
@@ -186,6 +195,18 @@ class Supervisor(FleetService):
                     self._say(shown.text)
         elif key == self.keys.inject:
             self._on_inject(msg)
+
+    def _first_time(self, key: str, ev: Event) -> bool:
+        """Whether event ``ev`` on ``key`` is new: a robot back from a partition sends again
+        what it said while it was cut off (its own time ``t`` and all), and some of it may
+        have come through the first time."""
+        mark = (key, ev.t, ev.what)
+        if mark in self._events_seen:
+            return False
+        self._events_seen[mark] = None
+        if len(self._events_seen) > EVENTS_REMEMBERED:
+            del self._events_seen[next(iter(self._events_seen))]
+        return True
 
     def _on_state(self, key: str, payload: bytes, t_recv: float) -> None:
         """Every state, on Zenoh's thread holding the node's lock: into the roster, or dropped

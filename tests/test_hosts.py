@@ -17,9 +17,11 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +84,22 @@ def _events(run_dir: Path, what: str) -> list[dict[str, Any]]:
     return [e for e in load_run(run_dir).events if e["what"] == what]
 
 
+_HALT_LINE = re.compile(r"^(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d),(\d{3}) \S+ WARNING \S+ halt \((\w+)\)")
+
+
+def _logged_halts(log: Path, start: float, end: float) -> list[tuple[str, float]]:
+    """(reason, time) of the halts a robot's log shows between ``start`` and ``end`` (s since
+    the epoch, the robot's own clock, as its events carry)."""
+    out = []
+    for line in log.read_text().splitlines():
+        m = _HALT_LINE.match(line)
+        if m:
+            t = time.mktime(time.strptime(m[1], "%Y-%m-%d %H:%M:%S")) + int(m[2]) / 1000.0
+            if start <= t <= end:
+                out.append((m[3], t))
+    return out
+
+
 def test_chain_across_three_hosts_holds_its_formation(chain: tuple[Path, dict[str, Any]]):
     run_dir, d = chain
     assert d["hosts"] == {"A": [1, 4], "B": [2, 5], "C": [3, 6]}
@@ -107,10 +125,16 @@ def test_partition_and_heal(chain: tuple[Path, dict[str, Any]]):
     # robot 4 (on A) heard nothing fresh from its leader 3 and said so before the lease expired
     halts = [e for e in _events(run_dir, "halt") if t0 <= e["recv"] <= t1]
     assert any(e["robot"] == 4 and e["detail"]["reason"] == "stale_leader" for e in halts)
-    # the cut-off followers halted (their events could not get out: their logs say it)
+    # the cut-off followers halted; what they said while cut off is delivered after the
+    # heal, with its own times: every halt their logs show is in the recording
+    halted = [e for e in _events(run_dir, "halt") if e["robot"] in (3, 6)]
     for rid in (3, 6):
-        log = (run_dir / "logs" / f"agent{rid}.log").read_text()
-        assert "halt (no_quorum)" in log or "halt (stale_leader)" in log, log[-2000:]
+        logged = _logged_halts(run_dir / "logs" / f"agent{rid}.log", t0 - 2.0, t1 + 2.0)
+        assert logged, f"agent{rid} logged no halt during the partition"
+        for reason, t_log in logged:
+            assert any(e["robot"] == rid and e["detail"].get("reason") == reason
+                       and abs(float(e["t"]) - t_log) < 0.05 for e in halted), \
+                (rid, reason, t_log, halted)
     # ... and braked to rest where they were instead of driving on stale data
     from agents.runs.runrecord import load_run
 

@@ -30,9 +30,11 @@ def _agent() -> tuple[RobotAgent, FakeNode]:
     return a, node
 
 
-def _repairs(a: RobotAgent, node: FakeNode, since: int) -> list[Event]:
+def _repairs(a: RobotAgent, node: FakeNode, since: int, t: float = 0.0) -> list[Event]:
+    """The repair events published from ``since`` on that were made at ``t`` or later (what
+    the robot sends again from before its return is not new)."""
     evs = [decode(p, Event) for k, p in node.published[since:] if k == a.events_key]
-    return [e for e in evs if isinstance(e, Event) and e.what == "repair"]
+    return [e for e in evs if isinstance(e, Event) and e.what == "repair" and e.t >= t]
 
 
 def _state(a: RobotAgent, j: int, seq: int) -> State:
@@ -64,7 +66,7 @@ def _consistent(a: RobotAgent, ev: Event) -> bool:
 def test_a_robot_back_from_a_partition_announces_only_what_the_rule_gives(order, heard_first):
     a, node = _agent()
     _cut_off(a)
-    back = len(node.published)
+    back, t_back = len(node.published), time.time()
     for who in order:  # the tokens come back, in any order
         if who == "sup":
             a.on_supervisor(a.keys.supervisor_alive, True, time.time())
@@ -73,7 +75,7 @@ def test_a_robot_back_from_a_partition_announces_only_what_the_rule_gives(order,
     for seq, j in enumerate(heard_first, start=1):  # then the first states
         a.accept_state(_state(a, j, seq), time.time())
     assert a.current_leader == 1  # back behind robot 2, as designed
-    evs = _repairs(a, node, back)
+    evs = _repairs(a, node, back, t_back)
     assert evs, "the return to robot 2 is announced"
     bad = [e.detail for e in evs if not _consistent(a, e)]
     assert bad == []
@@ -83,12 +85,42 @@ def test_a_repair_held_for_an_unheard_robot_is_announced_within_one_lease() -> N
     """A robot that came back but says nothing holds the announcement one lease at most."""
     a, node = _agent()
     _cut_off(a)
-    back = len(node.published)
+    back, t_back = len(node.published), time.time()
     a.on_alive(a.keys.alive(a.sc.ids[0]), True, time.time())
     a.on_supervisor(a.keys.supervisor_alive, True, time.time())
-    assert _repairs(a, node, back) == [] and a.held is not None
+    assert _repairs(a, node, back, t_back) == [] and a.held is not None
     old, role, t_detect, _ = a.held
     a.held = (old, role, t_detect, time.time() - 0.001)  # one lease later
     a.announce_repair()
-    evs = _repairs(a, node, back)
+    evs = _repairs(a, node, back, t_back)
     assert len(evs) == 1 and a.held is None
+
+
+def test_what_a_cut_off_robot_said_is_sent_again_when_it_is_back() -> None:
+    """The halts of a robot cut off (and what it said just before) are published again, the
+    same bytes with their own times, once it sees a quorum again; stats are not."""
+    a, node = _agent()
+    a.event("halt", {"reason": "stale_leader"})  # its leader went quiet first
+    a.publish_stats()
+    _cut_off(a)
+    said = [(k, p) for k, p in node.published if k == a.events_key]
+    halts = [p for _, p in said if decode(p, Event).what == "halt"]
+    assert len(halts) == 2  # stale_leader, then no_quorum
+    mark = len(node.published)
+    a.on_alive(a.keys.alive(a.sc.ids[0]), True, time.time())  # a quorum again: back
+    again = [p for k, p in node.published[mark:] if k == a.events_key]
+    assert [p for p in again if p in halts] == halts
+    assert all(decode(p, Event).what != "stats" for p in again)
+    assert not a.keeping and not a.kept_events
+
+
+def test_the_supervisor_records_an_event_sent_again_once(tmp_path) -> None:
+    from agents.supervisor import Supervisor
+
+    sc = resolve_scenario("chain:3")
+    sup = Supervisor(sc, SessionSettings(), tmp_path, progress=None)
+    key = sup.keys.robot_events(3)
+    ev = Event(t=100.0, what="halt", robot=3, detail={"reason": "no_quorum"})
+    assert sup._first_time(key, ev) and not sup._first_time(key, ev)
+    later = Event(t=100.5, what="halt", robot=3, detail={"reason": "no_quorum"})
+    assert sup._first_time(key, later)  # another halt, said again later, is new

@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import time
+from collections import deque
 from collections.abc import Callable, Coroutine
 from typing import Any, TypeVar, cast
 
@@ -31,8 +32,8 @@ from transport.exceptions import MessageError
 from transport.keys import FleetKeys
 from transport.messages import Command, Event, Shape, State, TrajectoryMsg
 
-__all__ = ["CLOSE_TIMEOUT", "MIN_CLOSE", "RID_CACHE", "STATS_PERIOD", "STOP_BUDGET",
-           "FleetService", "close_budget"]
+__all__ = ["CLOSE_TIMEOUT", "KEPT_EVENTS", "MIN_CLOSE", "RECENT_EVENTS", "RID_CACHE",
+           "STATS_PERIOD", "STOP_BUDGET", "FleetService", "close_budget"]
 
 _log = logging.getLogger(__name__)
 
@@ -60,6 +61,14 @@ def close_budget(cap: float, since_stop: float | None) -> float:
     ``cap`` and at least :data:`MIN_CLOSE`."""
     left = STOP_BUDGET - (since_stop if since_stop is not None else 0.0)
     return max(MIN_CLOSE, min(cap, left))
+
+
+#: How many of its latest events a process holds on to, and how many it keeps at most while
+#: it may be cut off (the oldest go first).
+RECENT_EVENTS = 32
+KEPT_EVENTS = 512
+#: Events not kept to be sent again: counters and clock answers, stale once late.
+_NOT_KEPT = frozenset({"stats", "pong"})
 
 
 class FleetService(Service):
@@ -99,6 +108,12 @@ class FleetService(Service):
         self.track = TrajectoryState(scenario.trajectory)
         self.shape = ShapeState(scenario.definition, scenario.shape)
         self.sent = 0
+        #: the latest events this process published (key, payload, send time), and while
+        #: :attr:`keeping`, every one since: what may have been lost in a partition, to send
+        #: again once the process is back (:meth:`send_kept`)
+        self.recent_events: deque[tuple[str, bytes, float]] = deque(maxlen=RECENT_EVENTS)
+        self.kept_events: deque[tuple[str, bytes, float]] = deque(maxlen=KEPT_EVENTS)
+        self.keeping = False
         self.received = 0
         self._fleet_ids = frozenset(scenario.ids)
         #: robot id (or None) of each key seen, so a state stream parses its key once; at
@@ -255,9 +270,34 @@ class FleetService(Service):
             return
         ev = Event(t=time.time(), what=what, robot=self.robot, detail=dict(detail))
         try:
-            node.publish(self.events_key, encode(ev))
+            payload = encode(ev)
         except MessageError:
             _log.exception("%s: could not encode event %s", self.name, what)
+            return
+        if what not in _NOT_KEPT:
+            sent = (self.events_key, payload, ev.t)
+            self.recent_events.append(sent)
+            if self.keeping:
+                self.kept_events.append(sent)
+        node.publish(self.events_key, payload)
+
+    def keep_events(self, since: float) -> None:
+        """Keep every event from now on, and the ones sent since ``since`` (s since the
+        epoch), to send them again later: the process may be cut off from the fleet."""
+        if not self.keeping:
+            self.keeping = True
+            self.kept_events.extend(e for e in self.recent_events if e[2] >= since)
+
+    def send_kept(self) -> int:
+        """Send the events kept since :meth:`keep_events` again, with their own times, and
+        stop keeping; return how many. A receiver takes an event it already has once."""
+        node, kept = self.node, list(self.kept_events)
+        self.keeping = False
+        self.kept_events.clear()
+        if node is not None:
+            for key, payload, _ in kept:
+                node.publish(key, payload)
+        return len(kept)
 
     def publish_stats(self, final: bool = False) -> None:
         """Publish a ``stats`` event: the common counters plus :meth:`stats_detail`."""

@@ -74,6 +74,10 @@ class TreeHost(Protocol):
 
     def announce_repair(self) -> None: ...
 
+    def keep_events(self, since: float) -> None: ...
+
+    def send_kept(self) -> int: ...
+
     def prune(self) -> None: ...
 
 
@@ -174,12 +178,17 @@ class TreeRepair:
         quorum = self.quorum()
         if not quorum and not self.cut_off:
             self.cut_off = True
+            # what it said since its leader went quiet may not have got out, nor what it says
+            # now: kept, and sent again once it is back
+            self.keep_events(time.time() - self.stale_after - 2 * self.lease_s)
             self.rejoin.resumed()  # back in the fleet, it must first earn its place again
             self.halt("no_quorum", {
                 "sees": sorted(self.sc.ids[j] for j in self.membership.alive | {self.index}),
                 "of": self.sc.n, "supervisor": self.supervisor_seen})
         elif quorum and self.cut_off:
             self.cut_off = False
+            sent = self.send_kept()
+            _log.info("%s: back in the fleet; %d events sent again", self.name, sent)
         halted = lead is None and not quorum  # no leader and no right to lead: stand still
         role = self.follower_role if lead is not None or halted else self.leader_role
         if lead == self.current_leader and role is self.role and (
