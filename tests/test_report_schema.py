@@ -1,5 +1,6 @@
 """Reports of synthetic recordings: checked against docs/report.schema.json, with known lags,
-hop latencies and clock offsets written into the recording, and the lag range's edge said."""
+hop latencies, hop timings and clock offsets written into the recording, and the lag range's
+edge said."""
 
 from __future__ import annotations
 
@@ -105,11 +106,15 @@ def _record(run_dir: Path, sc: Scenario, clock: dict[int, float]) -> None:
         rec.write(keys.robot_events(3), {"t": t0 + 10.0, "what": "repaired", "robot": 3,
                                 "detail": {"detect_ms": 12.5, "leader": 1}}, log_time=t0 + 10)
         end = t0 + sc.duration
+        # robot 2's hop: 4 ms of transport (read across the clocks) and 6 ms of compute
+        hop = {"1": {"steps": steps, "transport_s": steps * (0.004 + clock[2] - clock[1]),
+                     "compute_s": steps * 0.006, "hold_s": 0.0}}
         for rid in sc.ids[:2]:  # robot 3 never reports stats: its counts are unknown
             rec.write(keys.robot_events(rid), {"t": end, "what": "stats", "robot": rid, "detail": {
                 "role": "leader" if rid == 1 else "follower", "sent": steps,
                 "received": 0 if rid == 1 else steps, "rejected": 0,
-                "rejected_by_reason": {}, "dropped_link": 0}}, log_time=end)
+                "rejected_by_reason": {}, "dropped_link": 0,
+                "hop_timing": {} if rid == 1 else hop}}, log_time=end)
         rec.write(SUPERVISOR_TOPIC, {"what": "finished", "detail": {"t": end}}, log_time=end)
 
 
@@ -147,6 +152,29 @@ def test_clock_offsets_are_removed_from_latencies(skewed: tuple[Path, dict[str, 
     assert r3["messages"]["sent"] is None and r2["messages"]["sent"] == 800
     (repair,) = [e for e in rep["events"] if e["kind"] == "repaired"]
     assert repair["detection_ms"] == 12.5 and repair["t"] == pytest.approx(10.0)
+
+
+def test_the_lag_budget_splits_the_hop_and_leaves_the_rest_unexplained(
+        skewed: tuple[Path, dict[str, Any]]) -> None:
+    """Robot 2's stats split its 10 ms hop into 4 ms of transport (robot 2's clock 1.5 s
+    ahead) and 6 ms of compute; its path trails by 4 s, which no part explains (a leader
+    velocity fed forward: no law lag). Robot 3 reports no stats: its parts are unknown."""
+    _, rep = skewed
+    r1, r2, r3 = rep["robots"]
+    assert r1["lag_budget"] is None
+    b2, b3 = r2["lag_budget"], r3["lag_budget"]
+    assert b2["transport_s"] == pytest.approx(0.004, abs=1e-5)
+    assert b2["compute_s"] == pytest.approx(0.006) and b2["sensing_s"] == 0.0
+    assert b2["control_law_s"] == 0.0 and b2["sensing_predicted_s"] == 0.0
+    assert b2["sum_s"] == pytest.approx(HOP, abs=1e-5)
+    assert b2["age_s"] == pytest.approx(HOP, abs=1e-5)
+    assert b2["unexplained_s"] == pytest.approx(LAG[2] - HOP, abs=0.05)
+    assert b2["within_target"] is False and b2["steps"] == 800
+    assert b3["transport_s"] is None and b3["sum_s"] is None and b3["within_target"] is None
+    assert b3["age_s"] == pytest.approx(HOP, abs=1e-5)
+    md = (skewed[0] / "report.md").read_text(encoding="utf-8")
+    assert "## Lag budget per hop (ms)" in md and "| 2 | 1 | 1 | 4.0 | 6.0 |" in md
+    assert "Robots 3: the recording's stats carry no hop timing" in md
 
 
 def test_lags_of_4_and_6_s_are_measured_not_clipped(tmp_path: Path) -> None:
@@ -227,6 +255,10 @@ def test_the_report_rebuilds_from_the_recording_alone(
     lambda r: r.__setitem__("control_mode", "sometimes"),
     lambda r: r.__setitem__("unknown_key", 1),
     lambda r: r["reference"].pop("within_tolerance"),
+    lambda r: r["robots"][1].pop("lag_budget"),
+    lambda r: r["robots"][1]["lag_budget"].pop("unexplained_s"),
+    lambda r: r["robots"][1]["lag_budget"].__setitem__("sum_s", "10 ms"),
+    lambda r: r["robots"][1]["lag_budget"].__setitem__("extra_s", 0.0),
 ])
 def test_the_schema_rejects_a_broken_report(skewed: tuple[Path, dict[str, Any]],
                                             breakage: Any) -> None:

@@ -29,6 +29,7 @@ from agents.bases.sim import SimulatedBase
 from agents.core.fleetservice import CLOSE_TIMEOUT, FleetService
 from agents.core.roster import Roster
 from agents.robot.hardware import make_base
+from agents.robot.hoptiming import HopTiming
 from agents.robot.inbox import Inbox
 from agents.robot.link import Link, LinkImpairment
 from agents.robot.loop import ControlLoop
@@ -144,6 +145,7 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         #: free-running schedule), and leader states taken beyond the first by one step
         self.idle_steps = self.merged_states = 0
         self.news = 0  # the current leader's states accepted since the last step
+        self.hops = HopTiming()  # the age of the leader states acted on (stats: hop_timing)
         self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
         self.last_step = time.time()
         self.loop = ControlLoop(self)
@@ -222,8 +224,9 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         # is computed from) does, so the law's work stays off a chain's critical path.
         # t is when pose and velocity are valid (a stall after this must not skew it)
         self.seq += 1
-        state = State(id=self.id, seq=self.seq, t=now, pose=pose, vel=vel,
-                      src=self.role.source(now),
+        src = self.role.source(now)
+        self.hops.step(now, src)
+        state = State(id=self.id, seq=self.seq, t=now, pose=pose, vel=vel, src=src,
                       role="rejoining" if self.rejoin.rejoining else self.role.name)
         node = self.node
         try:
@@ -273,4 +276,5 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
             "mode": self.mode, "rate": self.rate, "heap_trimmed": self.loop.heap_trimmed,
             "depends_on": sorted(self.sc.ids[j] for j in self.dependencies),
             "subscriptions": list(self.node.subscriptions) if self.node else [],
+            "hop_timing": self.hops.detail(),
             **self.base.stats()}

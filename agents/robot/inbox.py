@@ -13,6 +13,7 @@ import time
 from typing import Protocol
 
 from agents.core.roster import Roster
+from agents.robot.hoptiming import HopTiming
 from agents.robot.link import Link
 from agents.robot.repair import Membership
 from agents.robot.roles import Follower, Role
@@ -45,6 +46,7 @@ class InboxHost(Protocol):
     stale: int
     arrival: float | None
     news: int
+    hops: HopTiming
 
     def state_of(self, key: str, payload: bytes, t_recv: float) -> State | None: ...
 
@@ -135,6 +137,7 @@ class Inbox:
         if j == self.current_leader and self.role is self.follower_role:
             self.arrival = time.monotonic() - max(0.0, time.time() - t_recv)
             self.news += 1
+            self.hops.received(msg.id, msg.seq, msg.t, now)
             if self.mode == "event":
                 self.step()  # event-driven: act on the new leader state right away
 

@@ -145,6 +145,7 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
                   "of at least 3 x the lag, for " + ", ".join(short) + "."]
     if rep["definition"] == "LeadFollower":
         lines += _lag_section(rep)
+        lines += _budget_section(rep)
     lines.append("")
     odom = [r for r in rep["robots"] if r.get("odometry")]
     if odom:  # ROS 2 robots (agents/bases/ros2.py)
@@ -175,7 +176,9 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
                   f"largest offset was {worst:.3f} ms (round trips up to {rtt:.2f} ms)."]
     if rep["rejected_at_supervisor"]:
         lines += ["", f"Messages the supervisor could not decode: {rep['rejected_at_supervisor']}"]
-    lines += ["", "Plots: `paths.png` (run solid, reference dashed), `error.png`, `lag.png`.", ""]
+    lines += ["", "Plots: `paths.png` (run solid, reference dashed), `error.png`, `lag.png`"
+              + (", `budget.png`" if any(r.get("lag_budget") for r in rep["robots"]) else "")
+              + ".", ""]
     return "\n".join(lines)
 
 
@@ -240,3 +243,54 @@ def _lag_cell(r: Mapping[str, Any], key: str, interval: bool = False) -> str:
     if v is not None and r[key + "_at_edge"]:
         return f"{text} (edge)"
     return f"{text} (short)" if v is not None and r.get(key + "_short") else text
+
+
+def _budget_section(rep: Mapping[str, Any]) -> list[str]:
+    """The lag budget per hop: the measured parts, the predicted law, their sum beside the
+    measured lag (agents.runs.budget), in ms."""
+    rows = sorted((r for r in rep["robots"] if r.get("lag_budget")),
+                  key=lambda r: (r["depth"], r["id"]))
+    if not rows:
+        return []
+    lines = ["", "## Lag budget per hop (ms)", "",
+             "| id | depth | leader | transport | compute | sensing and hold (predicted) "
+             "| control law (predicted) | sum | measured [95% interval] | unexplained "
+             "| within target | reference | behind root: sum / measured |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        b = r["lag_budget"]
+        ok = {True: "yes", False: "**no**", None: "-"}[b["within_target"]]
+        ci = r.get("motion_lag_ci_s")
+        measured = _fmt(b["measured_s"], 1000.0) + (
+            f" [{ci[0] * 1000:.1f}, {ci[1] * 1000:.1f}]" if ci is not None else "")
+        lines.append(
+            f"| {r['id']} | {r['depth']} | {r['leader']} | {_fmt(b['transport_s'], 1000.0)} "
+            f"| {_fmt(b['compute_s'], 1000.0)} | {_fmt(b['sensing_s'], 1000.0)} "
+            f"({_fmt(b['sensing_predicted_s'], 1000.0)}) "
+            f"| {_fmt(b['control_law_s'], 1000.0)} | **{_fmt(b['sum_s'], 1000.0)}** "
+            f"| {measured} | {_fmt(b['unexplained_s'], 1000.0)} | {ok} "
+            f"| {_fmt(b['reference_hop_s'], 1000.0)} "
+            f"| {_fmt(b['behind_root_sum_s'], 1000.0)} / "
+            f"{_fmt(b['behind_root_measured_s'], 1000.0)} |")
+    lines += ["", "Means over the settled part. Transport: a leader state's stamp to "
+              "the follower's receive (behind an injected link delay: to when it became "
+              "usable), clock-corrected; compute: the receive to the follower's next step; "
+              "sensing and hold: that step to the step acting on the state (the [sensing] "
+              "sample and hold and delay; with exact sensing, the steps that found no newer "
+              "state and acted on the last one again), beside the sensing age cluster."
+              "sensing.hop_lag predicts; all three measured by the follower (its stats' "
+              "hop_timing). "
+              "Control law: the loop's phase lag predicted by the linearised first-order "
+              "follower, atan(omega/kp)/omega without feed-forward, 0 with it. Unexplained: "
+              "measured minus sum. Target: within 5% of the measured lag or 20 ms. Reference: "
+              "the lag the hop adds in the zero-delay reference simulator (the same law and "
+              "sensing, no transport), so measured minus reference is what the fleet's "
+              "timing adds, and reference minus sensing is the law's own lag."]
+    unknown = [str(r["id"]) for r in rows if r["lag_budget"]["transport_s"] is None]
+    if unknown:
+        lines += ["", f"Robots {', '.join(unknown)}: the recording's stats carry no hop "
+                  "timing, so transport, compute and sensing are unknown (-); the age of the "
+                  "leader states they acted on, from the provenance: " + ", ".join(
+                      f"{r['id']} {_fmt(r['lag_budget']['age_s'], 1000.0)} ms"
+                      for r in rows if r["lag_budget"]["transport_s"] is None) + "."]
+    return lines

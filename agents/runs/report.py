@@ -8,9 +8,10 @@ simulator on the same scenario with zero delay, and writes ``report.json`` (docu
 minus the root's origin time, which the provenance chain carries), the latency each hop
 adds, the motion lag behind its leader (the shift and gain that best fit its path to its
 leader's, :mod:`agents.runs.lag`, with the range searched, whether the best shift lay at its
-edge, a 95% interval, the window and whether it is too short for the lag), formation error
-RMS/max, message counts, and
-the fleet's events with detection times.
+edge, a 95% interval, the window and whether it is too short for the lag), its lag budget
+(:mod:`agents.runs.budget`: transport, compute, sensing and the control law's phase lag
+beside the measured lag), formation error RMS/max, message counts, and the fleet's events
+with detection times.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from agents.runs.budget import add_reference, lag_budgets
 from agents.runs.lag import LagEstimate, motion_lag
 from agents.runs.markdown import render_markdown
 from agents.runs.metrics import (
@@ -241,6 +243,9 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
                          "dropped_by_link": st.get("dropped_link", 0)},
             **_odometry(st),
         })
+    for entry, budget in zip(robots, lag_budgets(data, clocks, robots, t0 + transient),
+                             strict=True):
+        entry["lag_budget"] = budget  # (agents.runs.budget)
     report: dict[str, Any] = {
         "scenario": sc.name, "source": sc.source, "fleet": sc.fleet,
         "definition": type(d).__name__, "robots_n": n, "model": sc.model,
@@ -265,6 +270,7 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
         root_lags = report["reference"].pop("root_lags")
         for entry, lag_s in zip(robots, root_lags, strict=True):
             entry["motion_lag_behind_root_reference_s"] = lag_s
+        add_reference(robots)
     return report
 
 
