@@ -2,9 +2,9 @@
 
 :func:`plot_reference` draws what ``clusterspace simulate`` and the demo show for the
 paper's experiments (paths with formation snapshots, formation error); :func:`plot_run`
-draws a run report's ``paths.png``, ``error.png`` and ``lag.png``. matplotlib (the ``plot``
-extra) is imported inside the functions only, so importing this module, or the report that
-uses it, does not import matplotlib.
+draws a run report's ``paths.png``, ``error.png``, ``lag.png`` and ``budget.png``.
+matplotlib (the ``plot`` extra) is imported inside the functions only, so importing this
+module, or the report that uses it, does not import matplotlib.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from agents.runs.lagplots import plot_budget, plot_lag
 from agents.runs.metrics import GRID_HZ, ClockOffset, clock_shift
 from agents.scenario.spec import Scenario
 from cluster.formation import formation_poses
@@ -68,7 +69,8 @@ def _lag_panel(ax: Any, d: LeadFollower, sc: Scenario, rep: Mapping[str, Any],
     ax.set_xlabel("t (s)")
     ax.set_ylabel("y - place in formation (m)")
     ax.set_title("lag along the tree: y(t) shifted onto the root's; a lag is a shift in time")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.15), ncol=min(3, sc.n), fontsize=8,
+              frameon=False)
 
 
 def plot_reference(res: SimResult, sc: Scenario, path: Path, snapshot_every: float = 10.0) -> Path:
@@ -119,8 +121,8 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
     back), and for lead-follower runs a second panel with every robot's y(t) less its place
     in the formation, where a lag is the curves' shift in time (annotated with the measured
     lag behind the root); ``error.png``: the worst formation error (cm) over time, with the
-    faults and liveliness changes; ``lag.png``: information age p50 (ms) and motion lag (s)
-    by depth.
+    faults and liveliness changes; ``lag.png`` and, for lead-follower runs, ``budget.png``
+    (:mod:`agents.runs.lagplots`).
 
     Parameters
     ----------
@@ -178,7 +180,7 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(f"{sc.name}: paths (run solid, reference dashed), snapshots every 10 s")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
     if lf is not None:
         _lag_panel(ay, lf, sc, rep, data, colors)
     fig.tight_layout()
@@ -201,18 +203,6 @@ def plot_run(run_dir: Path, rep: Mapping[str, Any], data: RunRecord) -> list[Pat
     fig.savefig(run_dir / "error.png", dpi=110)
     plt.close(fig)
 
-    fig, ax1 = plt.subplots(figsize=(6, 3.5))
-    depth = [r["depth"] for r in rep["robots"]]
-    age = [r["info_age_ms"]["p50"] or 0.0 for r in rep["robots"]]
-    lag = [r["motion_lag_s"] if r["motion_lag_s"] is not None else np.nan for r in rep["robots"]]
-    ax1.plot(depth, age, "o-", label="information age p50 (ms)")
-    ax1.set_xlabel("depth in leader tree")
-    ax1.set_ylabel("age p50 (ms)")
-    ax2 = ax1.twinx()
-    ax2.plot(depth, lag, "s--", color="C1", label="motion lag (s)")
-    ax2.set_ylabel("motion lag behind leader (s)")
-    fig.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(run_dir / "lag.png", dpi=110)
-    plt.close(fig)
-    return [run_dir / "paths.png", run_dir / "error.png", run_dir / "lag.png"]
+    out = [run_dir / "paths.png", run_dir / "error.png", plot_lag(plt, run_dir, rep)]
+    budget = plot_budget(plt, run_dir, rep)
+    return out if budget is None else [*out, budget]
