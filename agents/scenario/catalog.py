@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from agents.scenario.errors import ScenarioError
+from agents.scenario.overrides import apply_overrides, split_reference
 from agents.scenario.spec import GENERATED_KINDS, GeneratedKind, Scenario, parse_document
 from cluster.options import (
     check_option,
@@ -32,8 +33,10 @@ __all__ = [
 SCENARIO_DIR = Path(__file__).resolve().parent / "shipped"
 
 
-def load_scenario(path: Path | str) -> Scenario:
-    """Read and validate a scenario file."""
+def load_scenario(path: Path | str, overrides: list[tuple[str, Any]] | None = None,
+                  source: str | None = None) -> Scenario:
+    """Read and validate a scenario file, with ``overrides`` (key, value) set
+    (:mod:`agents.scenario.overrides`); ``source`` names it (default the path)."""
     p = Path(path)
     try:
         raw = p.read_bytes()
@@ -43,16 +46,19 @@ def load_scenario(path: Path | str) -> Scenario:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ScenarioError(f"{p}: not UTF-8 text: {exc}") from None
-    return parse_scenario_text(text, str(p))
+    return parse_scenario_text(text, str(p), overrides, source, p.parent)
 
 
-def parse_scenario_text(text: str, source: str) -> Scenario:
-    """Validate a scenario given as TOML text; ``source`` names it in error messages."""
+def parse_scenario_text(text: str, source: str, overrides: list[tuple[str, Any]] | None = None,
+                        name: str | None = None, folder: Path | None = None) -> Scenario:
+    """Validate a scenario given as TOML text; ``source`` names the text in error messages
+    and ``name`` (default ``source``) the scenario once ``overrides`` are set."""
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
-    return parse_document(doc, source)
+    name = name or source
+    return parse_document(apply_overrides(doc, overrides or [], name), name, folder)
 
 
 def scenario_names() -> list[str]:
@@ -60,11 +66,16 @@ def scenario_names() -> list[str]:
     return sorted(q.stem for q in SCENARIO_DIR.glob("*.toml"))
 
 
-def generated_scenario(kind: GeneratedKind, n: int, **overrides: Any) -> Scenario:
+def generated_scenario(kind: GeneratedKind, n: int, *,
+                       sets: list[tuple[str, Any]] | None = None,
+                       source: str | None = None, **overrides: Any) -> Scenario:
     """An N-robot scenario without a file: ``chain``, ``star`` or ``potential``.
 
     Followers sit 1.5 m apart at bearing pi/2 (north) of their leader; a potential-field
     fleet is a column of robots tied to their predecessors with robot 1 on the goal.
+    ``overrides`` replace whole top-level entries, then ``sets`` (dotted key, value) set single
+    keys (:mod:`agents.scenario.overrides`); ``source`` names the scenario (default
+    ``generated:KIND:N``).
     """
     kind = check_option(f"generated:{kind}:{n}: kind", kind, GENERATED_KINDS, ScenarioError)
     if not 2 <= n <= 1000:
@@ -88,7 +99,8 @@ def generated_scenario(kind: GeneratedKind, n: int, **overrides: Any) -> Scenari
             doc["shape"][f"y{i - 1}_{i}"] = 1.5
     for k, v in overrides.items():
         doc[k] = v
-    return parse_document(doc, f"generated:{kind}:{n}")
+    name = source or f"generated:{kind}:{n}"
+    return parse_document(apply_overrides(doc, sets or [], name), name)
 
 
 #: Scenarios :func:`keep_resolved` resolved in this process, by reference.
@@ -108,10 +120,19 @@ def keep_resolved(ref: str) -> Scenario:
 
 def resolve_scenario(ref: str) -> Scenario:
     """A scenario from a path, a shipped name (``paper_chain``) or ``chain:N``/``star:N``/
-    ``potential:N``."""
+    ``potential:N``, each optionally followed by ``?key=value&...`` overrides
+    (:mod:`agents.scenario.overrides`); with overrides the scenario's ``source`` is ``ref``
+    (``generated:ref`` for a generated one)."""
     kept = _KEPT.get(ref)
     if kept is not None:
         return kept
+    base, sets = split_reference(ref)
+    if sets:
+        return _resolve(base, sets, ref)
+    return _resolve(ref, [], None)
+
+
+def _resolve(ref: str, sets: list[tuple[str, Any]], source: str | None) -> Scenario:
     if ":" in ref and not Path(ref).exists():
         text, _, num = ref.partition(":")
         try:
@@ -119,13 +140,14 @@ def resolve_scenario(ref: str) -> Scenario:
         except ValueError:
             raise ScenarioError(f"{ref}: expected KIND:N with an integer N") from None
         kind = check_option(f"{ref}: kind", text, GENERATED_KINDS, ScenarioError)
-        return generated_scenario(kind, n)
+        return generated_scenario(kind, n, sets=sets,
+                                  source=None if source is None else f"generated:{source}")
     p = Path(ref)
     if p.suffix == ".toml" or p.exists():
-        return load_scenario(p)
+        return load_scenario(p, sets, source)
     shipped = SCENARIO_DIR / f"{ref}.toml"
     if shipped.exists():
-        return load_scenario(shipped)
+        return load_scenario(shipped, sets, source)
     raise ScenarioError(
         f"{ref}: no such scenario file or shipped scenario; shipped: {', '.join(scenario_names())}"
     )

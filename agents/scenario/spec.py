@@ -181,7 +181,10 @@ class Scenario:
         return replace(self, **changes)
 
 
-def parse_document(doc: dict[str, Any], source: str) -> Scenario:
+def parse_document(doc: dict[str, Any], source: str, folder: Path | None = None) -> Scenario:
+    """Validate a scenario's TOML document; ``source`` names it in error messages, ``folder``
+    is where ``[security] dir`` is relative to (default: ``source``'s folder when it is a
+    ``.toml`` path, else the working directory)."""
     unknown = sorted(set(doc) - _TOP)
     if unknown:
         raise field_error(source, "top level", f"unknown key(s) {unknown}; expected some of "
@@ -291,7 +294,7 @@ def parse_document(doc: dict[str, Any], source: str) -> Scenario:
             raise field_error(source, "security.dir",
                               f"expected a folder path (string), got {sdir!r}")
         src = Path(source)
-        base_dir = src.parent if src.suffix == ".toml" else Path.cwd()
+        base_dir = folder or (src.parent if src.suffix == ".toml" else Path.cwd())
         security_dir = (base_dir / sdir).resolve()
 
     knowledge = _knowledge(doc, definition, law, source)
