@@ -1,37 +1,36 @@
 """The paper's experiments, reproduced as distributed runs and measured: writes docs/results.md.
 
 One command runs every shipped paper experiment (``agents/scenario/shipped/paper_*.toml`` and
-``virtual_structure.toml``, the ``*_faithful`` variants included when they exist) as real
-fleets (``clusterspace run``: one OS process per robot over Zenoh on loopback), and writes a
-table per measure with the numbers each run's ``report.json``, recording, stats events and
-``/proc`` gave:
+``virtual_structure.toml``, the ``*_faithful`` variants included) as real fleets
+(``clusterspace run``: one OS process per robot over Zenoh on loopback), each over several
+seeds of its perturbed start (:class:`Plan`: 3 seeds; lead-follower runs 60 s, so that their
+motion lags come from two 20 s periods of settled motion), and writes a table per measure,
+every cell ``median [min, max]`` over the seeds, from each run's ``report.json``, recording,
+stats events and ``/proc``:
 
-- Jacobian density, and state subscriptions per robot and at the busiest process (from the
-  Jacobian's sparsity: exactly the keys the agents subscribe to);
-- messages and payload bytes per second, in total and at the busiest process (stats events,
-  payload sizes from re-encoding the recorded states);
-- CPU per control step per robot and at the centralized controller (``/proc``);
-- information age per hop p50/p99 in periodic and in event mode;
-- motion lag behind the leader and behind the root at link delay 0, 50 and 200 ms, with and
-  without feed-forward (``[follower] feedforward = "none"`` in a copy of the scenario, when
-  the scenario loader knows the option; otherwise the column says so);
-- formation error RMS and max;
-- robot 2 killed, over several seeds: detection time, whether the survivors go on, their error
-  afterwards;
+- the paper figure each experiment reproduces (its scenario's description);
+- Jacobian density and state subscriptions (by construction, from the Jacobian's sparsity),
+  messages and payload bytes per second, CPU per control step;
+- information age per hop p50/p99 in periodic and (for some) event mode, formation error;
+- motion lag behind the leader and behind the root with the report's 95% intervals, with the
+  shipped feed-forward and (for some) the other one (``[follower] feedforward`` in a copy);
+- paper_chain_faithful's per-hop lags from 15 s runs against its 60 s runs (issue 25: within
+  3 %, intervals overlapping);
+- robot 2 killed: detection time, whether the survivors go on, their error afterwards;
 - the two potential-field laws (``gradient = "robot" | "cluster"``) on Fig. 11's tree, in the
-  reference simulator: settling times and the slowest decay rate.
+  reference simulator.
 
-It also copies each experiment's path plot (formation snapshots, as the paper draws them) and
-lag plot to ``docs/results/``. Run it alone on the machine:
+The page names the commit, the machine and the date (bench/paper_write.py). It also copies
+each experiment's path and lag plots to ``docs/results/``. Run it alone on the machine
+(about 37 minutes; ``--quick``: short runs, one seed, a smoke test):
 
-    /work/shared/tools/one-at-a-time .venv/bin/python bench/paper.py [--quick] [--seeds 5]
+    /work/shared/tools/one-at-a-time .venv/bin/python bench/paper.py [--quick] [--only NAMES]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import re
 import shutil
 import subprocess
@@ -51,14 +50,14 @@ from agents.runs.runrecord import load_run
 from agents.scenario.catalog import SCENARIO_DIR, load_scenario
 from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import Scenario
-from bench._common import cpu_seconds, exit_on_signals, fmt, machine_info, table
-from bench.paper_measure import KILLED, Run, drill, formation, hops, lags, laws, spread, traffic
+from bench._common import cpu_seconds, exit_on_signals
+from bench.paper_measure import KILLED, Run, drill, formation, hops, lags, laws, traffic
+from bench.paper_write import page, provenance
 from cluster.leadfollower import LeadFollower
 
 REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "docs" / "results.md"
 FIGURES = REPO / "docs" / "results"
-DELAYS_MS = (0, 50, 200)
 #: The follower feed-forward options the motion-lag table compares.
 FEEDFORWARD = ("leader_velocity", "none")
 
@@ -154,7 +153,7 @@ def run(v: Variant, runs_dir: Path, *, duration: float, control: str = "periodic
                         run_dir = Path(m.group(1))
                         run_dir = run_dir if run_dir.is_absolute() else REPO / run_dir
                 if time.monotonic() - started > duration + RUN_SLACK:
-                    raise RuntimeError(f"{v.name}: clusterspace run still runs "
+                    raise RuntimeError(f"{v.path.stem}: clusterspace run still runs "
                                        f"{RUN_SLACK:g} s after its duration; see {log}")
                 if run_dir is not None and t0 is None:  # until every process is started
                     try:
@@ -183,22 +182,98 @@ def run(v: Variant, runs_dir: Path, *, duration: float, control: str = "periodic
     return Run(run_dir, report, data, cpu, kill_t, time.monotonic() - started)
 
 
+# ----------------------------------------------------------------------------------- plan
+@dataclass(frozen=True)
+class Plan:
+    """What one generation runs: durations (s of motion), seeds, and which experiments get
+    the event-mode runs, the other feed-forward and the kill drills (the machine-time budget
+    does not fit every combination at 3 seeds and 60 s)."""
+
+    seeds: tuple[int, ...] = (0, 1, 2)
+    lag_s: float = 60.0  # lead-follower runs: two 20 s periods after the 20 s transient
+    base_s: float = 25.0  # the other experiments (no motion lag measured)
+    event_s: float = 15.0
+    short_s: float = 15.0  # paper_chain_faithful's short runs, against its 60 s ones
+    kill_s: float = 8.0
+    kill_at: float = 3.0
+    event: tuple[str, ...] = ("paper_chain", "paper_star", "paper_potential_triangle")
+    other_ff: tuple[str, ...] = ("paper_chain", "paper_chain_faithful")
+    kills: tuple[str, ...] = ("paper_centralized_line", "paper_chain", "paper_star",
+                              "paper_potential_triangle")
+    compare: str = "paper_chain_faithful"
+
+
+QUICK = Plan(seeds=(0,), lag_s=20.0, base_s=12.0, event_s=8.0, short_s=8.0,
+             event=("paper_chain",), other_ff=("paper_chain",), kills=("paper_chain",))
+
+
+def seeded(name: str, tmp: Path, seed: int,
+           edits: Sequence[tuple[str, str, str]] = (), tag: str = "") -> Variant | None:
+    """``name`` with ``robots.seed = seed`` (the seed of its perturbed start; the CLI has no
+    flag for it) and ``edits``: the shipped file itself for seed 0 without edits (0 is the
+    loader's default seed)."""
+    if seed:
+        edits = [*edits, ("robots", "seed", str(seed))]
+    return variant(name, tmp, edits, f"{tag}seed{seed}")
+
+
+def figure(name: str) -> str:
+    """The paper figure (or section) a shipped scenario's description says it reproduces."""
+    desc = load_scenario(SCENARIO_DIR / f"{name}.toml").description or ""
+    m = re.match(r"(Fig\. \d+|Section [IVX]+)", desc)
+    return m.group(1) if m else "-"
+
+
 # ----------------------------------------------------------------------------------- main
+def experiment(name: str, plan: Plan, tmp: Path, runs_dir: Path) -> dict[str, Any]:
+    """Every run of one experiment, measured."""
+    base = seeded(name, tmp, 0)
+    assert base is not None
+    sc = base.sc
+    lf = isinstance(sc.definition, LeadFollower)
+    dur = plan.lag_s if lf else plan.base_s
+    row: dict[str, Any] = {"n": sc.n, "figure": figure(name), "lf": lf, "dur": dur,
+                           "definition": type(sc.definition).__name__,
+                           "ff": sc.knowledge.feedforward, "seeds": [], "event": [],
+                           "other_ff": {}, "short": [], "kills": []}
+    for seed in plan.seeds:
+        v = seeded(name, tmp, seed)
+        assert v is not None
+        r = run(v, runs_dir, duration=dur)
+        row["seeds"].append({"traffic": traffic(v.sc, r), "hops": hops(r.report),
+                             "formation": formation(r.report), "lags": lags(r.report)})
+        if seed == plan.seeds[0]:
+            for png in ("paths.png", "lag.png"):
+                if (r.run_dir / png).exists():
+                    shutil.copy(r.run_dir / png, FIGURES / f"{name}-{png}")
+        if name in plan.event and sc.definition.is_distributed():
+            row["event"].append(hops(run(v, runs_dir, duration=plan.event_s,
+                                         control="event").report))
+        if name == plan.compare:
+            row["short"].append(lags(run(v, runs_dir, duration=plan.short_s).report))
+        if lf and name in plan.other_ff:
+            ff = next(f for f in FEEDFORWARD if f != sc.knowledge.feedforward)
+            vf = seeded(name, tmp, seed, [("follower", "feedforward", f'"{ff}"')], ff)
+            if vf is not None:
+                row["other_ff"].setdefault(ff, []).append(
+                    lags(run(vf, runs_dir, duration=dur).report))
+        if name in plan.kills:
+            rk = run(v, runs_dir, duration=plan.kill_s, kill_at=plan.kill_at + 0.37 * seed)
+            row["kills"].append(drill(v.sc, rk))
+    return row
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--quick", action="store_true", help="short runs, one seed")
-    ap.add_argument("--seeds", type=int, default=5, help="kill drills per experiment")
-    ap.add_argument("--duration", type=float, default=15.0, help="seconds of motion per run")
+    ap.add_argument("--quick", action="store_true", help="short runs, one seed (a smoke test)")
     ap.add_argument("--only", default="", help="comma-separated experiments (default all)")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
     exit_on_signals()
-    seeds = 1 if args.quick else args.seeds
-    dur = 12.0 if args.quick else args.duration
-    kill_dur, kill_at = (8.0, 3.0)
+    plan = QUICK if args.quick else Plan()
     names = [n for n in experiments() if not args.only or n in args.only.split(",")]
     started = time.monotonic()
-    info = machine_info()
+    prov = provenance(REPO, (OUT, FIGURES))
     rows: dict[str, dict[str, Any]] = {}
     with tempfile.TemporaryDirectory(prefix="paper-bench-") as tmpname:
         tmp = Path(tmpname)
@@ -207,176 +282,11 @@ def main() -> None:
         FIGURES.mkdir(parents=True, exist_ok=True)
         for name in names:
             print(f"== {name}", flush=True)
-            base = variant(name, tmp, [], "base")
-            assert base is not None
-            sc = base.sc
-            lf = isinstance(sc.definition, LeadFollower)
-            row: dict[str, Any] = {"n": sc.n, "definition": type(sc.definition).__name__}
-            r0 = run(base, runs_dir, duration=dur)
-            row["traffic"] = traffic(sc, r0)
-            row["hops_periodic"] = hops(r0.report)
-            row["formation"] = formation(r0.report)
-            row["lag"] = {("default", 0): lags(r0.report)}
-            for png in ("paths.png", "lag.png"):
-                if (r0.run_dir / png).exists():
-                    shutil.copy(r0.run_dir / png, FIGURES / f"{name}-{png}")
-            distributed = sc.definition.is_distributed()
-            if distributed:
-                r_ev = run(base, runs_dir, duration=dur, control="event")
-                row["hops_event"] = hops(r_ev.report)
-            if lf:
-                for ff in FEEDFORWARD:
-                    v = variant(name, tmp, [("follower", "feedforward", f'"{ff}"')], ff)
-                    for delay in DELAYS_MS:
-                        if v is None and ff == "leader_velocity":
-                            # a loader without the option: every follower feeds its leader's
-                            # velocity forward, as the first run did
-                            v, row["lag"][(ff, 0)] = base, row["lag"][("default", 0)]
-                        if (ff, delay) in row["lag"]:
-                            continue
-                        if v is None:
-                            row["lag"][(ff, delay)] = "n/a (not supported)"
-                            continue
-                        rr = run(v, runs_dir, duration=dur, delay_ms=delay)
-                        row["lag"][(ff, delay)] = lags(rr.report)
-            kills = []
-            # a faithful variant has its experiment's tree and repair: its drills are those
-            for seed in range(0 if name.endswith("_faithful") else seeds):
-                v = variant(name, tmp, [("robots", "seed", str(100 + seed))], f"seed{seed}")
-                if v is None:
-                    continue
-                rk = run(v, runs_dir, duration=kill_dur, kill_at=kill_at + 0.37 * seed)
-                kills.append(drill(v.sc, rk))
-            row["kills"] = kills
-            rows[name] = row
+            rows[name] = experiment(name, plan, tmp, runs_dir)
             print(f"   done after {time.monotonic() - started:.0f} s", flush=True)
-    law_rows = laws()
+    law_rows = laws(plan.seeds)
     elapsed = time.monotonic() - started
-    write(args, rows, law_rows, info, elapsed, dur, kill_dur, kill_at, seeds)
-
-
-def write(args: argparse.Namespace, rows: dict[str, dict[str, Any]], law_rows: list[list[str]],
-          info: dict[str, str], elapsed: float, dur: float, kill_dur: float, kill_at: float,
-          seeds: int) -> None:
-    cmd = "bench/paper.py" + (" --quick" if args.quick else "") + (
-        f" --seeds {args.seeds}" if not args.quick and args.seeds != 5 else "")
-    lines = [
-        "# The paper's experiments, measured",
-        "",
-        f"Written by `{cmd}` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
-        f"run alone on the machine through `one-at-a-time`: {info['nproc']} x {info['cpu']}, "
-        f"Python {info['python']}, {info['zenoh']}. Every number comes from real distributed "
-        "runs (`clusterspace run`: one process per robot, Zenoh on loopback), "
-        f"{dur:.0f} s of motion each on the paper's sine, {elapsed / 60:.1f} min in all. "
-        f"Each experiment ran once per configuration ({seeds} seeded kill drill(s) each)"
-        + (": a `--quick` run, short and with one seed, so read the numbers as a smoke test, "
-           "not as the project's results" if args.quick else "") + ".",
-        "",
-        "This is the project's answer to the paper's sections VII-VIII; `python bench/paper.py` "
-        "regenerates it (about 20 minutes; `--quick` about 5).",
-        "",
-        "## Cost of the control: sparsity, subscriptions, traffic, CPU",
-        "",
-        "Subscriptions count the robot-state keys a process subscribes to (every process also "
-        "subscribes to trajectory, shape, clock and liveliness); they follow from the Jacobian's "
-        "sparsity, which is how the agents choose them. Messages and bytes are per second over "
-        "the settled part of the run, from the processes' stats events (sent + received at the "
-        "busiest process); bytes are msgpack payloads (Zenoh's framing not counted). CPU per "
-        "step is the process's user + system CPU (`/proc`) divided by its control steps: "
-        "robots as median [min, max], the controller per step of the whole fleet.",
-        "",
-    ]
-    hdr = ["experiment", "n", "J density", "subs/robot", "subs busiest", "msgs/s total",
-           "kB/s total", "busiest", "msgs/s busiest", "kB/s busiest", "CPU/step robot (ms)",
-           "CPU/step controller (ms)"]
-    body = []
-    for name, r in rows.items():
-        t = r["traffic"]
-        lo, hi = t["subs_robot"]
-        body.append([name, str(r["n"]), fmt(t["density"], 3),
-                     ("0 (commands only)" if t["central"]
-                      else (str(lo) if lo == hi else f"{lo}-{hi}")),
-                     f"{t['subs_busiest']}" + (" (controller)" if t["central"] else ""),
-                     fmt(t["msgs_total"], 0), fmt(t["bytes_total"] / 1000, 1), str(t["busiest"]),
-                     fmt(t["msgs_busiest"], 0), fmt(t["bytes_busiest"] / 1000, 1),
-                     spread(t["cpu_step_ms"], 3), fmt(t["cpu_controller_ms"], 3)])
-    lines += [table(hdr, body), ""]
-    lines += ["## Information age per hop, formation error", "",
-              "Time each hop adds (ms, follower state send time minus the leader state's it was "
-              "computed from, clock offsets removed): median of the followers' p50 and the "
-              "largest p99; event mode only for distributed fleets (centralized members apply "
-              "the controller's commands). Formation error (cm) over the settled part: RMS over "
-              "the robots of each robot's RMS, and the largest max.", ""]
-    hdr = ["experiment", "hop p50 periodic", "hop p99 periodic", "hop p50 event", "hop p99 event",
-           "error RMS (cm)", "error max (cm)"]
-    body = []
-    for name, r in rows.items():
-        hp = r["hops_periodic"]
-        he = r.get("hops_event", (math.nan, math.nan))
-        fe = r["formation"]
-        body.append([name, fmt(hp[0], 1), fmt(hp[1], 1), fmt(he[0], 1), fmt(he[1], 1),
-                     fmt(fe[0], 2), fmt(fe[1], 2)])
-    lines += [table(hdr, body), ""]
-    lines += ["## Motion lag along the tree", "",
-              "Per follower `id: behind its leader / behind the root` (s), the time shift that "
-              "best aligns its y(t) path with theirs (`*`: at the edge of the searched range). "
-              "`leader_velocity`: followers feed their leader's published velocity forward; "
-              "`none`: the paper's position-only follower. Each is run by writing `[follower] "
-              "feedforward = ...` into a copy of the scenario (`n/a` when this build's scenario "
-              "loader does not know that option; without it every follower feeds the leader's "
-              "velocity forward). Lead-follower experiments only.",
-              ""]
-    hdr = ["experiment", "feed-forward", *(f"link delay {d} ms" for d in DELAYS_MS)]
-    body = []
-    for name, r in rows.items():
-        if not any(k[0] == "none" for k in r["lag"]):
-            continue
-        for ff in FEEDFORWARD:
-            body.append([name, ff, *(r["lag"].get((ff, d), "-") for d in DELAYS_MS)])
-    lines += [table(hdr, body) if body else "(no lead-follower experiment ran)", ""]
-    lines += ["## Robot 2 killed", "",
-              f"SIGKILL of robot 2, {kill_at:.0f} s (+0.37 s per seed) after the trajectory "
-              f"start, runs of {kill_dur:.0f} s; seeds vary the initial perturbation. Detection: "
-              "kill to the supervisor seeing the liveliness token vanish. Survivors go on when "
-              "the slowest survivor keeps moving after detection (speed, m/s); their error is "
-              "the largest over their states from 3 s after detection (lead-follower: their "
-              "blocks in the repaired tree; potential fields: the edges between survivors; "
-              "centralized: undefined, the cluster variables need every robot, and the "
-              "controller halts the fleet). Median [min, max] over the seeds. The `*_faithful` "
-              "variants share their experiment's tree and repair and are not drilled again.",
-              ""]
-    hdr = ["experiment", "seeds", "detection (ms)", "survivors go on", "slowest survivor (m/s)",
-           "survivors' error after (cm)"]
-    body = []
-    for name, r in rows.items():
-        ks = r["kills"]
-        if not ks:
-            continue
-        go = sum(1 for k in ks if k["speed"] > 0.05)
-        errs = [k["err_cm"] for k in ks if k["err_cm"] is not None]
-        body.append([name, str(len(ks)), spread([k["detect_ms"] for k in ks], 1),
-                     f"{go}/{len(ks)}", spread([k["speed"] for k in ks], 3),
-                     spread(errs, 2) if errs else "undefined (centralized)"])
-    lines += [table(hdr, body), ""]
-    lines += ["## Potential-field laws on Fig. 11's tree", "",
-              "Reference simulator (holonomic robots, 20 Hz, xi = 1), Fig. 11's tree "
-              "(d12, d13, the goal on robot 1) from the same perturbed start, trajectory at rest: "
-              "the norm of the edge and goal errors. `robot`: today's robot-space gradient "
-              "(slowest mode: the smallest eigenvalue of J J^T); `cluster`: the paper's "
-              "cluster-space gradient through J^-1 (`[definition] gradient = \"cluster\"`). "
-              "Decay rate fitted to log(error) below 5 % of the start.", ""]
-    lines += [table(["law", "slowest mode (1/s)", "measured decay rate (1/s)", "to 1/e (s)",
-                     "to 1 % (s)", "to 0.01 % (s)"], law_rows), ""]
-    lines += ["## Figures", "",
-              "Each experiment's paths with formation snapshots every 10 s (the paper's style: "
-              "run solid, reference simulator dashed) and its lag plot, from the first run "
-              "(periodic, no link delay):", ""]
-    for name in rows:
-        for png in ("paths.png", "lag.png"):
-            if (FIGURES / f"{name}-{png}").exists():
-                lines.append(f"- {name}: [results/{name}-{png}](results/{name}-{png})")
-    lines.append("")
-    args.out.write_text("\n".join(lines))
+    args.out.write_text(page(args.quick, plan, rows, law_rows, prov, elapsed, FIGURES))
     print(f"wrote {args.out} after {elapsed:.0f} s", flush=True)
 
 

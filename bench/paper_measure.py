@@ -34,6 +34,7 @@ from transport.messages import Command, Provenance, State
 __all__ = [
     "KILLED",
     "Run",
+    "agree",
     "drill",
     "formation",
     "hops",
@@ -160,17 +161,35 @@ def hops(rep: dict[str, Any]) -> tuple[float, float]:
     return (statistics.median(p50) if p50 else math.nan, max(p99) if p99 else math.nan)
 
 
-def lags(rep: dict[str, Any]) -> str:
-    """Motion lag (s) of each follower behind its leader / behind the root."""
-    parts = []
+def lags(rep: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each follower's motion lag (s) from a report: behind its leader and behind the root,
+    with the 95% intervals, the window, the flags and the first-order prediction."""
+    out = []
     for r in rep["robots"]:
         if not r.get("depth"):
             continue
-        edge = "*" if r.get("motion_lag_at_edge") or r.get("motion_lag_behind_root_at_edge") else ""
-        a, b = r.get("motion_lag_s"), r.get("motion_lag_behind_root_s")
-        parts.append(f"{r['id']}: {fmt(a if a is not None else math.nan, 3)} / "
-                     f"{fmt(b if b is not None else math.nan, 3)}{edge}")
-    return "; ".join(parts) or "-"
+        out.append({"id": r["id"], "depth": r["depth"], "lag": r.get("motion_lag_s"),
+                    "ci": r.get("motion_lag_ci_s"), "root": r.get("motion_lag_behind_root_s"),
+                    "root_ci": r.get("motion_lag_behind_root_ci_s"),
+                    "window": r.get("motion_lag_window_s"),
+                    "flag": bool(r.get("motion_lag_at_edge") or r.get("motion_lag_short")
+                                 or r.get("motion_lag_behind_root_at_edge")),
+                    "first_order": r.get("motion_lag_first_order_s"),
+                    "reference": r.get("motion_lag_behind_root_reference_s")})
+    return out
+
+
+def agree(a: dict[str, Any], b: dict[str, Any], rel: float = 0.03) -> tuple[float, bool, bool]:
+    """Two estimates of one follower's lag behind its leader (:func:`lags` entries): their
+    relative difference (of ``b``'s lag), whether it is within ``rel``, whether the two 95%
+    intervals overlap."""
+    la, lb = a.get("lag"), b.get("lag")
+    if la is None or lb is None or not lb:
+        return math.nan, False, False
+    diff = abs(la - lb) / abs(lb)
+    ca, cb = a.get("ci"), b.get("ci")
+    overlap = bool(ca and cb and None not in (*ca, *cb) and ca[0] <= cb[1] and cb[0] <= ca[1])
+    return diff, diff <= rel, overlap
 
 
 def formation(rep: dict[str, Any]) -> tuple[float, float]:
@@ -232,22 +251,29 @@ def survivor_error(sc: Scenario, data: RunRecord, after: float) -> float | None:
                 continue
             L = theirs[k]
             lead_now = np.array(L["pose"]) + np.array(L["vel"]) * (ts - float(L["t"]))
-            target = tree.slot(j, lead_now) if off is None else lead_now[:2] + off
+            if off is None:
+                assert tree is not None
+                target = tree.slot(j, lead_now)
+            else:
+                target = lead_now[:2] + off
             worst = max(worst, float(np.hypot(*(np.array(s["pose"][:2]) - target))))
     return worst
 
 
-def laws() -> list[list[str]]:
-    """Both potential-field laws on Fig. 11's tree from one perturbed start (simulator)."""
+def laws(seeds: Sequence[int]) -> dict[str, list[dict[str, float]]]:
+    """Both potential-field laws on Fig. 11's tree (simulator), from one perturbed start per
+    seed (each robot moved by up to 0.6 m in x and y): per law and seed the slowest mode
+    (1/s), the decay rate fitted to log(error) below 5 % of the start and the times to 1/e,
+    1 % and 0.01 %."""
     shape = {"x1_2": -1.0, "y1_2": -1.5, "x1_3": 1.0, "y1_3": -1.5, "gx1_0": 0.0, "gy1_0": 0.0}
-    rows = []
-    for gradient in ("robot", "cluster"):
+    rows: dict[str, list[dict[str, float]]] = {}
+    for gradient, seed in ((g, k) for g in ("robot", "cluster") for k in seeds):
         D = PotentialField(3, [(0, 1), (0, 2)], [(0, 0)], gradient=gradient)  # type: ignore[arg-type]
         ref = np.zeros(3)
         V = D.leader_points(ref)
         c_des = D.desired(ref, np.zeros(3), shape)[0]
         P = D.invkin(c_des, V).reshape(3, 3)
-        P[:, :2] += [[0.5, 0.3], [-0.4, 0.6], [0.3, -0.5]]
+        P[:, :2] += np.random.default_rng(seed).uniform(-0.6, 0.6, (3, 2))
         res = simulate(D, StillTrajectory(), ShapeSchedule(shape), P, duration=40.0,
                        control_period=0.05)
         err = np.array([np.linalg.norm(D.error(c_des, D.kin(p.reshape(-1), V))[: D.m - D.n])
@@ -263,8 +289,9 @@ def laws() -> list[list[str]]:
         rate = float(-np.polyfit(res.t[win], np.log(err[win]), 1)[0]) if win.sum() > 5 else math.nan
         J = D.jacobian(P.reshape(-1), V)[: D.m - D.n][:, np.r_[0:2, 3:5, 6:8]]
         modes = np.linalg.eigvalsh(J @ J.T) if gradient == "robot" else np.ones(D.m - D.n)
-        rows.append([gradient, f"{fmt(float(modes.min()), 3)}", fmt(rate, 3),
-                     fmt(settle(1 / math.e), 2), fmt(settle(0.01), 2), fmt(settle(1e-4), 2)])
+        rows.setdefault(gradient, []).append(
+            {"mode": float(modes.min()), "rate": rate, "e": settle(1 / math.e),
+             "1%": settle(0.01), "0.01%": settle(1e-4)})
     return rows
 
 
