@@ -275,6 +275,7 @@ def main() -> None:
     started = time.monotonic()
     prov = provenance(REPO, (OUT, FIGURES))
     rows: dict[str, dict[str, Any]] = {}
+    failed: dict[str, str] = {}
     with tempfile.TemporaryDirectory(prefix="paper-bench-") as tmpname:
         tmp = Path(tmpname)
         runs_dir = tmp / "runs"
@@ -282,11 +283,15 @@ def main() -> None:
         FIGURES.mkdir(parents=True, exist_ok=True)
         for name in names:
             print(f"== {name}", flush=True)
-            rows[name] = experiment(name, plan, tmp, runs_dir)
+            try:
+                rows[name] = experiment(name, plan, tmp, runs_dir)
+            except RuntimeError as exc:  # a run that failed: say so on the page, go on
+                failed[name] = str(exc).splitlines()[0]
+                print(f"   FAILED: {exc}", flush=True)
             print(f"   done after {time.monotonic() - started:.0f} s", flush=True)
     law_rows = laws(plan.seeds)
     elapsed = time.monotonic() - started
-    args.out.write_text(page(args.quick, plan, rows, law_rows, prov, elapsed, FIGURES))
+    args.out.write_text(page(args.quick, plan, rows, law_rows, prov, elapsed, FIGURES, failed))
     print(f"wrote {args.out} after {elapsed:.0f} s", flush=True)
 
 

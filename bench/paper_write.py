@@ -149,9 +149,11 @@ def _header(quick: bool, plan: Plan, prov: dict[str, str], elapsed: float) -> li
 
 def page(quick: bool, plan: Plan, rows: dict[str, dict[str, Any]],
          law_rows: dict[str, list[dict[str, float]]], prov: dict[str, str], elapsed: float,
-         figures: Path) -> str:
+         figures: Path, failed: dict[str, str]) -> str:
     """docs/results.md."""
     lines = _header(quick, plan, prov, elapsed)
+    lines += [f"**{name} failed** and is missing from the tables: {why}" for name, why
+              in failed.items()] + ([""] if failed else [])
     lines += ["## The experiments and the paper's figures", "",
               "`*_faithful`: as the paper ran them (position-only followers, leader sensed at "
               "10 Hz, 0.3 s old); the others feed the leader's published velocity forward.", ""]
