@@ -198,8 +198,7 @@ class Plan:
     kill_at: float = 3.0
     event: tuple[str, ...] = ("paper_chain", "paper_star", "paper_potential_triangle")
     other_ff: tuple[str, ...] = ("paper_chain", "paper_chain_faithful")
-    kills: tuple[str, ...] = ("paper_centralized_line", "paper_chain", "paper_star",
-                              "paper_potential_triangle")
+    kills: tuple[str, ...] = ("paper_centralized_line", "paper_chain", "paper_potential_triangle")
     compare: str = "paper_chain_faithful"
 
 

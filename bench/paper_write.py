@@ -227,8 +227,9 @@ def page(quick: bool, plan: Plan, rows: dict[str, dict[str, Any]],
               "event mode for "
               "the experiments not named above, the other feed-forward for the experiments "
               f"other than {', '.join(plan.other_ff)}, and kill drills of the others (a "
-              "`*_faithful` variant shares its experiment's tree and repair; paper_chain_ros2 "
-              "paper_chain's; virtual_structure halts as paper_centralized_line does).", ""]
+              "`*_faithful` variant shares its experiment's tree and repair, paper_chain_ros2 "
+              "paper_chain's; in paper_star robot 3 follows robot 1 directly, robot 2's death "
+              "leaves it alone; virtual_structure halts as paper_centralized_line does).", ""]
     if met is not None:
         print(f"{plan.compare} short vs long: {'met' if met else 'NOT met'}", flush=True)
     return "\n".join(lines)
