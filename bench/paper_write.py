@@ -228,8 +228,8 @@ def page(quick: bool, plan: Plan, rows: dict[str, dict[str, Any]],
               "the experiments not named above, the other feed-forward for the experiments "
               f"other than {', '.join(plan.other_ff)}, and kill drills of the others (a "
               "`*_faithful` variant shares its experiment's tree and repair, paper_chain_ros2 "
-              "paper_chain's; in paper_star robot 3 follows robot 1 directly, robot 2's death "
-              "leaves it alone; virtual_structure halts as paper_centralized_line does).", ""]
+              "paper_chain's; in paper_star robot 2 is a leaf (robot 3 follows robot 1), no one "
+              "follows it; virtual_structure halts as paper_centralized_line does).", ""]
     if met is not None:
         print(f"{plan.compare} short vs long: {'met' if met else 'NOT met'}", flush=True)
     return "\n".join(lines)
