@@ -140,6 +140,14 @@ def stability(ratio: float) -> str:
     return "damps" if ratio < 1 - NEUTRAL else "neutral"
 
 
+def run_stability(ratio: tuple[float, float, float]) -> str:
+    """The run's verdict: AMPLIFIES (or damps) only when the whole interval of its per-hop
+    ratio lies beyond the neutral band, else neutral."""
+    if ratio[1] > 1 + NEUTRAL:
+        return "AMPLIFIES"
+    return "damps" if ratio[2] < 1 - NEUTRAL else "neutral"
+
+
 @dataclass
 class Result:
     """One configuration measured."""
@@ -202,9 +210,7 @@ def summary(results: list[Result]) -> list[str]:
     for r in results:
         hl = r.pred.hop_lag_s
         off = (r.slope[0] / hl - 1) if hl else math.nan
-        model_st, run_st = stability(r.pred.ratio), stability(r.ratio[0])
-        if r.ratio[1] > 1:
-            run_st = "AMPLIFIES"
+        model_st, run_st = stability(r.pred.ratio), run_stability(r.ratio)
         flag = f"{model_st} / {run_st}" + (" **flagged**" if run_st == "AMPLIFIES" else "")
         rows.append([r.cfg.label, str(r.cfg.n - 1), f"{fmt(r.slope[0], 4)} {_ci(*r.slope[1:], 4)}",
                      fmt(hl, 4) if hl is not None else "n/a",
@@ -238,13 +244,15 @@ def depth_table(r: Result) -> list[str]:
 
 
 def write(results: list[Result], info: dict[str, str], elapsed: float, quick: bool,
-          failed: list[str]) -> None:
+          failed: list[str], made_at: str | None = None) -> None:
     slope_ok = [r for r in results if not r.cfg.amplifying]
     worst_slope = max((abs(r.slope[0] / r.pred.hop_lag_s - 1) for r in slope_ok
                        if r.pred.hop_lag_s), default=math.nan)
     worst_amp = max((r.amp_dev for r in results), default=math.nan)
     amp_runs = [r for r in results if r.cfg.amplifying]
-    flagged = all(stability(r.pred.ratio) == "AMPLIFIES" and r.ratio[1] > 1 for r in amp_runs)
+    flagged = all(stability(r.pred.ratio) == "AMPLIFIES" and run_stability(r.ratio) == "AMPLIFIES"
+                  for r in amp_runs)
+    others = [r for r in results if not r.cfg.amplifying and run_stability(r.ratio) == "AMPLIFIES"]
     hops = max((r.cfg.n - 1 for r in slope_ok), default=0)
     lines = [
         "# Chains 40 deep: lag and spacing error along a chain",
@@ -253,8 +261,10 @@ def write(results: list[Result], info: dict[str, str], elapsed: float, quick: bo
         f"{_commit()} on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, run alone on "
         f"the machine through `one-at-a-time`: {info['nproc']} x {info['cpu']}, Python "
         f"{info['python']}, {info['zenoh']}, kernel {info['kernel']}; "
-        f"{elapsed / 60:.1f} min in all. Every number below was measured in these runs or "
-        "computed from their scenarios; none is typed in."
+        f"{elapsed / 60:.1f} min of runs in all. Every number below was measured in these runs "
+        "or computed from their scenarios; none is typed in."
+        + (f" The runs were made at commit `{made_at}`; this page measured them again with "
+           "`--analyse` (no new runs)." if made_at else "")
         + (" **A `--quick` run: short chains, read it as a smoke test.**" if quick else ""),
         "",
         "Each configuration is one distributed run, `clusterspace run chain:N` (one process "
@@ -269,8 +279,9 @@ def write(results: list[Result], info: dict[str, str], elapsed: float, quick: bo
         f"`hop_lag`'s: worst {worst_slope:.1%} — **{verdict(worst_slope <= SLOPE_TOL)}**.",
         f"- Spacing-error amplitude at every depth within {AMP_TOL:.0%} of the linearised "
         f"law's: worst {worst_amp:.1%} — **{verdict(worst_amp <= AMP_TOL)}**.",
-        "- The configuration the law predicts amplifies flagged by the run (the per-hop "
-        "ratio's interval above 1): **" + verdict(flagged and bool(amp_runs)) + "**"
+        f"- The configuration the law predicts amplifies flagged by the run (the per-hop "
+        f"ratio's interval above {1 + NEUTRAL:g}), and no other: **"
+        + verdict(flagged and bool(amp_runs) and not others) + "**"
         + "".join(f" ({r.cfg.label}: model {fmt(r.pred.ratio, 4)}, run {fmt(r.ratio[0], 4)} "
                   f"{_ci(*r.ratio[1:], 4)})" for r in amp_runs) + ".",
         "",
@@ -329,6 +340,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="keep the run folders here")
     ap.add_argument("--analyse", type=Path, metavar="DIR",
                     help="measure the runs an earlier --keep DIR kept (no new runs)")
+    ap.add_argument("--made-at", metavar="COMMIT",
+                    help="with --analyse: the commit the kept runs were made from")
     args = ap.parse_args()
     info = machine_info()
     started = time.monotonic()
@@ -355,7 +368,8 @@ def main() -> None:
         results.append(res)
     elapsed = machine if args.analyse else time.monotonic() - started
     write(results, info, elapsed, args.quick, [c.label for c in cfgs
-                                              if c.label not in {r.cfg.label for r in results}])
+                                              if c.label not in {r.cfg.label for r in results}],
+          args.made_at if args.analyse else None)
     print(f"wrote {OUT}")
 
 
