@@ -261,7 +261,8 @@ async def test_observer_puts_nothing_operator_only_inject(nodes):
     obs, op, r1, sup = [await nodes(i) for i in ("observer", "operator", "robot1", "supervisor")]
     inbox = Inbox()
     sup.subscribe(KEYS.everything, inbox.on_data)
-    targets = (KEYS.state(1), KEYS.events, KEYS.trajectory, KEYS.shape, KEYS.inject,
+    targets = (KEYS.state(1), KEYS.robot_events(1), KEYS.controller_events,
+               KEYS.supervisor_events, KEYS.trajectory, KEYS.shape, KEYS.inject,
                KEYS.cmd(1), KEYS.clock)
 
     def poke() -> None:
