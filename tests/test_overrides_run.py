@@ -39,8 +39,11 @@ def test_a_generated_chain_with_overrides_runs_and_its_processes_agree(tmp_path)
     rep = check_report_file(run_dir)
     know = rep["follower_knowledge"]
     assert know["feedforward"] == "none" and know["sensing_delay_s"] == 0.2
-    # and the agents ran it: each follower used leader states at least 0.2 s old
+    # and the agents ran it: each follower used leader states at least 0.2 s old. The report
+    # puts each process's stamps on one clock by an estimated offset, which on one host is
+    # off by tens of microseconds (CI once saw 199.98 ms), so allow 1 ms of it; without the
+    # delay the hop is ~10-50 ms, far below.
     followers = [r for r in rep["robots"] if r["depth"] > 0]
     assert len(followers) == 3
     for r in followers:
-        assert r["hop_latency_ms"]["p50"] >= 200.0, r["hop_latency_ms"]
+        assert r["hop_latency_ms"]["p50"] >= 199.0, r["hop_latency_ms"]
