@@ -154,3 +154,43 @@ def test_the_interval_is_seeded_and_widens_with_noise() -> None:
     quiet = motion_lag(*signals(20.0, 1.3, 0.7, 0.001, 0.0, (0.0, 0.0), 1))
     assert quiet is not None
     assert quiet.ci_high_s - quiet.ci_low_s < a.ci_high_s - a.ci_low_s
+
+
+def chain_from_rest(kp: float, delay: float, hops: int, duration: float,
+                    start: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """A chain of ``hops`` first-order followers (``rdot = kp (y_l(t - delay) - r)``, Euler
+    at 1 kHz) of a 1 m sine, every robot starting 0.2 m off the path: the last two robots'
+    signals at 20 Hz from ``start`` s to ``duration`` s, and the steady-state lag of the
+    last hop (the analytic one of :func:`first_order`)."""
+    dt, sub = 0.001, round(1 / (HZ * 0.001))
+    n = round(duration / dt) + 1
+    t = np.arange(n) * dt
+    y = np.zeros((hops + 1, n))
+    y[0] = np.sin(W * t)
+    d = round(delay / dt)
+    for k in range(1, hops + 1):
+        y[k, 0] = 0.2 * (-1) ** k
+        for i in range(1, n):
+            j = max(i - 1 - d, 0)
+            y[k, i] = y[k, i - 1] + dt * kp * (y[k - 1, j] - y[k, i - 1])
+    keep = slice(round(start / dt), None, sub)
+    return y[hops - 1, keep], y[hops, keep], first_order(kp, delay)[1]
+
+
+@pytest.mark.parametrize("kp,delay,hops", [(1.0, 0.35, 1), (1.0, 0.35, 2), (1.0, 0.35, 3),
+                                            (0.8, 0.0, 2)])
+@pytest.mark.parametrize("start,duration", [(4.5, 15.0), (8.0, 15.0), (18.0, 60.0)])
+def test_behind_a_transient_the_interval_covers_the_steady_lag(
+        kp: float, delay: float, hops: int, start: float, duration: float) -> None:
+    """Robots that start 0.2 m off the path, measured from ``start`` (4.5 s: the report's
+    settled start of a 15 s run), their transient still decaying in short windows: the shift
+    the fit reads there is off the steady lag by up to 32 ms, several times what the
+    residuals' bootstrap says. The drift term widens the interval to cover the steady lag;
+    on 42 s from 18 s (a 60 s run) there is no drift and the interval is the bootstrap's."""
+    lead, follow, steady = chain_from_rest(kp, delay, hops, duration, start)
+    est = motion_lag(lead, follow)
+    assert est is not None and est.short is None
+    assert est.ci_low_s <= steady <= est.ci_high_s, (est, steady)
+    if duration == 60.0:
+        assert est.drift_s < 0.0005 and est.ci_high_s - est.ci_low_s < 0.004, est
+    assert est.ci_high_s - est.ci_low_s < 0.1 * steady  # still an interval, not a shrug

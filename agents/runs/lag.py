@@ -15,7 +15,10 @@ linearised fit (Gauss-Newton about the estimate): each replicate puts resampled 
 the residuals back on the fitted signal and reads the shift the linearised least squares
 gives for them. Blocks keep the residuals' correlation in time (a formation's slow error),
 the linearisation keeps it cheap (one dot product per replicate), and the generator is
-seeded, so a report reads the same every time it is built.
+seeded, so a report reads the same every time it is built. The bootstrap takes the residuals
+as stationary; a start-up transient still decaying in the window is not, so the interval is
+widened by how far the shift moves between fits on the window's first and last two thirds
+(:func:`_drift`, :data:`DRIFT_WIDEN`).
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ __all__ = [
     "BLOCK_S",
     "BOOTSTRAP_N",
     "CI_LEVEL",
+    "DRIFT_PART",
+    "DRIFT_WIDEN",
     "LAG_RANGE_FRACTION",
     "MIN_OVERLAP_S",
     "MIN_SIGNAL_S",
@@ -65,6 +70,14 @@ BLOCK_S = 1.0
 SLOPE_S = 0.25
 #: Most Gauss-Newton steps of the refinement.
 _GN_STEPS = 4
+#: The fraction of the window each of the two part fits of the drift term uses.
+DRIFT_PART = 2.0 / 3.0
+#: The drift widens the interval by this many times itself, in quadrature. The parts are
+#: biased by a transient too, less than the whole window, so the drift is only part of the
+#: whole window's bias: 0.6-0.7 of it for first-order chains started off their path
+#: (tests/test_lag.py). On stationary signals the interval then covers the true lag in 98%
+#: of the seeded noisy cases, against 94% from the bootstrap alone.
+DRIFT_WIDEN = 2.0
 #: Confidence level of the interval.
 CI_LEVEL = 0.95
 #: Floor (s) of the interval's half-width, added in quadrature: the estimator's resolution
@@ -99,8 +112,12 @@ class LagEstimate:
     short : str or None
         Why the window is too short for this lag, None when it is not: the lag must lie
         within :data:`LAG_RANGE_FRACTION` of the window (``window_s >= 3 |lag_s|``, so at
-        least two thirds of the signals overlap at the lag), and inside the range searched
+        least two thirds of the signals overlap at the lag), inside the range searched
         (not ``at_edge``).
+    drift_s : float
+        How far (s) the shift moves when fitted on the window's first or last
+        :data:`DRIFT_PART` only (the larger move); :data:`DRIFT_WIDEN` times it widens the
+        interval in quadrature.
     """
 
     lag_s: float
@@ -111,6 +128,7 @@ class LagEstimate:
     window_s: float = math.nan
     gain: float = math.nan
     short: str | None = None
+    drift_s: float = 0.0
 
 
 def _coarse(a: FloatArray, b: FloatArray, m: int, min_overlap: int) -> FloatArray:
@@ -185,22 +203,27 @@ def _slope(a: FloatArray, hz: float) -> FloatArray:
     return np.asarray((a[hi] - a[lo]) * hz / np.maximum(hi - lo, 1), dtype=np.float64)
 
 
-def _design(lead: FloatArray, slope: FloatArray, t: FloatArray,
-            tau: float) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:
-    """The overlap at ``tau``, and the lead and its slope delayed by ``tau`` there."""
+def _design(lead: FloatArray, slope: FloatArray, t: FloatArray, tau: float,
+            part: slice = slice(None)) -> tuple[NDArray[np.bool_], FloatArray, FloatArray]:
+    """The overlap at ``tau`` (of the follower's samples in ``part`` only), and the lead and
+    its slope delayed by ``tau`` there."""
     ts = t - tau
     ok = (ts >= 0) & (ts <= t[-1])
+    keep = np.zeros_like(ok)
+    keep[part] = True
+    ok &= keep
     return ok, np.interp(ts[ok], t, lead), np.interp(ts[ok], t, slope)
 
 
 def _refine(lead: FloatArray, follow: FloatArray, t: FloatArray, tau: float,
-            hz: float) -> float:
+            hz: float, part: slice = slice(None)) -> float:
     """Gauss-Newton steps of the fit ``follow ~ g lead(t - tau) + c`` from ``tau`` (s), each
     on one overlap and bounded to a sample: the least-squares shift itself, where the
-    parabola through whole-sample correlations is not (the overlap changes between them)."""
+    parabola through whole-sample correlations is not (the overlap changes between them).
+    With ``part``, the fit uses the follower's samples in that slice only (the lead whole)."""
     slope = _slope(lead, hz)
-    for _ in range(_GN_STEPS):
-        ok, a, z = _design(lead, slope, t, tau)
+    for _ in range(_GN_STEPS * (1 if part == slice(None) else 4)):
+        ok, a, z = _design(lead, slope, t, tau, part)
         X = np.column_stack([a, z, np.ones_like(a)])
         coef, *_ = np.linalg.lstsq(X, follow[ok], rcond=None)
         g, h = float(coef[0]), float(coef[1])
@@ -213,9 +236,16 @@ def _refine(lead: FloatArray, follow: FloatArray, t: FloatArray, tau: float,
     return tau
 
 
+def _parts(n: int) -> tuple[slice, slice]:
+    """The first and the last :data:`DRIFT_PART` of ``n`` samples."""
+    m = math.ceil(DRIFT_PART * n)
+    return slice(0, m), slice(n - m, n)
+
+
 def _interval(lead: FloatArray, follow: FloatArray, t: FloatArray, tau: float, hz: float,
               seed: int) -> tuple[float, float]:
-    """Half-width (s) of the interval about ``tau``, and the fitted gain."""
+    """Half-width (s) of the interval about ``tau`` from the residuals' noise, and the fitted
+    gain."""
     ok, a, z = _design(lead, _slope(lead, hz), t, tau)
     b = follow[ok]
     X = np.column_stack([a, np.ones_like(a)])
@@ -239,6 +269,19 @@ def _interval(lead: FloatArray, follow: FloatArray, t: FloatArray, tau: float, h
     return math.hypot(half, _RESOLUTION_S), g
 
 
+def _drift(lead: FloatArray, follow: FloatArray, t: FloatArray, tau: float,
+           hz: float) -> float:
+    """How far (s) the shift moves when the fit uses only the first, or only the last,
+    :data:`DRIFT_PART` of the follower's samples: the larger of the two moves.
+
+    A shift and a gain describe a follower in steady state. While a start-up transient is
+    still decaying in the window (a short run, a robot deep in a chain), the best shift
+    depends on where the window lies, by more than the residuals' noise says; the bootstrap
+    (which takes the residuals as stationary) cannot see that, and this can."""
+    return float(max(abs(_refine(lead, follow, t, tau, hz, part) - tau)
+                     for part in _parts(follow.size)))
+
+
 def motion_lag(lead: ArrayLike, follow: ArrayLike, hz: float = 20.0,
                max_lag: float | None = None, seed: int = 0) -> LagEstimate | None:
     """Delay of ``follow`` behind ``lead``, two signals sampled together at ``hz``, with its
@@ -250,7 +293,9 @@ def motion_lag(lead: ArrayLike, follow: ArrayLike, hz: float = 20.0,
     then Gauss-Newton steps of the fit on one overlap (linear interpolation of the lead, its
     slope by central differences over :data:`SLOPE_S`). The interval is the normal one of the
     moving-block bootstrap's standard error (:data:`BOOTSTRAP_N` replicates, blocks of at
-    least :data:`BLOCK_S`), widened in quadrature by 1 ms (the estimator's resolution).
+    least :data:`BLOCK_S`), widened in quadrature by :data:`DRIFT_WIDEN` times the drift of
+    the shift between the window's first and last :data:`DRIFT_PART` (a transient still
+    decaying in it) and by 1 ms (the estimator's resolution).
 
     Parameters
     ----------
@@ -303,7 +348,9 @@ def motion_lag(lead: ArrayLike, follow: ArrayLike, hz: float = 20.0,
         best = _refine(a, b, t, best, hz)
         at_edge = abs(best) > rng
     best = float(np.clip(best, -rng, rng))
-    half, gain = _interval(a, b, t, best, hz, seed)
+    noise, gain = _interval(a, b, t, best, hz, seed)
+    drift = 0.0 if at_edge else _drift(a, b, t, best, hz)
+    half = math.hypot(noise, DRIFT_WIDEN * drift)
     short = None
     if at_edge:
         short = f"the best shift lies at the edge of the range searched (+-{rng:.3g} s)"
@@ -311,4 +358,4 @@ def motion_lag(lead: ArrayLike, follow: ArrayLike, hz: float = 20.0,
         short = f"the window ({window:.3g} s) is shorter than 3 x the lag ({abs(best):.3g} s)"
     return LagEstimate(lag_s=best, range_s=rng, at_edge=bool(at_edge),
                        ci_low_s=best - half, ci_high_s=best + half, window_s=window,
-                       gain=gain, short=short)
+                       gain=gain, short=short, drift_s=drift)
