@@ -36,7 +36,15 @@ from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from bench._common import REPO, fmt, machine_info, table
 from bench.cli import progress, verdict
-from bench.propmeasure import Measured, Predicted, fit_ratio, fit_slope, measure, predict
+from bench.propmeasure import (
+    Measured,
+    Predicted,
+    fit_ratio,
+    fit_slope,
+    measure,
+    predict,
+    simulated_amplitudes,
+)
 
 OUT = REPO / "docs" / "propagation.md"
 #: Targets of issue 25 item 4.
@@ -67,7 +75,7 @@ def configs(quick: bool) -> list[Config]:
     none = ("--feedforward", "none")
     amp = ("--feedforward", "none", "--set", "gains.ki=0.2", "--set", "gains.i_limit=100",
            "--set", "trajectory.amplitude=0.3")
-    d_ff, d_none, d_amp = (75.0, 80.0, 80.0) if quick else (80.0, 120.0, 110.0)
+    d_ff, d_none, d_amp = (75.0, 80.0, 80.0) if quick else (120.0, 120.0, 110.0)
     return [
         Config("feed-forward, periodic", n, "periodic", ff, d_ff),
         Config("feed-forward, event", n, "event", ff, d_ff),
@@ -163,6 +171,9 @@ class Result:
     amp_dev: float
     amp_worst_depth: int
     report: dict[str, Any]
+    sim_amp: list[float | None]
+    sim_dev: float
+    sim_worst_depth: int
 
 
 def analyse(cfg: Config, run_dir: Path, report: dict[str, Any], wall: float) -> Result:
@@ -184,7 +195,27 @@ def analyse(cfg: Config, run_dir: Path, report: dict[str, Any], wall: float) -> 
     scale = meas.root_amp / float(sc.raw["trajectory"].get("amplitude", 1.0))
     devs = [(abs(amps[i] / (pred.error_amp[k] * scale) - 1), k) for i, k in enumerate(ad)]
     worst = max(devs) if devs else (math.nan, 0)
-    return Result(cfg, ref, sc, pred, meas, wall, slope, ratio, worst[0], worst[1], report)
+    sim = simulated_amplitudes(sc, pred0.settle_s, cfg.duration, omega)
+    sdevs = [(abs(amps[i] / float(sim[k]) - 1), k) for i, k in enumerate(ad) if sim[k]]
+    sworst = max(sdevs) if sdevs else (math.nan, 0)
+    return Result(cfg, ref, sc, pred, meas, wall, slope, ratio, worst[0], worst[1], report,
+                  sim, sworst[0], sworst[1])
+
+
+def linear_range(amplitude: float = 0.3) -> tuple[float, int]:
+    """How far the linearised law is from the reference simulator (the nonlinear law) when
+    the sine is ``amplitude`` m instead of 1 m: the worst relative difference of the
+    spacing-error amplitude over the depths of chain:41 without feed-forward, and its depth.
+    The simulator alone (no run): it shows whether a difference at 1 m is the law's second
+    order terms (the bearing and distance are nonlinear in the positions)."""
+    sc = resolve_scenario(f"chain:41?follower.feedforward=none&trajectory.amplitude={amplitude:g}"
+                          "&duration=160")
+    omega = 2 * math.pi / float(sc.raw["trajectory"].get("period", 20.0))
+    pred = predict(sc, 0.0, 160.0)
+    sim = simulated_amplitudes(sc, pred.settle_s, 160.0, omega)
+    devs = [(abs(float(v) / pred.error_amp[k] - 1), k) for k, v in enumerate(sim)
+            if k and v]
+    return max(devs) if devs else (math.nan, 0)
 
 
 # ---------------------------------------------------------------------------------- page
@@ -203,21 +234,23 @@ def _ci(lo: float, hi: float, digits: int = 3) -> str:
 
 
 def summary(results: list[Result]) -> list[str]:
-    hdr = ["configuration", "hops", "fitted lag/hop (s) [95%]", "hop_lag (s)", "off by",
-           "model lag/hop (s)", "error ratio/hop [95%]", "model ratio/hop",
-           "worst amplitude vs model", "string stability (model / run)"]
+    hdr = ["configuration", "hops", "fitted lag/hop (s) [95%]", "model lag/hop (s)", "off by",
+           "hop_lag (s)", "off by", "error ratio/hop [95%]", "model ratio/hop",
+           "worst amplitude vs model", "vs reference sim", "string stability (model / run)"]
     rows = []
     for r in results:
-        hl = r.pred.hop_lag_s
+        hl, ml = r.pred.hop_lag_s, r.pred.model_hop_lag_s
         off = (r.slope[0] / hl - 1) if hl else math.nan
+        moff = r.slope[0] / ml - 1
         model_st, run_st = stability(r.pred.ratio), run_stability(r.ratio)
         flag = f"{model_st} / {run_st}" + (" **flagged**" if run_st == "AMPLIFIES" else "")
         rows.append([r.cfg.label, str(r.cfg.n - 1), f"{fmt(r.slope[0], 4)} {_ci(*r.slope[1:], 4)}",
+                     fmt(ml, 4), f"{moff:+.1%}" if math.isfinite(moff) else "n/a",
                      fmt(hl, 4) if hl is not None else "n/a",
                      f"{off:+.1%}" if math.isfinite(off) else "n/a",
-                     fmt(r.pred.model_hop_lag_s, 4),
                      f"{fmt(r.ratio[0], 4)} {_ci(*r.ratio[1:], 4)}", fmt(r.pred.ratio, 4),
-                     f"{r.amp_dev:.1%} (depth {r.amp_worst_depth})", flag])
+                     f"{r.amp_dev:.1%} (depth {r.amp_worst_depth})",
+                     f"{r.sim_dev:.1%} (depth {r.sim_worst_depth})", flag])
     return table(hdr, rows).splitlines()
 
 
@@ -231,24 +264,31 @@ def depth_table(r: Result) -> list[str]:
     rows = []
     for k in show:
         lag, ci, amp = m.lag_s[k], m.lag_ci[k], m.error_amp[k]
+        sim = r.sim_amp[k]
         rows.append([str(k),
                      "n/a" if lag is None or ci is None else f"{fmt(lag, 3)} {_ci(*ci)}",
                      fmt(hl * k, 3) if hl is not None else "n/a", fmt(p.lag_s[k], 3),
                      "n/a" if amp is None else fmt(amp * 1000, 1),
                      fmt(p.error_amp[k] * scale * 1000, 1),
                      "n/a" if amp is None else f"{amp / (p.error_amp[k] * scale) - 1:+.1%}",
+                     "n/a" if sim is None else fmt(sim * 1000, 1),
+                     "n/a" if amp is None or not sim else f"{amp / sim - 1:+.1%}",
                      fmt(m.window_s[k], 0)])
     return table(["depth", "lag behind root (s) [95%]", "hop_lag x depth", "model",
-                  "error amplitude (mm)", "model (mm)", "off by", "window (s)"],
-                 rows).splitlines()
+                  "error amplitude (mm)", "model (mm)", "off by", "reference sim (mm)",
+                  "off by", "window (s)"], rows).splitlines()
 
 
 def write(results: list[Result], info: dict[str, str], elapsed: float, quick: bool,
           failed: list[str], made_at: str | None = None) -> None:
     slope_ok = [r for r in results if not r.cfg.amplifying]
-    worst_slope = max((abs(r.slope[0] / r.pred.hop_lag_s - 1) for r in slope_ok
-                       if r.pred.hop_lag_s), default=math.nan)
+    worst_slope = max((abs(r.slope[0] / r.pred.model_hop_lag_s - 1) for r in slope_ok),
+                      default=math.nan)
+    worst_hl = max((abs(r.slope[0] / r.pred.hop_lag_s - 1) for r in slope_ok
+                    if r.pred.hop_lag_s), default=math.nan)
     worst_amp = max((r.amp_dev for r in results), default=math.nan)
+    worst_sim = max((r.sim_dev for r in results), default=math.nan)
+    lin_dev, lin_depth = linear_range()
     amp_runs = [r for r in results if r.cfg.amplifying]
     flagged = all(stability(r.pred.ratio) == "AMPLIFIES" and run_stability(r.ratio) == "AMPLIFIES"
                   for r in amp_runs)
@@ -275,10 +315,19 @@ def write(results: list[Result], info: dict[str, str], elapsed: float, quick: bo
         "## Targets",
         "",
         *[f"- **{f}: the run failed** (no numbers)." for f in failed],
-        f"- Lag against depth to {hops} hops, the fitted slope within {SLOPE_TOL:.0%} of "
-        f"`hop_lag`'s: worst {worst_slope:.1%} — **{verdict(worst_slope <= SLOPE_TOL)}**.",
+        f"- Lag against depth to {hops} hops, the fitted slope within {SLOPE_TOL:.0%} of the "
+        f"linearised law's (*model*): worst {worst_slope:.1%} — "
+        f"**{verdict(worst_slope <= SLOPE_TOL)}**. Against `hop_lag`, the documented "
+        f"first-order formula, which leaves out transport and the robots' velocity lag: worst "
+        f"{worst_hl:.1%}.",
         f"- Spacing-error amplitude at every depth within {AMP_TOL:.0%} of the linearised "
-        f"law's: worst {worst_amp:.1%} — **{verdict(worst_amp <= AMP_TOL)}**.",
+        f"law's: worst {worst_amp:.1%} — **{verdict(worst_amp <= AMP_TOL)}**. Against the "
+        f"reference simulator (the nonlinear law on the same chain, no transport, the same "
+        f"windows): worst {worst_sim:.1%} — **{verdict(worst_sim <= AMP_TOL)}**. The "
+        f"linearised law drops the law's second-order terms (bearing and distance are "
+        f"nonlinear in the positions), which grow with the sine's amplitude and add up along "
+        f"the chain: on a 0.3 m sine it is within {lin_dev:.1%} of the simulator at every "
+        f"depth (worst at depth {lin_depth}; simulator only, chain:41 without feed-forward).",
         f"- The configuration the law predicts amplifies flagged by the run (the per-hop "
         f"ratio's interval above {1 + NEUTRAL:g}), and no other: **"
         + verdict(flagged and bool(amp_runs) and not others) + "**"
@@ -304,7 +353,8 @@ def write(results: list[Result], info: dict[str, str], elapsed: float, quick: bo
         "amplitude: of `y_(k-1) - y_k` at the sine's frequency (least squares on cos, sin, a "
         "constant) over the robot's window. *model ratio*: the model's geometric mean over the "
         "chain. *worst amplitude vs model*: the largest relative difference over the depths, "
-        "the model scaled by the root's measured amplitude.",
+        "the model scaled by the root's measured amplitude. *vs reference sim*: the same "
+        "against `cluster.simulator.simulate` of the same scenario over the same windows.",
         f"- *string stability*: AMPLIFIES above {1 + NEUTRAL:g} per hop, damps below "
         f"{1 - NEUTRAL:g}, neutral between; the run's verdict is AMPLIFIES when its "
         "interval lies above 1.",

@@ -34,9 +34,11 @@ from agents.scenario.spec import Scenario
 from cluster.hopresponse import chain_response, linearised_hop
 from cluster.leadfollower import LeadFollower
 from cluster.sensing import hop_lag
+from cluster.simulator import simulate
 from cluster.trajectory import SineTrajectory
 
-__all__ = ["Measured", "Predicted", "fit_ratio", "fit_slope", "measure", "predict"]
+__all__ = ["Measured", "Predicted", "fit_ratio", "fit_slope", "measure", "predict",
+           "simulated_amplitudes"]
 
 FloatArray = NDArray[np.float64]
 #: Seconds of settled motion every robot's window must keep (two of the sine's periods).
@@ -181,6 +183,30 @@ def measure(run_dir: Path, sc: Scenario, pred: Predicted, report: dict[str, Any]
         li = order[k - 1]
         both = (rel >= start) & present[:, j] & present[:, li]
         out.error_amp.append(abs(_sine_fit(rel[both], y[both, li] - y[both, j], pred.omega)))
+    return out
+
+
+def simulated_amplitudes(sc: Scenario, settle: list[float], duration: float,
+                         omega: float) -> list[float | None]:
+    """The spacing-error amplitude (m) per depth of the same chain in the reference simulator
+    (the nonlinear law, no transport, the scenario's sensing), each depth on the window the
+    run's measure uses (from ``settle[k]`` to ``duration``); None where that is shorter than
+    :data:`MIN_WINDOW_S`."""
+    d = sc.definition
+    if not isinstance(d, LeadFollower):
+        raise ValueError(f"{sc.source}: not a lead-follower chain")
+    res = simulate(d, sc.trajectory, sc.shape, sc.initial, duration=duration, model=sc.model,
+                   gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead, mode="auto",
+                   control_period=1.0 / sc.rate, knowledge=sc.knowledge)
+    order = sorted(range(sc.n), key=lambda j: int(d.depths[j]))
+    t, y = res.t, res.poses[:, :, 1]
+    out: list[float | None] = [0.0]
+    for k in range(1, len(order)):
+        ok = t >= settle[k]
+        if duration - settle[k] < MIN_WINDOW_S:
+            out.append(None)
+            continue
+        out.append(abs(_sine_fit(t[ok], y[ok, order[k - 1]] - y[ok, order[k]], omega)))
     return out
 
 
