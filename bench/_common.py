@@ -80,8 +80,12 @@ def minimum(xs: Sequence[float]) -> float:
 
 
 def fmt(x: float, digits: int = 2) -> str:
-    """A number for a table; ``-`` for NaN."""
-    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.{digits}f}"
+    """A number for a table; ``-`` for NaN; never ``-0.000`` (a negative that rounds to
+    zero reads as zero)."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    text = f"{x:.{digits}f}"
+    return text[1:] if text.startswith("-") and float(text) == 0 else text
 
 
 def table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:

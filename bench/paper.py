@@ -233,7 +233,7 @@ def experiment(name: str, plan: Plan, tmp: Path, runs_dir: Path) -> dict[str, An
     dur = plan.lag_s if lf else plan.base_s
     row: dict[str, Any] = {"n": sc.n, "figure": figure(name), "lf": lf, "dur": dur,
                            "definition": type(sc.definition).__name__,
-                           "ff": sc.knowledge.feedforward, "seeds": [], "event": [],
+                           "ff": sc.knowledge.feedforward if lf else None, "seeds": [], "event": [],
                            "other_ff": {}, "short": [], "kills": []}
     for seed in plan.seeds:
         v = seeded(name, tmp, seed)
