@@ -363,7 +363,8 @@ def write(results: list[Result], info: dict[str, str], elapsed: float, quick: bo
         "standard deviations of the start-up transient (`3 sqrt(k) / kp`, the slow pole with "
         "an integral gain) to the end of the run: at least two periods of motion settled along "
         "the whole chain above it. Its lag behind the root is the estimator's "
-        "(`agents.runs.lag.motion_lag`, 95% block-bootstrap interval) against the root's "
+        "(`agents.runs.lag.motion_lag`, 95% block-bootstrap interval widened by the shift's "
+        "drift across the window) against the root's "
         "signal shifted by the predicted lag, so a lag of several periods is not taken modulo "
         "the period.",
         "",

@@ -123,7 +123,8 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
               "behind the reference), the shift of the least-squares fit of one path to the "
               "other with a gain (the peak of their normalised cross-correlation) after the "
               "transient, searched over +- a third of the settled part each robot was present "
-              "for, +- half its 95% interval (a block bootstrap of the fit's residuals)."]
+              "for, +- half its 95% interval (a block bootstrap of the fit's residuals, widened by "
+              "twice the shift's drift across the window: a transient still decaying)."]
     edge = [f"robot {r['id']} (behind {what}, searched +- {rng:.2f} s)"
             for r in rep["robots"]
             for what, flag, rng in (
