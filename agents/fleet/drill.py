@@ -35,7 +35,7 @@ from typing import Any
 from agents.core import procs
 from agents.fleet.faultspec import NetFault, check_overlaps, host_of, parse_clock, parse_fault
 from agents.fleet.launch import stop_fleet
-from agents.fleet.netns import HOSTS, Hosts, NetnsError, check_tools, host_address
+from agents.fleet.netns import HOSTS, RTO_MIN, Hosts, NetnsError, check_tools, host_address
 from agents.runs.faults import measure
 from agents.runs.rundir import (
     Fault,
@@ -250,7 +250,8 @@ async def _drill(f: _Fleet, sc: Scenario, faults: list[NetFault], duration: floa
 
 def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
               faults: list[NetFault], clock: Mapping[str, float] | None = None,
-              one_router: bool = False, quiet: bool = False) -> tuple[int, Path]:
+              one_router: bool = False, default_tcp: bool = False,
+              quiet: bool = False) -> tuple[int, Path]:
     """Run a fleet across three hosts with ``faults``; return (exit status, run folder).
 
     Parameters
@@ -267,6 +268,9 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
         Clock shift (s) of each host's processes.
     one_router : bool
         One router on host A instead of one per host.
+    default_tcp : bool
+        Leave the kernel's TCP settings as they are (no 10 ms ``rto_min`` on the hosts'
+        routes), as on a LAN nobody tuned.
     quiet : bool
         No progress lines.
 
@@ -303,7 +307,7 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
-    hosts = Hosts()
+    hosts = Hosts(rto_min=None if default_tcp else RTO_MIN)
     fleet = _Fleet(hosts, run_dir, record, clock=clock)
     code = 0
     result: dict[str, Any] = {}
@@ -364,6 +368,8 @@ def add_parser(sub: Any) -> None:
                    help="HOST=SECONDS: shift that host's clocks, e.g. C=+0.25 (repeatable)")
     p.add_argument("--one-router", action="store_true",
                    help="one router on host A that every process is a client of")
+    p.add_argument("--default-tcp", action="store_true",
+                   help="leave the kernel's TCP settings (no 10 ms rto_min on the routes)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"))
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)
@@ -389,7 +395,8 @@ def run(ns: argparse.Namespace) -> int:
     try:
         code, run_dir = run_drill(ns.scenario, sc, ns.runs_dir, duration=ns.duration,
                                   faults=list(ns.fault), clock=dict(ns.clock),
-                                  one_router=ns.one_router, quiet=ns.quiet)
+                                  one_router=ns.one_router, default_tcp=ns.default_tcp,
+                                  quiet=ns.quiet)
     except NetnsError as exc:
         print(f"clusterspace hosts: {exc}", file=sys.stderr)
         return 1

@@ -34,6 +34,7 @@ __all__ = [
     "FAKETIME_LIB",
     "HOSTS",
     "HUB_ADDRESS",
+    "RTO_MIN",
     "Hosts",
     "NetnsError",
     "check_tools",
@@ -167,9 +168,16 @@ class Hosts:
     ----------
     hosts : sequence of str
         Host names (default :data:`HOSTS`).
+    rto_min : str or None, default :data:`RTO_MIN`
+        Minimum TCP retransmission timeout set on the hosts' routes (iproute2 syntax, for
+        example ``"10ms"``), or None to leave the kernel's default (200 ms) as a LAN whose
+        settings nobody tuned has it.
     """
 
-    def __init__(self, hosts: Sequence[str] = HOSTS) -> None:
+    def __init__(self, hosts: Sequence[str] = HOSTS, *, rto_min: str | None = RTO_MIN) -> None:
+        if rto_min is not None and not re.fullmatch(r"[0-9]+(ms|s|us)?", rto_min):
+            raise NetnsError(f"rto_min must be a time such as '10ms', got {rto_min!r}")
+        self.rto_min = rto_min
         tag = f"{_PREFIX}-{os.getpid()}-{secrets.token_hex(2)}"
         self.hosts = tuple(hosts)
         self.names = {h: f"{tag}-{h}" for h in self.hosts}
@@ -212,10 +220,11 @@ class Hosts:
                 _run(["ip", "-n", ns, "link", "set", "eth0", "up"])
                 # a LAN's round trip is far below a millisecond: Linux's default minimum
                 # retransmission timeout (200 ms, doubling) would let one segment lost twice
-                # outlast a 500 ms lease
-                _run(["ip", "-n", ns, "route", "replace", f"{SUBNET}.0/24", "dev", "eth0",
-                      "proto", "kernel", "scope", "link", "src", host_address(h),
-                      "rto_min", RTO_MIN])
+                # outlast a 500 ms lease (unless the kernel's default is asked for)
+                if self.rto_min is not None:
+                    _run(["ip", "-n", ns, "route", "replace", f"{SUBNET}.0/24", "dev",
+                          "eth0", "proto", "kernel", "scope", "link", "src",
+                          host_address(h), "rto_min", self.rto_min])
         except BaseException:
             self.down()
             raise

@@ -130,7 +130,8 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     -------
     dict
         The content of ``report.json`` (see ``docs/report.schema.json``), plus ``series``
-        (the worst formation error on the grid) and, with the reference, its ``sim``
+        (the worst formation error on the grid, of the robots heard from and, in
+        ``error_all``, only where every robot is) and, with the reference, its ``sim``
         (time, poses and worst error), which :func:`write_report` leaves out of the file.
     """
     sc = data.scenario
@@ -264,7 +265,9 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
                  else None)
     report["final_formation_error_m"] = run_final
     report["series"] = {"t0": t0, "t": rel.tolist(), "error_max": [
-        None if np.all(np.isnan(row)) else float(np.nanmax(row)) for row in err]}
+        None if np.all(np.isnan(row)) else float(np.nanmax(row)) for row in err],
+        # the worst error when every robot is heard from (None while one is not)
+        "error_all": [None if np.any(np.isnan(row)) else float(np.max(row)) for row in err]}
     if with_reference:
         report["reference"] = _reference(sc, run_final, float(rel[-1]) if rel.size else 0.0)
         root_lags = report["reference"].pop("root_lags")
