@@ -36,7 +36,8 @@ from agents.core import procs
 from agents.fleet.faultspec import NetFault, check_overlaps, host_of, parse_clock, parse_fault
 from agents.fleet.launch import stop_fleet
 from agents.fleet.netns import HOSTS, RTO_MIN, Hosts, NetnsError, check_tools, host_address
-from agents.runs.faults import measure
+from agents.runs.faults import add_fault_timeline, measure
+from agents.runs.faulttable import DRILL_FILE as FAULTS_FILE
 from agents.runs.rundir import (
     Fault,
     FleetRecord,
@@ -61,7 +62,7 @@ __all__ = ["DRILL_FILE", "ROUTER_PORT", "add_parser", "run", "run_drill"]
 #: Port every host's router listens on (inside its namespace).
 ROUTER_PORT = 7447
 #: What the drill measured, in the run folder.
-DRILL_FILE = "drill.json"
+DRILL_FILE = FAULTS_FILE
 #: How long the fleet may take to get going (s).
 START_WAIT = 60.0
 
@@ -350,6 +351,8 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
     if "applied" in result and (run_dir / "recording.mcap").exists():
         result["faults"] = measure(run_dir, result["applied"], result["t_end"])
     (run_dir / DRILL_FILE).write_text(json.dumps(result, indent=1, default=str) + "\n")
+    if "faults" in result:
+        add_fault_timeline(run_dir)  # the report's "Fault timeline"
     return code, run_dir
 
 

@@ -3,17 +3,21 @@ the formation error around it, read from the run's record on the supervisor's cl
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from agents.runs.faulttable import drill_timeline
+from agents.runs.markdown import render_markdown
 from agents.runs.metrics import clock_offsets, clock_shift
 from agents.runs.report import build_report
 from agents.runs.runrecord import load_run
 
-__all__ = ["FORMED_HOLD", "FORMED_M", "HOLD_WINDOW", "LOST_MARGIN", "formed_after", "measure"]
+__all__ = ["FORMED_HOLD", "FORMED_M", "HOLD_WINDOW", "LOST_MARGIN", "add_fault_timeline",
+           "formed_after", "measure"]
 
 
 #: States lost are counted from this long (s) before a fault began (the last ones before it).
@@ -58,10 +62,9 @@ def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[
     ``formed_s`` (after the fault ended, until every robot is heard from and back within
     :data:`FORMED_M` of its slot, :func:`formed_after`), ``peak_error_m`` (worst formation
     error of the robots heard from, until the next fault), ``final_error_m`` (its median
-    over the last
-    second before the next fault or the end) and ``lost_states`` (states missing from the
-    recording from :data:`LOST_MARGIN` s before the fault's start to 1 s after its end:
-    sequence gaps, all robots).
+    over the last second before the next fault or the end) and ``lost_states`` (states
+    missing from the recording from :data:`LOST_MARGIN` s before the fault's start to 1 s
+    after its end: sequence gaps, all robots).
     Robot times are read on the supervisor's clock, with the estimated offsets (as the
     report reads them).
     """
@@ -126,3 +129,21 @@ def measure(run_dir: Path, applied: list[dict[str, Any]], t_end: float) -> list[
                     if np.any(np.isfinite(err[fin])) else None,
                     "lost_states": int(gaps)})
     return out
+
+
+def add_fault_timeline(run_dir: Path) -> bool:
+    """Put the drill's fault timeline (``drill.json``, :mod:`agents.runs.faulttable`) into
+    the run's ``report.json`` and ``report.md``, which the supervisor wrote before the drill
+    had measured its faults. False (nothing written) when there is no report or no drill.
+    """
+    path = Path(run_dir) / "report.json"
+    if not path.is_file():
+        return False
+    rep = json.loads(path.read_text(encoding="utf-8"))
+    rows = drill_timeline(Path(run_dir), rep.get("t0"))
+    if rows is None:
+        return False
+    rep["fault_timeline"] = rows
+    path.write_text(json.dumps(rep, indent=2, default=str) + "\n", encoding="utf-8")
+    (Path(run_dir) / "report.md").write_text(render_markdown(rep), encoding="utf-8")
+    return True

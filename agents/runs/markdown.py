@@ -11,6 +11,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from agents.runs.faulttable import render_fault_timeline
+
 __all__ = ["render_markdown"]
 
 
@@ -39,7 +41,8 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
     -------
     str
         Markdown: the run's setup, the comparison with the reference simulator, a table of
-        the robots, the timeline of faults and recovery, the clocks.
+        the robots, the timeline of faults and recovery, a drill's fault timeline, the
+        clocks.
     """
     lines = [f"# Run report: {rep['scenario']}", "",
              f"- definition: {rep['definition']}, {rep['robots_n']} robots ({rep['model']}), "
@@ -167,6 +170,8 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
             who = e["robot"] if e["robot"] is not None else "-"
             lines.append(f"| {e['t']:.2f} | {e['kind']} | {who} | {_fmt(e['detection_ms'])} "
                          f"| {json.dumps(det, default=str)[:120]} |")
+    if rep.get("fault_timeline") is not None:  # a multi-host drill's network faults
+        lines += ["", *render_fault_timeline(rep["fault_timeline"])]
     if rep["clock_offsets"]:
         offs = rep["clock_offsets"].values()
         worst = max(abs(v["offset_ms"]) for v in offs)

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.runs.budget import add_reference, lag_budgets
+from agents.runs.faulttable import drill_timeline
 from agents.runs.lag import LagEstimate, motion_lag
 from agents.runs.markdown import render_markdown
 from agents.runs.metrics import (
@@ -261,6 +262,9 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
         "access_rules": _access_rules(data.files[0].parent if data.files else None),
         "follower_knowledge": _knowledge(sc),
     }
+    drilled = drill_timeline(data.files[0].parent if data.files else None, data.t0)
+    if drilled is not None:
+        report["fault_timeline"] = drilled
     run_final = (final_error(err, rel, max(transient, 0.8 * float(rel[-1]))) if rel.size
                  else None)
     report["final_formation_error_m"] = run_final
