@@ -6,7 +6,8 @@ One chain drill is shared by most tests (one setup, about 45 s): ``chain:6`` wit
 1, 4 on host A (with the supervisor), 2, 5 on B, 3, 6 on C, so every edge crosses hosts; host
 C's clock runs 0.25 s ahead; C is partitioned for 4 s, then B's link loses 20% of its packets
 for 5 s, then B's router is killed and restarted 1 s later. A potential-field drill has its
-centre robot cut off. Each test asserts on the run folder: the recording, ``faults.jsonl``,
+centre robot cut off, with one router on host A that every process is a client of and the
+kernel's default TCP settings (the other drills set a 10 ms minimum retransmission timeout). Each test asserts on the run folder: the recording, ``faults.jsonl``,
 the report and the drill's ``drill.json``.
 
 A machine that cannot build namespaces (no root, no iproute2 or nftables) fails these tests
@@ -32,6 +33,7 @@ from agents.fleet.netns import NetnsError, check_tools
 from agents.runs.rundir import read_faults
 from agents.scenario.errors import ScenarioError
 from tests.fleet import REPO
+from tests.report_schema import check_report_file
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(400)]
 
@@ -40,7 +42,8 @@ SHIFT = 0.25
 
 
 def _drill(tmp: Path, scenario: str, faults: list[str], duration: float,
-           clock: list[str] | None = None) -> tuple[Path, dict[str, Any]]:
+           clock: list[str] | None = None, flags: tuple[str, ...] = (),
+           ) -> tuple[Path, dict[str, Any]]:
     try:
         check_tools(clock=bool(clock))
     except NetnsError as exc:
@@ -51,6 +54,7 @@ def _drill(tmp: Path, scenario: str, faults: list[str], duration: float,
         args += ["--fault", f]
     for c in clock or []:
         args += ["--clock", c]
+    args += flags
     res = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=300,
                          env={"PYTHONPATH": str(REPO), "PATH": "/usr/sbin:/usr/bin:/sbin:/bin"})
     run_dir = (tmp / "current").resolve()
@@ -164,6 +168,14 @@ def test_partition_and_heal(chain: tuple[Path, dict[str, Any]]):
         ("PARTITION", 3), ("PARTITION", 6), ("HEAL", 3), ("HEAL", 6)}
     kinds = {e["kind"] for e in _report(run_dir)["events"]}
     assert {"fault:PARTITION", "fault:HEAL", "fault:LOSS", "fault:CLOCK"} <= kinds
+    # the report's fault timeline: a row per fault, with the numbers the drill measured
+    rep = check_report_file(run_dir)
+    rows = rep["fault_timeline"]
+    assert [r["fault"] for r in rows] == ["partition C", "loss 20% on B", "router B killed"]
+    assert rows[0]["robots"] == [3, 6] and rows[0]["detect_s"] == f["detect_s"], rows[0]
+    assert rows[0]["resume_s"] == f["resume_s"] and rows[0]["formed_s"] == f["formed_s"]
+    md = (run_dir / "report.md").read_text()
+    assert "## Fault timeline" in md and "| partition C | 3, 6 |" in md, md[-3000:]
 
 
 def test_loss_on_one_link_holds_within_10_cm(chain: tuple[Path, dict[str, Any]]):
@@ -213,10 +225,19 @@ def test_clock_shift(chain: tuple[Path, dict[str, Any]]):
 def test_potential_field_rewires_around_a_lost_robot(tmp_path: Path):
     """The centre (robot 2, host B) is cut off: 1, 3 and 4 re-wire by the shared rule (edges
     1-3 and 1-4 with the offsets the shape implies; robot 1 keeps the goal) and keep their
-    shape; the cut-off centre halts; on heal the designed graph is back."""
-    run_dir, d = _drill(tmp_path / "runs", "potential_star", ["partition:B@3+3"], 14.0)
+    shape; the cut-off centre halts; on heal it is back within one lease and the designed
+    graph is back. One router on host A, the kernel's default TCP settings."""
+    run_dir, d = _drill(tmp_path / "runs", "potential_star", ["partition:B@3+3"], 14.0,
+                        flags=("--one-router", "--default-tcp"))
     f = _fault(d, "partition")
     t0, t1 = f["t_start"], f["t_end"]
+    # one router on A, every process its client across the bridge, the kernel's default TCP
+    # settings (a 200 ms minimum retransmission timeout): the centre's old link to the router
+    # still holds unacknowledged data at the heal, and closing it blocks (Zenoh's 10 s
+    # SO_LINGER) until its next retransmission, seconds later. The centre is heard again
+    # within one lease (0.5 s) and a margin of the heal all the same.
+    assert f["token_back_s"] is not None and f["token_back_s"] < 1.0, f
+    assert f["resume_s"] is not None and f["resume_s"] < 1.0, f
     rw = [e for e in _events(run_dir, "rewired") if t0 <= e["recv"] <= t1]
     by = {e["robot"]: e["detail"] for e in rw}
     assert set(by) == {1, 3, 4}, rw
