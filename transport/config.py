@@ -53,13 +53,22 @@ __all__ = [
     "validate_endpoint",
 ]
 
-#: Zenoh's thread pools for a small process (a robot agent), as ``ZENOH_RUNTIME``: one worker
-#: thread for the application pool and one for the network pool, with the accept, receive and
+#: Zenoh's thread pools for a small process (a robot agent), as ``ZENOH_RUNTIME``: two worker
+#: threads for the application pool and one for the network pool, with the accept, receive and
 #: transmit work handed over to the application pool (measured in BENCHMARKS.md). Receiving
-#: and sending then share one thread: a handler that waits (for ``Node.lock``, say) holds up
-#: the session's sending and keep-alives too, which is why a handler must never block for
-#: long and why a put under the lock must not use ``congestion="block"`` (no agent does).
-SMALL_RUNTIME: Final = ("(app: (worker_threads: 1), net: (worker_threads: 1), "
+#: and sending share that pool: a handler that waits (for ``Node.lock``, say) holds up one of
+#: its threads, which is why a handler must never block for long and why a put under the lock
+#: must not use ``congestion="block"`` (no agent does).
+#:
+#: Two threads, not one, because closing a link can block a thread for seconds: Zenoh sets
+#: ``SO_LINGER`` (10 s) on its TCP links, and on Linux ``close`` then waits, even on a
+#: non-blocking socket, until the peer has acknowledged what is still queued. A link whose
+#: lease expired during a partition still holds unacknowledged data, so closing it blocks
+#: until its next retransmission after the heal (with the kernel's default 200 ms minimum
+#: retransmission timeout, backed off through the cut, about 2.5 s later) is answered. On a
+#: single thread that stalled the new link's handshake, and the robot was heard again only
+#: then; with a second thread the new link goes on while the old one closes.
+SMALL_RUNTIME: Final = ("(app: (worker_threads: 2), net: (worker_threads: 1), "
                         "acc: (handover: app), rx: (handover: app), tx: (handover: app))")
 
 
