@@ -7,8 +7,9 @@ One chain drill is shared by most tests (one setup, about 45 s): ``chain:6`` wit
 C's clock runs 0.25 s ahead; C is partitioned for 4 s, then B's link loses 20% of its packets
 for 5 s, then B's router is killed and restarted 1 s later. A potential-field drill has its
 centre robot cut off, with one router on host A that every process is a client of and the
-kernel's default TCP settings (the other drills set a 10 ms minimum retransmission timeout). Each test asserts on the run folder: the recording, ``faults.jsonl``,
-the report and the drill's ``drill.json``.
+kernel's default TCP settings (the chain drill sets a 10 ms minimum retransmission timeout).
+Each test asserts on the run folder: the recording, ``faults.jsonl``, the report and the
+drill's ``drill.json``.
 
 A machine that cannot build namespaces (no root, no iproute2 or nftables) fails these tests
 with the reason; they are not skipped.
