@@ -121,6 +121,14 @@ class FleetRun:
         self._first = 0
         self._scanned = 0  # observer samples looked at by tail_median
 
+    def _robot_env(self, fleet: str) -> dict[str, str] | None:
+        """A robot's environment additions: ``--zenoh-runtime``, or for an agent
+        ``--agents-runtime`` (its pools only; the bare fleet and the routers keep theirs)."""
+        mine = getattr(self.args, "agents_runtime", "")
+        if fleet == "agents" and mine:
+            return {"ZENOH_RUNTIME": mine}
+        return self.env
+
     @property
     def ready(self) -> bool:
         """Whether the fleet started far enough to be measured."""
@@ -157,7 +165,8 @@ class FleetRun:
             for i, rid in enumerate(self.sc.ids):
                 follow = [self.sc.ids[j] for j in sorted(deps[i] - {i})]
                 self.robots[rid] = group.spawn(f"{out.fleet}{rid}", fleet_argv(
-                    out.fleet, self.sc, self.ref, rid, follow, mode_args, args), env=self.env)
+                    out.fleet, self.sc, self.ref, rid, follow, mode_args, args),
+                    env=self._robot_env(out.fleet))
         finally:
             if group.spawner is not None:
                 group.spawner.close()  # the agents run on

@@ -236,6 +236,8 @@ def targets(results: list[Outcome]) -> list[str]:
 
 def print_tables(results: list[Outcome], args: argparse.Namespace) -> None:
     rt = f"; ZENOH_RUNTIME={args.zenoh_runtime}" if args.zenoh_runtime else ""
+    if args.agents_runtime:
+        rt += f"; the agents' ZENOH_RUNTIME={args.agents_runtime}"
     print(f"\n{args.scenario}:N, periodic {args.rate:g} Hz, lease {args.lease_ms} ms, window "
           f"{args.window:g} s after {args.settle:g} s and the chain's catch-up (at most "
           f"{args.steady_max:g} s more); CPU in % of all {os.cpu_count()} cores"
@@ -277,6 +279,9 @@ def main() -> int:
                     "otherwise set their own, transport.config.SMALL_RUNTIME; '()' is Zenoh's "
                     "default), e.g. "
                     "'(app: (worker_threads: 1), tx: (max_blocking_threads: 1))'")
+    ap.add_argument("--agents-runtime", default="", metavar="RON",
+                    help="ZENOH_RUNTIME for the agents only (the bare fleet and the routers "
+                    "keep theirs), e.g. an older transport.config.SMALL_RUNTIME to compare")
     cli.add_spawn(ap, FORK_THRESHOLD)
     cli.add_keep_logs(ap)
     ap.add_argument("--together", action="store_true",
@@ -292,6 +297,10 @@ def main() -> int:
         args.topologies = ["router"]
     if args.stop_timeout < EXIT_GRACE_S:
         ap.error(f"--stop-timeout must be at least {EXIT_GRACE_S:g} s")
+    if args.agents_runtime:
+        err = check_runtime(args.agents_runtime)
+        if err is not None:
+            ap.error(f"--agents-runtime {args.agents_runtime!r} does not work: {err}")
     if args.zenoh_runtime:
         err = check_runtime(args.zenoh_runtime)
         if err is not None:
