@@ -492,13 +492,22 @@ async def test_client_without_router_fails(tmp_path: Path) -> None:
 
 
 _THREADS_OF_A_SESSION = """
-import os, sys, zenoh
-from transport.config import SessionSettings, build_config, use_small_runtime
+import os, sys, time, zenoh
+from transport.config import SessionSettings, build_config, free_port, use_small_runtime
 if sys.argv[1] == "small":
     print(use_small_runtime())
 print(os.environ.get("ZENOH_RUNTIME", "-").replace(" ", ""))
-s = zenoh.open(build_config(SessionSettings()))  # a loopback peer, no multicast scouting
+# two loopback peers, one connected to the other: Zenoh builds a pool when it first needs it,
+# so a link must be up for the receive and transmit pools to exist
+end = f"tcp/127.0.0.1:{free_port()}"
+s = zenoh.open(build_config(SessionSettings(listen=(end,))))
+c = zenoh.open(build_config(SessionSettings(connect=(end,), listen=())))
+deadline = time.monotonic() + 10.0
+while not list(c.info.peers_zid()) and time.monotonic() < deadline:
+    time.sleep(0.01)
+assert list(c.info.peers_zid()), "the peers did not connect"
 print(len(os.listdir("/proc/self/task")))
+c.close()
 s.close()
 """
 

@@ -44,11 +44,13 @@ __all__ = [
     "LEASE_MAX_MS",
     "LEASE_MIN_MS",
     "MODES",
+    "ROUTER_RUNTIME",
     "SMALL_RUNTIME",
     "Mode",
     "SessionSettings",
     "build_config",
     "free_port",
+    "use_router_runtime",
     "use_small_runtime",
     "validate_endpoint",
 ]
@@ -72,14 +74,33 @@ SMALL_RUNTIME: Final = ("(app: (worker_threads: 2), net: (worker_threads: 1), "
                         "acc: (handover: app), rx: (handover: app), tx: (handover: app))")
 
 
+#: Zenoh's thread pools for a router, as ``ZENOH_RUNTIME``: Zenoh's defaults but eight
+#: receive threads instead of two. A router closes the link of every client whose lease
+#: expired, and each close blocks a receive thread while the link still holds unacknowledged
+#: data (Zenoh's ``SO_LINGER``, see :data:`SMALL_RUNTIME`): a partition that cuts off two
+#: clients at once blocked both default threads and with them all the router's traffic, the
+#: uncut robots' too, until the heal. Eight threads ride out seven links closing at once.
+ROUTER_RUNTIME: Final = "(rx: (worker_threads: 8))"
+
+
 def use_small_runtime() -> bool:
     """Size Zenoh's thread pools for a small process (:data:`SMALL_RUNTIME`), unless
     ``ZENOH_RUNTIME`` is set already (the user's choice stands). Zenoh reads it when the
     process's first session opens, so this must come before that: later it has no effect on
     this process (only on the processes it starts). True if it set it."""
+    return _use_runtime(SMALL_RUNTIME)
+
+
+def use_router_runtime() -> bool:
+    """Size Zenoh's thread pools for a router (:data:`ROUTER_RUNTIME`), as
+    :func:`use_small_runtime` does for a small process. True if it set it."""
+    return _use_runtime(ROUTER_RUNTIME)
+
+
+def _use_runtime(spec: str) -> bool:
     if "ZENOH_RUNTIME" in os.environ:
         return False
-    os.environ["ZENOH_RUNTIME"] = SMALL_RUNTIME
+    os.environ["ZENOH_RUNTIME"] = spec
     return True
 
 
