@@ -23,7 +23,6 @@ import argparse
 import asyncio
 import contextlib
 import json
-import os
 import signal
 import sys
 import time
@@ -54,7 +53,7 @@ from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import Scenario
 from transport.bridge import Node
 from transport.codec import decode
-from transport.config import ROUTER_RUNTIME, SessionSettings
+from transport.config import SessionSettings
 from transport.keys import FleetKeys
 from transport.messages import Event
 
@@ -101,8 +100,6 @@ class _Fleet:
         log = log_path(self.run_dir, name)
         env = {"PYTHONPATH": str(Path(__file__).resolve().parents[2]),
                **self.hosts.env_for(self.clock, host)}
-        if name.startswith("router") and "ZENOH_RUNTIME" not in os.environ:
-            env["ZENOH_RUNTIME"] = ROUTER_RUNTIME  # closes of expired links block threads
         child = procs.start(cmd, log, detached=True, env=env)
         self.children[name] = child
         self.cmds[name] = (host, args)

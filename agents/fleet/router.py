@@ -1,4 +1,5 @@
-"""``clusterspace router``: a Zenoh router for fleets across machines, run as a service."""
+"""``clusterspace router``: a Zenoh router for fleets across machines, run as a service, with
+Zenoh's pools sized for a router (:data:`transport.config.ROUTER_RUNTIME`)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from agents.core.flags import own_settings
 from agents.core.service import Service, run_service
 from transport.access import rules_problem
 from transport.bridge import Node
-from transport.config import SessionSettings
+from transport.config import SessionSettings, use_router_runtime
 from transport.flags import add_session_args
 
 __all__ = ["Router", "add_parser", "run"]
@@ -57,4 +58,5 @@ def run(ns: argparse.Namespace) -> int:
     if problem:
         print(f"clusterspace router: warning: --allow-any-certificate ({problem}): any "
               "certificate of the CA may put and subscribe anything", file=sys.stderr)
+    use_router_runtime()  # before the session opens (agents.robot.main does the same)
     return run_service(Router(settings))
