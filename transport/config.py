@@ -44,23 +44,43 @@ __all__ = [
     "LEASE_MAX_MS",
     "LEASE_MIN_MS",
     "MODES",
+    "ROUTER_RUNTIME",
     "SMALL_RUNTIME",
     "Mode",
     "SessionSettings",
     "build_config",
     "free_port",
+    "use_router_runtime",
     "use_small_runtime",
     "validate_endpoint",
 ]
 
-#: Zenoh's thread pools for a small process (a robot agent), as ``ZENOH_RUNTIME``: one worker
-#: thread for the application pool and one for the network pool, with the accept, receive and
+#: Zenoh's thread pools for a small process (a robot agent), as ``ZENOH_RUNTIME``: two worker
+#: threads for the application pool and one for the network pool, with the accept, receive and
 #: transmit work handed over to the application pool (measured in BENCHMARKS.md). Receiving
-#: and sending then share one thread: a handler that waits (for ``Node.lock``, say) holds up
-#: the session's sending and keep-alives too, which is why a handler must never block for
-#: long and why a put under the lock must not use ``congestion="block"`` (no agent does).
-SMALL_RUNTIME: Final = ("(app: (worker_threads: 1), net: (worker_threads: 1), "
+#: and sending share that pool: a handler that waits (for ``Node.lock``, say) holds up one of
+#: its threads, which is why a handler must never block for long and why a put under the lock
+#: must not use ``congestion="block"`` (no agent does).
+#:
+#: Two threads, not one, because closing a link can block a thread for seconds: Zenoh sets
+#: ``SO_LINGER`` (10 s) on its TCP links, and on Linux ``close`` then waits, even on a
+#: non-blocking socket, until the peer has acknowledged what is still queued. A link whose
+#: lease expired during a partition still holds unacknowledged data, so closing it blocks
+#: until its next retransmission after the heal (with the kernel's default 200 ms minimum
+#: retransmission timeout, backed off through the cut, about 2.5 s later) is answered. On a
+#: single thread that stalled the new link's handshake, and the robot was heard again only
+#: then; with a second thread the new link goes on while the old one closes.
+SMALL_RUNTIME: Final = ("(app: (worker_threads: 2), net: (worker_threads: 1), "
                         "acc: (handover: app), rx: (handover: app), tx: (handover: app))")
+
+
+#: Zenoh's thread pools for a router, as ``ZENOH_RUNTIME``: Zenoh's defaults but eight
+#: receive threads instead of two. A router closes the link of every client whose lease
+#: expired, and each close blocks a receive thread while the link still holds unacknowledged
+#: data (Zenoh's ``SO_LINGER``, see :data:`SMALL_RUNTIME`): a partition that cuts off two
+#: clients at once blocked both default threads and with them all the router's traffic, the
+#: uncut robots' too, until the heal. Eight threads ride out seven links closing at once.
+ROUTER_RUNTIME: Final = "(rx: (worker_threads: 8))"
 
 
 def use_small_runtime() -> bool:
@@ -68,9 +88,19 @@ def use_small_runtime() -> bool:
     ``ZENOH_RUNTIME`` is set already (the user's choice stands). Zenoh reads it when the
     process's first session opens, so this must come before that: later it has no effect on
     this process (only on the processes it starts). True if it set it."""
+    return _use_runtime(SMALL_RUNTIME)
+
+
+def use_router_runtime() -> bool:
+    """Size Zenoh's thread pools for a router (:data:`ROUTER_RUNTIME`), as
+    :func:`use_small_runtime` does for a small process. True if it set it."""
+    return _use_runtime(ROUTER_RUNTIME)
+
+
+def _use_runtime(spec: str) -> bool:
     if "ZENOH_RUNTIME" in os.environ:
         return False
-    os.environ["ZENOH_RUNTIME"] = SMALL_RUNTIME
+    os.environ["ZENOH_RUNTIME"] = spec
     return True
 
 

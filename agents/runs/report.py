@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from agents.runs.budget import add_reference, lag_budgets
+from agents.runs.faulttable import drill_timeline
 from agents.runs.lag import LagEstimate, motion_lag
 from agents.runs.markdown import render_markdown
 from agents.runs.metrics import (
@@ -130,7 +131,8 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     -------
     dict
         The content of ``report.json`` (see ``docs/report.schema.json``), plus ``series``
-        (the worst formation error on the grid) and, with the reference, its ``sim``
+        (the worst formation error on the grid, of the robots heard from and, in
+        ``error_all``, only where every robot is) and, with the reference, its ``sim``
         (time, poses and worst error), which :func:`write_report` leaves out of the file.
     """
     sc = data.scenario
@@ -260,11 +262,16 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
         "access_rules": _access_rules(data.files[0].parent if data.files else None),
         "follower_knowledge": _knowledge(sc),
     }
+    drilled = drill_timeline(data.files[0].parent if data.files else None, data.t0)
+    if drilled is not None:
+        report["fault_timeline"] = drilled
     run_final = (final_error(err, rel, max(transient, 0.8 * float(rel[-1]))) if rel.size
                  else None)
     report["final_formation_error_m"] = run_final
     report["series"] = {"t0": t0, "t": rel.tolist(), "error_max": [
-        None if np.all(np.isnan(row)) else float(np.nanmax(row)) for row in err]}
+        None if np.all(np.isnan(row)) else float(np.nanmax(row)) for row in err],
+        # the worst error when every robot is heard from (None while one is not)
+        "error_all": [None if np.any(np.isnan(row)) else float(np.max(row)) for row in err]}
     if with_reference:
         report["reference"] = _reference(sc, run_final, float(rel[-1]) if rel.size else 0.0)
         root_lags = report["reference"].pop("root_lags")
