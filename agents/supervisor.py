@@ -348,10 +348,10 @@ class Supervisor(FleetService):
                 self.node.publish(self.keys.clock, encode(
                     Event(t=t1, what="ping", robot=None, detail={"t1": t1})))
             with self._locked():  # (the roster takes states on Zenoh's thread)
-                err = self.formation_error()
+                err, rate = self.formation_error(), self.watch.rate_text(time.time())
             t = None if self.track.t0 is None else time.time() - self.track.t0
             self._say(f"alive {len(self.watch.roster.alive)}/{self.sc.n}  formation error max "
-                      f"{'n/a' if err is None else f'{err * 100:.1f} cm'}  "
+                      f"{'n/a' if err is None else f'{err * 100:.1f} cm'}  {rate}  "
                       f"messages {self.messages}  rejected {self.rejects.total}")
             if (self.duration > 0 and t is not None and t >= self.duration
                     and not self.finished):

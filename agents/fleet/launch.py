@@ -46,6 +46,7 @@ from transport.config import SessionSettings
 from transport.security import ACCESS_FILE, router_config, tls_files, write_router_config
 
 __all__ = [
+    "AGENT_NICE",
     "ROUTER_WAIT",
     "SUPERVISOR_GRACE",
     "Fleet",
@@ -57,6 +58,13 @@ __all__ = [
 
 #: Longest wait (s) for a fleet's router to accept connections before the rest starts.
 ROUTER_WAIT = 20.0
+
+#: Niceness of the agents of a fleet with a router (a large one). The router forwards every
+#: state and the supervisor records every one: on a machine the fleet saturates, fair
+#: scheduling gave each of them the share of one agent among hundreds, the router's queues
+#: stalled, links closed and the fleet went dark (issue 27, BENCHMARKS.md). Below them, the
+#: agents take what the two leave and slow down together.
+AGENT_NICE = 10
 
 #: The supervisor also closes the recording and writes the report (reference run, plots).
 SUPERVISOR_GRACE = 120.0
@@ -216,6 +224,8 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
             cmd = [*_cli(), "agent", "--scenario", ref, "--id", str(rid), *plan.member.to_argv()]
             if control_mode:
                 cmd += ["--control", control_mode]
+            if plan.router is not None:
+                cmd += ["--nice", str(AGENT_NICE)]
             spawn(f"agent{rid}", [*cmd, *(agent_args or [])])
         if view_port is not None:
             spawn("viewer", [*_cli(), "view", ref, *plan.join, "--port", str(view_port)])

@@ -12,7 +12,7 @@ import time
 from typing import Literal, Protocol
 
 from agents.core.memory import TRIM_AFTER, trim
-from agents.robot.timing import Ticker, Timing, late_wait
+from agents.robot.timing import RateCap, Ticker, Timing, late_wait
 from agents.scenario.spec import ControlMode
 from transport.bridge import Node
 from transport.mailbox import Mailbox
@@ -90,6 +90,8 @@ class ControlLoop:
         self.ticks: dict[TickCause, int] = {"arrival": 0, "deadline": 0, "schedule": 0,
                                             "repair": 0}
         self.heap_trimmed = False
+        #: the cap on the step rate of the running loop (set by :meth:`run`)
+        self.cap: RateCap | None = None
 
     def _event_paced(self) -> bool:
         """An event-mode follower that stepped within two periods: its leader paces it."""
@@ -105,6 +107,7 @@ class ControlLoop:
         if node is None:
             return
         ticker = Ticker(h.period, h.timing, time.monotonic())
+        cap = self.cap = RateCap(h.period)
         h.last_step = time.time()  # start-up (setup, history) is not a stall
         trim_at: float | None = time.monotonic() + TRIM_AFTER
         while True:
@@ -119,12 +122,17 @@ class ControlLoop:
                 if h.pause(2 * h.period - (time.time() - h.last_step)):
                     return
                 continue
+            # never faster than the rate asked, whatever woke the loop (RateCap): a step that
+            # comes before its slot waits for it, and then takes what arrived meanwhile
+            if h.pause(cap.hold(time.monotonic(), h.period)):
+                return
             with node.lock:
                 if h.threads_stopping:
                     return  # finish() may have stopped the base: no step after it
                 h.collect()
                 if not self._event_paced():
                     h.step()  # (an event step may have come while waiting for the lock)
+                    cap.took(time.monotonic(), h.period)
                 following = h.following()
             now = time.monotonic()
             due = ticker.next(now, h.arrival if following else None)

@@ -7,6 +7,7 @@ and calls :func:`main` in each forked agent.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -40,12 +41,29 @@ def add_parser(sub: Any) -> None:
                              "(the default)")
     timing.add_argument("--free-run", dest="timing", action="store_const", const="free",
                         help="periodic followers run their own free-running loop")
+    p.add_argument("--nice", type=_niceness, default=0, metavar="N",
+                   help="run at this niceness (0..19, default 0): a large fleet's launcher "
+                        "starts its agents below the router and the supervisor, which serve "
+                        "them all")
     p.set_defaults(timing="locked", run=run)
     add_session_args(p)
 
 
+def _niceness(text: str) -> int:
+    """An argparse type: a niceness 0..19."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a niceness 0..19, got {text!r}") from None
+    if not 0 <= value <= 19:
+        raise argparse.ArgumentTypeError(f"expected a niceness 0..19, got {value}")
+    return value
+
+
 def run(ns: argparse.Namespace) -> int:
     """Run robot ``--id`` of the scenario until it is stopped."""
+    if ns.nice:
+        os.nice(ns.nice)  # before any thread starts: Zenoh's threads inherit it
     sc = resolve_scenario(ns.scenario)
     sc.index_of(ns.id)
     settings = own_settings(ns, robot_identity(ns.id) if ns.id >= 0 else "observer", sc)

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-__all__ = ["LATE_SHARE", "LOCK_MARGIN", "TIMINGS", "Ticker", "Timing", "late_wait"]
+__all__ = ["CAP_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN", "TIMINGS", "RateCap", "Ticker", "Timing",
+           "late_wait"]
 
 #: How a periodic follower places its ticks.
 Timing = Literal["locked", "free"]
@@ -36,6 +37,12 @@ LOCK_MARGIN = 0.002
 #: slow leader instead of keeping its own rate: under 26% steal the median robot fell to
 #: 16.6 Hz, against 19.5 with one period (BENCHMARKS.md).
 LATE_SHARE = 1.0
+
+#: How far (periods) a step may come before its slot in :class:`RateCap`'s schedule: over any
+#: window of W s a robot then steps at most W x rate + 1 + this many times. With half a period
+#: a follower behind a leader that stalls and catches up fell 5% under the rate; with one, it
+#: kept it exactly (tests/test_rate_cap.py's leader).
+CAP_TOLERANCE = 1.0
 
 
 def late_wait(period: float, timing: Timing, locked: bool) -> float:
@@ -95,3 +102,40 @@ class Ticker:
             due += self.period
         self.scheduled = due
         return due
+
+
+class RateCap:
+    """At most the asked rate, whatever wakes the loop: a virtual schedule (the generic cell
+    rate algorithm) that gives every step a slot one period after the previous slot, or after
+    the step itself when it came late. A step may come :data:`CAP_TOLERANCE` periods before
+    its slot, no earlier, so over any window of W s there are at most ``W / period + 1 +
+    CAP_TOLERANCE`` steps.
+
+    A phase-locked follower steps on its leader's states and, when one is late, once more at
+    its deadline without it: without a cap the late state then makes a step of its own, and a
+    chain adds its followers' extra steps up (robots published 23.9 Hz at 20 Hz asked, issue
+    27). Capped, such a follower waits for its slot instead, and that step takes both states.
+
+    Parameters
+    ----------
+    period : float
+        Control period (s); :meth:`hold` and :meth:`took` may be given another (the rate
+        changed).
+    """
+
+    def __init__(self, period: float) -> None:
+        self.period = period
+        self.slot: float | None = None  # when the next step's slot is (monotonic s)
+
+    def hold(self, now: float, period: float | None = None) -> float:
+        """How long (s) a step at ``now`` must wait for its slot (0: it may step now)."""
+        if self.slot is None:
+            return 0.0
+        p = self.period if period is None else period
+        return max(0.0, self.slot - CAP_TOLERANCE * p - now)
+
+    def took(self, now: float, period: float | None = None) -> None:
+        """A step ran at ``now``: the next slot is a period after this one's."""
+        if period is not None:
+            self.period = period
+        self.slot = max(self.slot if self.slot is not None else now, now) + self.period

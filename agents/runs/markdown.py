@@ -26,6 +26,18 @@ def _timing(timings: list[str]) -> str:
     return " and ".join(names.get(t, t) for t in timings) or "n/a"
 
 
+def _held(rep: Mapping[str, Any]) -> str:
+    """The line on the rate the fleet really held."""
+    held, low = rep.get("rate_held_hz"), rep.get("rate_min_hz")
+    if held is None:
+        return "- rate held: n/a (no states)"
+    text = f"{held:.1f} Hz (slowest robot {low:.1f} Hz) of the {rep['rate_hz']:g} Hz asked"
+    if rep.get("ran_slower"):
+        return (f"- **ran slower**: the fleet held {text}; the machine could not hold the rate "
+                "asked, and the run is compared with the reference at the rate it held")
+    return f"- rate held: {text}"
+
+
 def render_markdown(rep: Mapping[str, Any]) -> str:
     """The text of ``report.md`` for a report (the content of ``report.json``).
 
@@ -50,6 +62,7 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
              f"loss {rep['link']['loss'] or 0:g}",
              f"- agents ran: control {', '.join(rep['agent_control']['mode']) or 'n/a'}; "
              f"periodic followers {_timing(rep['agent_control']['timing'])}"]
+    lines.append(_held(rep))
     if rep["definition"] == "LeadFollower":
         lines.append(f"- followers: {_knowledge(rep['follower_knowledge'])}")
     lines.append("")
@@ -69,7 +82,9 @@ def render_markdown(rep: Mapping[str, Any]) -> str:
                   f"run {_fmt(ref['final_error_run_m'], 100, 2)} cm, reference "
                   f"{_fmt(ref['final_error_sim_m'], 100, 2)} cm, difference "
                   f"{_fmt(ref['difference_m'], 100, 2)} cm (tolerance "
-                  f"{ref['tolerance_m'] * 100:g} cm): **{ok}**", ""]
+                  f"{ref['tolerance_m'] * 100:g} cm): **{ok}**"
+                  + (f" (the reference at the {ref['rate_hz']:.1f} Hz the fleet held)"
+                     if rep.get("ran_slower") else ""), ""]
     lines += ["## Robots", "",
               "| id | depth | leader | info age p50 / p95 / p99 (ms) | hop p50 / p99 (ms) "
               "| motion lag behind leader / root (s) | formation error RMS / max (cm) "

@@ -38,6 +38,7 @@ __all__ = [
     "ntp_samples",
     "percentile",
     "published_count",
+    "rates_held",
     "resample",
     "settled_start",
     "time_grid",
@@ -45,6 +46,30 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+#: A fleet held its rate when its median robot published at least this share of the rate
+#: asked; below it, the run "ran slower" and its reference runs at the rate held.
+HELD_SHARE = 0.95
+
+
+def rates_held(states: Mapping[int, Sequence[Mapping[str, Any]]],
+               asked: float) -> dict[str, Any]:
+    """The rate the fleet really held: each robot's published states (:func:`published_count`)
+    over the span of its states' times, the median and the slowest robot (Hz), and whether
+    the median fell below :data:`HELD_SHARE` of the rate ``asked`` (it ran slower)."""
+    per: list[float] = []
+    for rows in states.values():
+        if len(rows) < 2:
+            continue
+        span = float(rows[-1]["t"]) - float(rows[0]["t"])
+        if span > 0:
+            per.append((published_count(rows) - 1) / span)
+    if not per:
+        return {"rate_held_hz": None, "rate_min_hz": None, "ran_slower": False}
+    med = float(np.median(per))
+    return {"rate_held_hz": med, "rate_min_hz": float(min(per)),
+            "ran_slower": med < HELD_SHARE * asked}
+
 
 def published_count(rows: Sequence[Mapping[str, Any]]) -> int:
     """How many states a robot published over a run, from their sequence numbers.

@@ -37,6 +37,7 @@ from agents.runs.metrics import (
     formation_error_series,
     percentile,
     published_count,
+    rates_held,
     resample,
     settled_start,
     time_grid,
@@ -249,7 +250,8 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     report: dict[str, Any] = {
         "scenario": sc.name, "source": sc.source, "fleet": sc.fleet,
         "definition": type(d).__name__, "robots_n": n, "model": sc.model,
-        "control_mode": sc.control_mode, "rate_hz": sc.rate, "duration_s": sc.duration,
+        "control_mode": sc.control_mode, "rate_hz": sc.rate, **rates_held(data.states, sc.rate),
+        "duration_s": sc.duration,
         "t0": data.t0, "recorded_s": float(rel[-1]) if rel.size else 0.0,
         "recording_complete": data.complete, "transient_s": transient,
         "robots": robots, "events": _events(data),
@@ -266,7 +268,10 @@ def build_report(data: RunRecord, *, with_reference: bool = True) -> dict[str, A
     report["series"] = {"t0": t0, "t": rel.tolist(), "error_max": [
         None if np.all(np.isnan(row)) else float(np.nanmax(row)) for row in err]}
     if with_reference:
-        report["reference"] = _reference(sc, run_final, float(rel[-1]) if rel.size else 0.0)
+        # a fleet that ran slower is held to the reference at the rate it held
+        held = report["rate_held_hz"] if report["ran_slower"] else None
+        report["reference"] = _reference(sc, run_final, float(rel[-1]) if rel.size else 0.0,
+                                         held)
         root_lags = report["reference"].pop("root_lags")
         for entry, lag_s in zip(robots, root_lags, strict=True):
             entry["motion_lag_behind_root_reference_s"] = lag_s
@@ -371,13 +376,15 @@ def _events(data: RunRecord) -> list[dict[str, Any]]:
     return out
 
 
-def _reference(sc: Scenario, run_final: float | None, recorded: float) -> dict[str, Any]:
-    """The reference simulator's final error on the same scenario, against the run's."""
+def _reference(sc: Scenario, run_final: float | None, recorded: float,
+               rate: float | None = None) -> dict[str, Any]:
+    """The reference simulator's final error on the same scenario (at ``rate`` Hz if given,
+    else the scenario's), against the run's."""
     duration = max(min(sc.duration, recorded), 1.0)
     res = simulate(sc.definition, sc.trajectory, sc.shape, sc.initial, duration=duration,
                    model=sc.model, gains=sc.gains, limits=sc.limits, lookahead=sc.lookahead,
                    mode="centralized" if sc.centralized else "auto",
-                   control_period=1.0 / sc.rate, knowledge=sc.knowledge,
+                   control_period=1.0 / (rate or sc.rate), knowledge=sc.knowledge,
                    clock_offset=_REFERENCE_CLOCK_OFFSET)
     transient = settled_start(duration)
     sim_final = final_error(res.error, res.t, max(transient, 0.8 * duration))
@@ -386,6 +393,7 @@ def _reference(sc: Scenario, run_final: float | None, recorded: float) -> dict[s
     return {"final_error_sim_m": sim_final, "final_error_run_m": run_final,
             "difference_m": diff, "tolerance_m": REFERENCE_TOLERANCE,
             "within_tolerance": diff is not None and diff <= REFERENCE_TOLERANCE,
+            "rate_hz": rate or sc.rate,
             "sim": {"t": res.t.tolist(), "poses": res.poses.tolist(),
                     "error_max": res.error.max(axis=1).tolist()},
             "root_lags": root_lags}

@@ -326,6 +326,15 @@ class FleetWatch:
         return [rid for rid, v in self.robots.items()
                 if v.alive or (v.alive is None and v.state is not None)]
 
+    def rate_text(self, now: float) -> str:
+        """The rate the fleet holds now, for a progress line: the median and the slowest of
+        the robots' rates (:meth:`RobotView.rate`) among those alive, against the rate asked."""
+        rates = sorted(self.robots[rid].rate(now) for rid in self.live_ids())
+        if not rates:
+            return f"rate n/a (asked {self.sc.rate:g} Hz)"
+        return (f"rate {statistics.median(rates):.1f} Hz, slowest {rates[0]:.1f} "
+                f"(asked {self.sc.rate:g})")
+
     def update_errors(self, now: float) -> None:
         """Recompute every robot's formation error from the newest poses at ``now``."""
         ids = self.sc.ids

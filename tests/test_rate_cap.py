@@ -1,0 +1,109 @@
+"""No state surplus (issue 27): a robot never steps faster than the rate asked, whatever wakes
+its loop. The cap's rule (agents/robot/timing.py, RateCap) over random wake-ups, and a real
+phase-locked follower's loop (on real mailboxes, without Zenoh) behind a leader whose states
+come late: over its window it publishes at most 2% more states than the rate asks."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agents.robot import loop
+from agents.robot.agent import RobotAgent
+from agents.robot.timing import CAP_TOLERANCE, RateCap
+from agents.scenario.catalog import resolve_scenario
+from tests.fakes import FakeNode
+from tests.waiting import until
+from transport.codec import encode_state
+from transport.config import SessionSettings
+from transport.messages import State
+
+PERIOD = 0.05
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(0.0, 2 * PERIOD), min_size=2, max_size=300),
+       st.floats(PERIOD, 40 * PERIOD))
+def test_the_cap_allows_no_more_steps_in_any_window_than_the_rate_and_its_tolerance(gaps,
+                                                                                   window):
+    cap = RateCap(PERIOD)
+    now, steps = 0.0, []
+    for gap in gaps:  # the loop wakes after `gap`, waits for its slot, steps
+        now += gap
+        now += cap.hold(now)
+        assert cap.hold(now) == 0.0
+        cap.took(now)
+        steps.append(now)
+    bound = window / PERIOD + 1 + CAP_TOLERANCE + 1e-9
+    for i, t0 in enumerate(steps):
+        assert sum(1 for t in steps[i:] if t <= t0 + window) <= bound
+
+
+def test_a_late_step_does_not_make_the_next_wait():
+    cap = RateCap(PERIOD)
+    cap.took(0.0)
+    assert cap.hold(10 * PERIOD) == 0.0  # (long after its slot)
+    cap.took(10 * PERIOD)
+    cap.took(10.1 * PERIOD)  # (within the tolerance: the slot is 12 periods in)
+    assert cap.hold(11.0 * PERIOD) == 0.0  # one period before its slot
+    assert cap.hold(10.5 * PERIOD) == pytest.approx(0.5 * PERIOD)
+
+
+@pytest.fixture
+def follower(monkeypatch: pytest.MonkeyPatch) -> RobotAgent:
+    monkeypatch.setattr(loop, "ARRIVAL_SLICE", 30.0)  # only arrivals and deadlines wake it
+    sc = resolve_scenario("chain:3")
+    a = RobotAgent(sc, sc.ids[2], SessionSettings(), rate=1.0 / PERIOD)
+    a.node = FakeNode()  # type: ignore[assignment]
+    a.supervisor_seen = True
+    a.refresh_tree(time.time())
+    assert a.current_leader == 1 and a.mode == "periodic" and a.timing == "locked"
+    return a
+
+
+def test_a_follower_behind_a_late_leader_publishes_at_most_2_percent_over_the_rate(follower):
+    """Every ten periods the leader's states stop for three periods, then the late ones come
+    0.6 periods apart (a leader that stalled and catches up): the follower steps on its own
+    schedule while they are missing, and uncapped it then stepped on each late state too
+    (10% over the rate, measured). Capped, it keeps the rate."""
+    a = follower
+    stop = threading.Event()
+    box = a.mailboxes[1]
+    key = a.keys.state(a.sc.ids[1])
+    t0 = time.monotonic() + 0.1
+    offsets = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 8.0, 8.6, 9.2, 9.8)  # (periods into a cycle)
+    arrivals = [(t0 + PERIOD * (10 * (k // 10) + offsets[k % 10]), k)
+                for k in range(1, int(30 / PERIOD))]  # (far longer than the test runs)
+
+    def leader() -> None:
+        for at, k in arrivals:
+            if stop.wait(max(0.0, at - time.monotonic())):
+                return
+            box.keep(key, encode_state(State(a.sc.ids[1], k, time.time(), (0.0, 0.0, 0.0),
+                                             (0.0, 0.0, 0.0), role="follower")), time.time())
+
+    threads = [threading.Thread(target=leader, daemon=True),
+               threading.Thread(target=a.loop.run, daemon=True)]
+    for t in threads:
+        t.start()
+    node: FakeNode = a.node  # type: ignore[assignment]
+    try:
+        until(lambda: len(node.published) >= 10, 10, "the follower to step")
+        w0, n0 = time.monotonic(), len(node.published)
+        window = 5.0
+        until(lambda: time.monotonic() >= w0 + window, window + 5, "the window")
+        w1, n1 = time.monotonic(), len(node.published)
+    finally:
+        stop.set()
+        a.stop("test")
+        for t in threads:
+            t.join(5)
+    steps = n1 - n0
+    asked = (w1 - w0) / PERIOD
+    assert a.idle_steps > 0  # (late states did make it step without them)
+    assert steps <= 1.02 * asked, (steps, asked, dict(a.loop.ticks))
+    assert steps >= 0.9 * asked, (steps, asked)  # (and it did keep stepping)
