@@ -18,7 +18,7 @@ from typing import Any
 
 from agents.core import procs
 from agents.core.command import EXIT_USAGE
-from agents.fleet.flags import fleet_args, fleet_settings, view_port
+from agents.fleet.flags import fleet_args, fleet_scenario, fleet_settings, view_port
 from agents.fleet.launch import start_background, stop_fleet
 from agents.fleet.plan import FleetError
 from agents.fleet.run import viewer_line
@@ -35,7 +35,6 @@ from agents.runs.rundir import (
     robot_of,
     write_pids,
 )
-from agents.scenario.catalog import resolve_scenario
 
 __all__ = ["SIGNALS", "add_parser", "kill_process", "restart_process", "run", "stop_background"]
 
@@ -152,7 +151,7 @@ def add_parser(sub: Any) -> None:
 
 
 def _start(ns: argparse.Namespace) -> Path:
-    sc = resolve_scenario(ns.scenario)
+    sc = fleet_scenario(ns)
     agent_args = link_argv(ns)
     port = view_port(ns)
     run_dir = start_background(ns.scenario, sc, ns.runs_dir, control_mode=ns.control,

@@ -4,23 +4,32 @@ defined once, and the session settings of the fleet they start."""
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from agents.core.flags import control_arg, port, scenario_arg, with_scenario_security
+from agents.fleet.capacity import estimate, fleet_lease
 from agents.fleet.plan import PENDING_KEYS, ROUTER_THRESHOLD
 from agents.robot.link import add_link_args
+from agents.scenario.catalog import resolve_scenario
+from agents.scenario.overrides import with_assignments
 from agents.scenario.spec import Scenario
 from agents.views.foxglove import DEFAULT_PORT
 from transport.config import SessionSettings
 from transport.flags import add_session_args, settings_from_args
 
-__all__ = ["fleet_args", "fleet_settings", "secure_argv", "view_port"]
+__all__ = ["fleet_args", "fleet_rate", "fleet_scenario", "fleet_settings", "secure_argv",
+           "view_port"]
 
 def fleet_args(p: argparse.ArgumentParser) -> None:
     """The scenario, control, link, topology, session and viewer flags of a whole fleet."""
     scenario_arg(p, positional=True)
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders go")
     control_arg(p)
+    p.add_argument("--rate", type=fleet_rate, default=None, metavar="HZ|auto",
+                   help="every robot's control rate (default: the scenario's); auto: the "
+                        "highest this machine holds with room to spare, at most the "
+                        "scenario's (a fleet it cannot hold at the rate asked is warned of)")
     add_link_args(p)
     top = p.add_mutually_exclusive_group()
     top.add_argument("--router", dest="topology", action="store_const", const="router",
@@ -60,11 +69,52 @@ def view_port(ns: argparse.Namespace) -> int | None:
     return DEFAULT_PORT if ns.view else None
 
 
+def fleet_rate(text: str) -> float | str:
+    """An argparse type: a rate in Hz (> 0) or ``auto``."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a rate in Hz or auto, got {text!r}") from None
+    if not 0 < value < float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a rate > 0 Hz, got {text!r}")
+    return value
+
+
+def fleet_scenario(ns: argparse.Namespace) -> Scenario:
+    """The scenario of a whole fleet, at the rate of ``--rate`` (folded into ``ns.scenario``
+    as ``control.rate``, so every process resolves it). Before the fleet starts, says on
+    stderr whether this machine holds it at that rate (:mod:`agents.fleet.capacity`): a
+    warning with the rate to ask for, or the rate ``--rate auto`` chose."""
+    sc = resolve_scenario(ns.scenario)
+    rate = getattr(ns, "rate", None)
+    cap = estimate()
+    if rate == "auto":
+        rate = cap.auto_rate(sc.n, sc.rate)
+        print(f"rate auto: {rate:g} Hz for {sc.n} robots (this machine, {cap.cores} cores, "
+              f"holds about {cap.rate(sc.n):.1f} Hz when saturated)", file=sys.stderr)
+    elif rate is None or rate == sc.rate:
+        warning = cap.warning(sc.n, sc.rate)
+        if warning:
+            print(warning, file=sys.stderr)
+        return sc
+    else:
+        warning = cap.warning(sc.n, float(rate))
+        if warning:
+            print(warning, file=sys.stderr)
+    if rate != sc.rate:
+        ns.scenario = with_assignments(ns.scenario, [("control.rate", f"{float(rate):g}")])
+        sc = resolve_scenario(ns.scenario)
+    return sc
+
+
 def fleet_settings(ns: argparse.Namespace, sc: Scenario) -> SessionSettings:
-    """The settings every process of the fleet starts from: the scenario's lease and
-    security unless the flags say otherwise; a secure fleet is a router's."""
+    """The settings every process of the fleet starts from: the scenario's lease (at least
+    :func:`agents.fleet.capacity.fleet_lease`'s for its size) and security unless the flags
+    say otherwise; a secure fleet is a router's."""
     if ns.lease_ms is None:
-        ns.lease_ms = sc.lease_ms
+        ns.lease_ms = fleet_lease(sc.n, sc.lease_ms)
     with_scenario_security(ns, sc)
     if ns.secure is not None and ns.mode is None:
         ns.mode = "client" if ns.connect else "router"  # router: the one the fleet starts

@@ -37,7 +37,7 @@ from types import FrameType
 from typing import IO, Any
 
 from agents.core import procs
-from agents.fleet.flags import fleet_args, fleet_settings, view_port
+from agents.fleet.flags import fleet_args, fleet_scenario, fleet_settings, view_port
 from agents.fleet.launch import Fleet, start_fleet, stop_fleet
 from agents.fleet.plan import FleetError, Plan, TopologyChoice, plan_fleet
 from agents.robot.link import link_argv
@@ -49,7 +49,6 @@ from agents.runs.rundir import (
     point_current,
     read_faults,
 )
-from agents.scenario.catalog import resolve_scenario
 from agents.scenario.spec import Scenario
 from agents.views.session import open_node
 from transport.bridge import Node
@@ -436,7 +435,7 @@ def add_parser(sub: Any) -> None:
 
 def run(ns: argparse.Namespace) -> int:
     """Run the scenario's fleet to its end, then print where its report is."""
-    sc = resolve_scenario(ns.scenario)
+    sc = fleet_scenario(ns)
     agent_args = link_argv(ns)
     try:
         code, _ = run_fleet(ns.scenario, sc, ns.runs_dir, duration=ns.duration,

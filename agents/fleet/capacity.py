@@ -1,0 +1,118 @@
+"""How fast this machine can run a fleet: the capacity estimate behind the warning that
+``clusterspace run`` and ``clusterspace fleet start`` (``start_fleet.sh``) print before they
+start a fleet the machine cannot hold at the rate asked, behind their ``--rate auto``, and the
+lease a large fleet's processes get.
+
+The estimate is the CPU one robot's control step costs the whole fleet (the agent, and its
+share of the router's forwarding and of the supervisor's recording), measured here once
+(:data:`STEP_CPU_S`), scaled by a short calibration (:func:`calibrate`: a few hundred state
+encodings and decodings, about 20 ms, against their time on the machine the cost was measured
+on) and divided among the machine's cores.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+
+from transport.codec import decode, encode_state
+from transport.messages import Provenance, State
+
+__all__ = [
+    "CALIBRATION_REF_S",
+    "HEADROOM",
+    "LEASE_MAX_MS",
+    "LEASE_PER_ROBOT_MS",
+    "STEP_CPU_S",
+    "Capacity",
+    "calibrate",
+    "estimate",
+    "fleet_lease",
+]
+
+#: CPU seconds one robot's step costs the fleet, on the 2-core machine it was measured on:
+#: ``start_fleet.sh chain 150`` at 20 Hz used 91.5% of it with robots at 23.9 Hz (0.51 ms),
+#: ``chain 200`` (agents at nice 10) held a median of 15.2 Hz with it 100% busy (0.66 ms,
+#: inflated by the contention; BENCHMARKS.md, issue 27).
+STEP_CPU_S = 0.0006
+#: The share of the machine a fleet is planned to use: on a saturated machine every hop waits
+#: for a core (30 ms per hop at chain:200 against 1-2 ms), so ``--rate auto`` leaves room.
+HEADROOM = 0.75
+#: :func:`calibrate`'s time (s) on the machine :data:`STEP_CPU_S` was measured on.
+CALIBRATION_REF_S = 0.0166
+#: The lease a fleet's processes get per robot (ms), unless one is given: a process starved
+#: of the CPU on a loaded machine must not lose its links (a dead one's link closes at once,
+#: whatever the lease).
+LEASE_PER_ROBOT_MS = 15
+#: The longest lease :func:`fleet_lease` gives (ms).
+LEASE_MAX_MS = 5000
+
+_ROUNDS = 1000
+
+
+def calibrate(rounds: int = _ROUNDS, repeats: int = 3) -> float:
+    """This machine's speed against the one :data:`STEP_CPU_S` was measured on: the time of
+    ``rounds`` encodings and decodings of a follower's state (the best of ``repeats``) over
+    :data:`CALIBRATION_REF_S` (above 1: slower)."""
+    state = State(id=7, seq=1, t=time.time(), pose=(1.0, 2.0, 0.5), vel=(0.3, 0.1, 0.0),
+                  src=Provenance(leader=6, leader_seq=1, origin=time.time()), role="follower")
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(rounds):
+            decode(encode_state(state), State)
+        best = min(best, time.perf_counter() - t0)
+    return best * (_ROUNDS / rounds) / CALIBRATION_REF_S
+
+
+class Capacity:
+    """What this machine holds.
+
+    Parameters
+    ----------
+    cores : int
+        CPU cores.
+    speed : float
+        :func:`calibrate`'s factor (above 1: slower than the reference machine).
+    """
+
+    def __init__(self, cores: int, speed: float) -> None:
+        self.cores = max(1, int(cores))
+        self.speed = max(float(speed), 1e-3)
+
+    def rate(self, n: int) -> float:
+        """The rate (Hz) ``n`` robots run at with the machine saturated."""
+        return self.cores / (max(1, n) * STEP_CPU_S * self.speed)
+
+    def auto_rate(self, n: int, asked: float) -> float:
+        """``--rate auto``: the rate asked if the machine holds it with :data:`HEADROOM`,
+        else the highest half-Hz step it does (at least 1 Hz)."""
+        fit = HEADROOM * self.rate(n)
+        return asked if fit >= asked else max(1.0, math.floor(fit * 2.0) / 2.0)
+
+    def warning(self, n: int, asked: float) -> str | None:
+        """What to tell the user before starting ``n`` robots at ``asked`` Hz, or None when
+        this machine holds that."""
+        if self.rate(n) >= asked:
+            return None
+        return (f"warning: this machine ({self.cores} cores) cannot hold {n} robots at "
+                f"{asked:g} Hz: they will run at about {self.rate(n):.1f} Hz, with every hop "
+                f"waiting for a core; --rate {self.auto_rate(n, asked):g} (or --rate auto) "
+                f"runs them at a rate it holds")
+
+
+def estimate() -> Capacity:
+    """This machine's :class:`Capacity`: its cores (those this process may run on) and a
+    short calibration (about 20 ms)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    return Capacity(cores, calibrate())
+
+
+def fleet_lease(n: int, lease_ms: int) -> int:
+    """The lease (ms) of the processes of an ``n``-robot fleet whose scenario asks
+    ``lease_ms``: at least :data:`LEASE_PER_ROBOT_MS` per robot (up to :data:`LEASE_MAX_MS`)."""
+    return max(int(lease_ms), min(LEASE_MAX_MS, LEASE_PER_ROBOT_MS * int(n)))
