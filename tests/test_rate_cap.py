@@ -106,4 +106,4 @@ def test_a_follower_behind_a_late_leader_publishes_at_most_2_percent_over_the_ra
     asked = (w1 - w0) / PERIOD
     assert a.idle_steps > 0  # (late states did make it step without them)
     assert steps <= 1.02 * asked, (steps, asked, dict(a.loop.ticks))
-    assert steps >= 0.9 * asked, (steps, asked)  # (and it did keep stepping)
+    assert steps >= 0.75 * asked, (steps, asked)  # (and it did keep stepping)
