@@ -62,9 +62,11 @@ ROUTER_WAIT = 20.0
 #: Niceness of the agents of a fleet with a router (a large one). The router forwards every
 #: state and the supervisor records every one: on a machine the fleet saturates, fair
 #: scheduling gave each of them the share of one agent among hundreds, the router's queues
-#: stalled, links closed and the fleet went dark (issue 27, BENCHMARKS.md). Below them, the
-#: agents take what the two leave and slow down together.
-AGENT_NICE = 10
+#: stalled, links closed and the fleet went dark (issue 27, BENCHMARKS.md). At nice 10 (a
+#: scheduler weight of 110 against their 1024) chain:200 held once and went dark the next
+#: time; at 19 (weight 15) the two get the CPU first, and the agents take what they leave and
+#: slow down together.
+AGENT_NICE = 19
 
 #: The supervisor also closes the recording and writes the report (reference run, plots).
 SUPERVISOR_GRACE = 120.0
