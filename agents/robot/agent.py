@@ -54,7 +54,8 @@ __all__ = ["RobotAgent"]
 
 _log = logging.getLogger(__name__)
 
-#: A neighbour state older than this many control periods (at least 0.5 s) is stale.
+#: A neighbour state older than this many control periods (at least 0.5 s, and at least the
+#: lease) is stale.
 STALE_PERIODS = 10
 
 class RobotAgent(Inbox, TreeRepair, FleetService):
@@ -95,8 +96,11 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         if not (math.isfinite(self.rate) and self.rate > 0):
             raise ScenarioError(f"control rate must be > 0 Hz, got {rate!r}")
         self.period = 1.0 / self.rate
-        self.stale_after = max(0.5, STALE_PERIODS / self.rate)
         self.lease_s = settings.lease_ms / 1000.0
+        # a leader is stale only after both several periods and the lease: a fleet with a
+        # longer lease (a large one, agents.fleet.capacity.fleet_lease) runs on a loaded
+        # machine, where a leader that is alive can go quiet for longer than 0.5 s
+        self.stale_after = max(0.5, STALE_PERIODS / self.rate, self.lease_s)
         self.link = Link(link or LinkImpairment(), self.id)
         d = scenario.definition
         #: robot indices whose state this block needs (derived from the Jacobian's sparsity)
