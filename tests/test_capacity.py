@@ -9,6 +9,7 @@ import argparse
 
 import pytest
 
+from agents.fleet import flags
 from agents.fleet.capacity import (
     HEADROOM,
     LEASE_MAX_MS,
@@ -33,6 +34,7 @@ def test_the_rate_a_machine_holds_falls_with_the_fleet_and_the_calibration():
 def test_auto_keeps_the_rate_asked_when_it_fits_and_plans_room_when_not():
     cap = Capacity(2, 1.0)
     assert cap.auto_rate(3, 20.0) == 20.0
+    assert cap.auto_rate(150, 20.0) == 20.0  # (held, if only just: no room is planned)
     fit = cap.auto_rate(250, 20.0)
     assert fit <= HEADROOM * cap.rate(250) and fit * 2 == int(fit * 2) and fit >= 1.0
     assert Capacity(1, 1000.0).auto_rate(250, 20.0) == 1.0  # never below 1 Hz
@@ -43,7 +45,9 @@ def test_a_fleet_the_machine_cannot_hold_is_warned_of_with_a_rate_to_ask_for():
     assert cap.warning(50, 20.0) is None
     text = cap.warning(400, 20.0)
     assert text is not None and "400 robots at 20 Hz" in text
-    assert f"--rate {cap.auto_rate(400, 20.0):g}" in text
+    assert f"running them at {cap.auto_rate(400, 20.0):g} Hz; --rate 20 insists" in text
+    text = cap.warning(400, 20.0, insisted=True)
+    assert text is not None and f"--rate {cap.auto_rate(400, 20.0):g} runs them" in text
 
 
 def test_the_calibration_is_a_positive_factor():
@@ -65,12 +69,19 @@ def _fleet(argv: list[str]) -> tuple[argparse.Namespace, float, int]:
     return ns, sc.rate, fleet_settings(ns, sc).lease_ms
 
 
-def test_rate_flag_is_folded_into_the_scenario_every_process_resolves(capsys):
+def test_rate_flag_is_folded_into_the_scenario_every_process_resolves(capsys, monkeypatch):
+    monkeypatch.setattr(flags, "estimate", lambda: Capacity(2, 1.0))  # (this test's machine)
     ns, rate, lease = _fleet(["chain:5", "--rate", "8"])
     assert rate == 8.0 and ns.scenario == "chain:5?control.rate=8" and lease == 500
     ns, rate, _ = _fleet(["chain:5", "--rate", "auto"])
     assert rate == 20.0 and ns.scenario == "chain:5"  # (it fits: the scenario's)
     assert "rate auto: 20 Hz" in capsys.readouterr().err
+    ns, rate, lease = _fleet(["chain:400"])  # (it cannot hold that at 20 Hz)
+    assert rate == Capacity(2, 1.0).auto_rate(400, 20.0) < 20.0
+    assert ns.scenario == f"chain:400?control.rate={rate:g}"
+    assert "--rate 20 insists" in capsys.readouterr().err and lease == LEASE_MAX_MS
+    ns, rate, _ = _fleet(["chain:400", "--rate", "20"])
+    assert rate == 20.0 and "runs them at a rate it holds" in capsys.readouterr().err
     _, _, lease = _fleet(["chain:5", "--lease-ms", "700"])
     assert lease == 700
 

@@ -1,7 +1,8 @@
 """How fast this machine can run a fleet: the capacity estimate behind the warning that
 ``clusterspace run`` and ``clusterspace fleet start`` (``start_fleet.sh``) print before they
 start a fleet the machine cannot hold at the rate asked, behind their ``--rate auto``, and the
-lease a large fleet's processes get.
+lease a large fleet's processes get. A fleet the machine cannot hold at the rate asked runs at
+a rate it holds unless that rate is insisted on (``--rate HZ``).
 
 The estimate is the CPU one robot's control step costs the whole fleet (the agent, and its
 share of the router's forwarding and of the supervisor's recording), measured here once
@@ -86,20 +87,26 @@ class Capacity:
         return self.cores / (max(1, n) * STEP_CPU_S * self.speed)
 
     def auto_rate(self, n: int, asked: float) -> float:
-        """``--rate auto``: the rate asked if the machine holds it with :data:`HEADROOM`,
-        else the highest half-Hz step it does (at least 1 Hz)."""
-        fit = HEADROOM * self.rate(n)
-        return asked if fit >= asked else max(1.0, math.floor(fit * 2.0) / 2.0)
+        """The rate a fleet of ``n`` robots runs at when none is insisted on (``--rate
+        auto``, the default): the rate ``asked`` if this machine holds it, else
+        :data:`HEADROOM` of what it holds saturated, in half-Hz steps (at least 1 Hz)."""
+        if self.rate(n) >= asked:
+            return asked
+        return max(1.0, math.floor(HEADROOM * self.rate(n) * 2.0) / 2.0)
 
-    def warning(self, n: int, asked: float) -> str | None:
+    def warning(self, n: int, asked: float, insisted: bool = False) -> str | None:
         """What to tell the user before starting ``n`` robots at ``asked`` Hz, or None when
-        this machine holds that."""
+        this machine holds that: that they run at :meth:`auto_rate` instead, or, when the rate
+        was ``insisted`` on (``--rate HZ``), what to expect."""
         if self.rate(n) >= asked:
             return None
-        return (f"warning: this machine ({self.cores} cores) cannot hold {n} robots at "
-                f"{asked:g} Hz: they will run at about {self.rate(n):.1f} Hz, with every hop "
-                f"waiting for a core; --rate {self.auto_rate(n, asked):g} (or --rate auto) "
-                f"runs them at a rate it holds")
+        head = (f"warning: this machine ({self.cores} cores) cannot hold {n} robots at "
+                f"{asked:g} Hz (saturated, they would run at about {self.rate(n):.1f} Hz, with "
+                f"every hop waiting for a core)")
+        if insisted:
+            return f"{head}; --rate {self.auto_rate(n, asked):g} runs them at a rate it holds"
+        return (f"{head}: running them at {self.auto_rate(n, asked):g} Hz; --rate {asked:g} "
+                f"insists")
 
 
 def estimate() -> Capacity:

@@ -27,9 +27,8 @@ def fleet_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--runs-dir", type=Path, default=Path("runs"), help="where run folders go")
     control_arg(p)
     p.add_argument("--rate", type=fleet_rate, default=None, metavar="HZ|auto",
-                   help="every robot's control rate (default: the scenario's); auto: the "
-                        "highest this machine holds with room to spare, at most the "
-                        "scenario's (a fleet it cannot hold at the rate asked is warned of)")
+                   help="every robot's control rate; auto (the default): the scenario's if "
+                        "this machine holds it, else one it holds, with a warning")
     add_link_args(p)
     top = p.add_mutually_exclusive_group()
     top.add_argument("--router", dest="topology", action="store_const", const="router",
@@ -83,28 +82,26 @@ def fleet_rate(text: str) -> float | str:
 
 
 def fleet_scenario(ns: argparse.Namespace) -> Scenario:
-    """The scenario of a whole fleet, at the rate of ``--rate`` (folded into ``ns.scenario``
-    as ``control.rate``, so every process resolves it). Before the fleet starts, says on
-    stderr whether this machine holds it at that rate (:mod:`agents.fleet.capacity`): a
-    warning with the rate to ask for, or the rate ``--rate auto`` chose."""
+    """The scenario of a whole fleet, at the rate it runs at (folded into ``ns.scenario`` as
+    ``control.rate``, so every process resolves it): ``--rate HZ``, or by default (``--rate
+    auto``) the scenario's if this machine holds it, else one it holds
+    (:mod:`agents.fleet.capacity`). Before the fleet starts, says so on stderr."""
     sc = resolve_scenario(ns.scenario)
-    rate = getattr(ns, "rate", None)
+    asked = getattr(ns, "rate", None)
     cap = estimate()
-    if rate == "auto":
+    if asked is None or asked == "auto":
         rate = cap.auto_rate(sc.n, sc.rate)
-        print(f"rate auto: {rate:g} Hz for {sc.n} robots (this machine, {cap.cores} cores, "
-              f"holds about {cap.rate(sc.n):.1f} Hz when saturated)", file=sys.stderr)
-    elif rate is None or rate == sc.rate:
         warning = cap.warning(sc.n, sc.rate)
-        if warning:
-            print(warning, file=sys.stderr)
-        return sc
+        if asked == "auto" and warning is None:
+            print(f"rate auto: {rate:g} Hz for {sc.n} robots (this machine, {cap.cores} "
+                  f"cores, holds about {cap.rate(sc.n):.1f} Hz)", file=sys.stderr)
     else:
-        warning = cap.warning(sc.n, float(rate))
-        if warning:
-            print(warning, file=sys.stderr)
+        rate = float(asked)
+        warning = cap.warning(sc.n, rate, insisted=True)
+    if warning:
+        print(warning, file=sys.stderr)
     if rate != sc.rate:
-        ns.scenario = with_assignments(ns.scenario, [("control.rate", f"{float(rate):g}")])
+        ns.scenario = with_assignments(ns.scenario, [("control.rate", f"{rate:g}")])
         sc = resolve_scenario(ns.scenario)
     return sc
 

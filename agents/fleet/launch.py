@@ -62,11 +62,12 @@ ROUTER_WAIT = 20.0
 #: Niceness of the agents of a fleet with a router (a large one). The router forwards every
 #: state and the supervisor records every one: on a machine the fleet saturates, fair
 #: scheduling gave each of them the share of one agent among hundreds, the router's queues
-#: stalled, links closed and the fleet went dark (issue 27, BENCHMARKS.md). At nice 10 (a
-#: scheduler weight of 110 against their 1024) chain:200 held once and went dark the next
-#: time; at 19 (weight 15) the two get the CPU first, and the agents take what they leave and
-#: slow down together.
-AGENT_NICE = 19
+#: stalled, links closed and the fleet went dark (issue 27, BENCHMARKS.md). Below them, the
+#: agents take what the two leave. It is not enough on a saturated machine (chain:200 at 20 Hz
+#: held once at 10 and went dark the next time; chain:250 at 19 went dark with the router
+#: 0.8% busy, blocked on agents too starved to read their sockets): a fleet the machine cannot
+#: hold runs at a rate it holds unless told otherwise (agents.fleet.capacity).
+AGENT_NICE = 10
 
 #: The supervisor also closes the recording and writes the report (reference run, plots).
 SUPERVISOR_GRACE = 120.0
