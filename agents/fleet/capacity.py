@@ -37,9 +37,11 @@ __all__ = [
 #: ``chain 200`` (agents at nice 10) held a median of 15.2 Hz with it 100% busy (0.66 ms,
 #: inflated by the contention; BENCHMARKS.md, issue 27).
 STEP_CPU_S = 0.0006
-#: The share of the machine a fleet is planned to use: on a saturated machine every hop waits
-#: for a core (30 ms per hop at chain:200 against 1-2 ms), so ``--rate auto`` leaves room.
-HEADROOM = 0.75
+#: The share of what the machine reaches saturated that a fleet it cannot hold is planned at.
+#: Saturated, a fleet steps more cheaply than below saturation (Zenoh batches more, threads
+#: wake less): chain:200 at 11.5 Hz (0.75 of it) still kept the machine 99.4% busy, with 30 ms
+#: hops; about 2,000 robot-steps a second, 0.6 of the saturated 3,000, leave room.
+HEADROOM = 0.6
 #: :func:`calibrate`'s time (s) on the machine :data:`STEP_CPU_S` was measured on.
 CALIBRATION_REF_S = 0.0166
 #: The lease a fleet's processes get per robot (ms), unless one is given: a process starved
