@@ -43,6 +43,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from agents.core import procs
 from bench._common import REPO
 from bench.harness import CpuWindow, Observer
 from transport.codec import decode
@@ -71,19 +72,6 @@ def measure_states(samples: list[tuple[float, bytes]], w0: float,
             continue
         seqs.setdefault(s.id, set()).add(s.seq)
     return {rid: (len(q), max(q) - min(q) + 1) for rid, q in seqs.items()}
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # a zombie is gone
-        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0] != "Z"
-    except (OSError, IndexError):
-        return False
 
 
 def run_one(n: int, args: argparse.Namespace) -> dict[str, Any]:
@@ -149,7 +137,8 @@ def run_one(n: int, args: argparse.Namespace) -> dict[str, Any]:
                               text=True, env=env, cwd=REPO, check=False)
         res["stop_rc"] = stop.returncode
     pids = json.loads((run_dir / "pids.json").read_text())
-    res["left_running"] = sorted(name for name, e in pids["procs"].items() if _alive(e["pid"]))
+    res["left_running"] = sorted(name for name, e in pids["procs"].items()
+                                 if procs.alive(int(e["pid"])))
     span = w1 - w0
     live = {rid: v for rid, v in got.items() if rid != args.kill}
     rates = sorted(v[0] / span for v in live.values())

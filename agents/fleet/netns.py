@@ -30,6 +30,8 @@ import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
+from agents.core import procs
+
 __all__ = [
     "FAKETIME_LIB",
     "HOSTS",
@@ -117,16 +119,6 @@ def clock_env(offset: float) -> dict[str, str]:
             "FAKETIME_DONT_FAKE_MONOTONIC": "1", "FAKETIME_NO_CACHE": "1"}
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _namespaces() -> list[str]:
     res = _run(["ip", "netns", "list"], check=False)
     return [line.split()[0] for line in res.stdout.splitlines() if line.strip()]
@@ -143,7 +135,7 @@ def _kill_in(ns: str) -> None:
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
         deadline = time.monotonic() + 2.0
-        while any(_pid_alive(p) for p in pids) and time.monotonic() < deadline:
+        while any(procs.alive(p) for p in pids) and time.monotonic() < deadline:
             time.sleep(0.02)
 
 
@@ -153,7 +145,7 @@ def clean_stale() -> list[str]:
     gone = []
     for ns in _namespaces():
         m = _NAME_RE.match(ns)
-        if m is not None and not _pid_alive(int(m["pid"])):
+        if m is not None and not procs.alive(int(m["pid"])):
             _kill_in(ns)
             _run(["ip", "netns", "del", ns], check=False)
             gone.append(ns)
