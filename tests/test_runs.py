@@ -3,6 +3,7 @@ and a report whose final formation error is within 5 cm of the reference simulat
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -17,6 +18,7 @@ from tests.fleet import REPO, RunFleet
 from tests.report_schema import check_report_file
 from transport.config import SessionSettings
 from transport.exceptions import ConfigError
+from transport.security import ACCESS_FILE
 
 pytestmark = pytest.mark.timeout(240)
 integration = pytest.mark.integration
@@ -31,11 +33,11 @@ LAG_DURATION = 30
 LAG_TOLERANCE = 0.2
 
 
-def _run(tmp_path, name, duration):
-    """``clusterspace run NAME --duration S``; its run folder and checked report.json."""
+def _run(tmp_path, name, duration, *extra):
+    """``clusterspace run NAME --duration S [EXTRA]``; its run folder and checked report.json."""
     res = subprocess.run(
         [sys.executable, "-m", "agents.cli", "run", name, "--duration", str(duration),
-         "--runs-dir", str(tmp_path), "--quiet"],
+         "--runs-dir", str(tmp_path), "--quiet", *extra],
         cwd=REPO, capture_output=True, text=True, timeout=200)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir() and not p.is_symlink()]
@@ -70,6 +72,21 @@ def test_run_matches_the_reference_simulator(tmp_path, name):
     again = check_report_file(run_dir)
     assert again["robots"] == rep["robots"]
     assert again["reference"]["difference_m"] == ref["difference_m"]
+
+
+@integration
+def test_a_secure_fleet_of_ros2_robots_matches_the_reference_simulator(tmp_path):
+    """``paper_chain_ros2 --secure``: the stand-ins run as their ``base<ID>`` identities behind
+    the router's rules, and the fleet still holds its formation to a complete report."""
+    run_dir, rep = _run(tmp_path, "paper_chain_ros2", DURATION, "--secure")
+    ref = rep["reference"]
+    assert ref["final_error_run_m"] is not None and ref["difference_m"] <= 0.05, ref
+    assert rep["recorded_s"] >= DURATION - 1
+    assert all(r["messages"]["published"] > DURATION * 15 for r in rep["robots"])
+    rules = (run_dir / ACCESS_FILE).read_text()
+    assert json.loads(rules.split("\n", 1)[1])["access_control"]["default_permission"] == "deny"
+    assert "base2" in rules  # the stand-ins' own identities have rules
+    assert {p.name for p in (run_dir / "keys").iterdir()} >= {"base1.pem", "robot1.pem"}
 
 
 @integration
