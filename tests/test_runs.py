@@ -4,15 +4,17 @@ and a report whose final formation error is within 5 cm of the reference simulat
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 
 from agents.core import procs
 from agents.fleet.plan import ROUTER_THRESHOLD, plan_fleet
-from agents.runs.rundir import read_faults, read_pids
+from agents.runs.rundir import READY, read_faults, read_pids
 from agents.scenario.catalog import scenario_names
 from tests.fleet import REPO, RunFleet
 from tests.report_schema import check_report_file
@@ -171,6 +173,13 @@ async def test_run_through_its_own_router(tmp_path):
     assert "killed after the grace period" not in out, out
 
 
+def _started_at(pid: int) -> float:
+    """When a running process started (Unix s, to the kernel's clock tick)."""
+    uptime, now = float(Path("/proc/uptime").read_text().split()[0]), time.time()
+    ticks = int(Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1].split()[19])
+    return now - uptime + ticks / os.sysconf("SC_CLK_TCK")
+
+
 async def _router_run(h: RunFleet) -> None:
     await h.start()
     rec = read_pids(h.run_dir)
@@ -181,6 +190,10 @@ async def _router_run(h: RunFleet) -> None:
             i = entry.cmd.index("--mode")
             assert entry.cmd[i + 1] == "client" and rec.endpoint in entry.cmd, entry.cmd
     await h.wait_for(h.running, 60, "the trajectory to reach every agent")
+    # the agents of a fleet with a router start once the supervisor listens
+    ready = float((h.run_dir / READY).read_text())
+    agents = [e.pid for name, e in rec.procs.items() if name.startswith("agent")]
+    assert agents and all(_started_at(pid) >= ready - 0.02 for pid in agents), ready
     router = rec.procs["router"].pid
     assert procs.alive(router)
     assert await h.wait_run(120) == 0, h.run_log.read_text()[-3000:]

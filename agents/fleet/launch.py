@@ -32,6 +32,7 @@ from agents.fleet.plan import (
 )
 from agents.fleet.spawner import FORK_THRESHOLD, Spawner, SpawnError
 from agents.runs.rundir import (
+    READY,
     FleetRecord,
     ProcEntry,
     RunDirError,
@@ -48,7 +49,10 @@ from transport.security import ACCESS_FILE, router_config, tls_files, write_rout
 __all__ = [
     "AGENT_NICE",
     "ROUTER_WAIT",
+    "STAGGER_GAP",
+    "STAGGER_WAVE",
     "SUPERVISOR_GRACE",
+    "SUPERVISOR_WAIT",
     "Fleet",
     "start_background",
     "start_fleet",
@@ -68,6 +72,17 @@ ROUTER_WAIT = 20.0
 #: 0.8% busy, blocked on agents too starved to read their sockets): a fleet the machine cannot
 #: hold runs at a rate it holds unless told otherwise (agents.fleet.capacity).
 AGENT_NICE = 10
+
+#: Longest wait (s) for the supervisor of a fleet with a router to listen before its agents
+#: start; it then starts them anyway, with a warning.
+SUPERVISOR_WAIT = 30.0
+
+#: The agents of a fleet with a router start in waves of this many, STAGGER_GAP s apart.
+#: Started at once, 200 of them outran the supervisor's own start-up on two cores: it had
+#: not declared its subscriptions when they all declared theirs, and never caught up (issue
+#: 27, BENCHMARKS.md).
+STAGGER_WAVE = 25
+STAGGER_GAP = 0.5
 
 #: The supervisor also closes the recording and writes the report (reference run, plots).
 SUPERVISOR_GRACE = 120.0
@@ -128,6 +143,19 @@ def _wait_listening(endpoint: str, proc: procs.Child, timeout: float) -> bool:
                 return True
         time.sleep(0.05)
     return False
+
+
+def _wait_supervisor(run_dir: Path, proc: procs.Child, timeout: float) -> None:
+    """Wait until the supervisor listens (:func:`agents.runs.rundir.mark_ready`), exits or
+    ``timeout`` s pass; say so on stderr in the last two cases."""
+    deadline = time.monotonic() + timeout
+    while not (run_dir / READY).exists():
+        if proc.poll() is not None or time.monotonic() > deadline:
+            why = "exited" if proc.poll() is not None else f"did not listen within {timeout:g} s"
+            print(f"warning: the supervisor {why}; starting the agents anyway (see "
+                  f"{log_path(run_dir, 'supervisor')})", file=sys.stderr)
+            return
+        time.sleep(0.05)
 
 
 def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: bool,
@@ -217,13 +245,17 @@ def start_fleet(ref: str, sc: Scenario, run_dir: Path, plan: Plan, *, detached: 
         spawn("supervisor", cmd)
         if sc.centralized:
             spawn("controller", [*_cli(), "controller", "--scenario", ref, *plan.member.to_argv()])
+        if plan.router is not None:
+            _wait_supervisor(run_dir, fleet.children["supervisor"], SUPERVISOR_WAIT)
         for i, rid in enumerate(sc.ids):  # stand-in ROS 2 robots first: their agents wait
             if sc.base_of(i).standin:
                 from agents.bases.standin import standin_command
 
                 spawn(f"ros2sim{rid}", [*_cli(), *standin_command(ref, rid),
                                         *plan.member.to_argv()])
-        for rid in sc.ids:
+        for k, rid in enumerate(sc.ids):
+            if plan.router is not None and k and k % STAGGER_WAVE == 0:
+                time.sleep(STAGGER_GAP)
             cmd = [*_cli(), "agent", "--scenario", ref, "--id", str(rid), *plan.member.to_argv()]
             if control_mode:
                 cmd += ["--control", control_mode]
