@@ -19,8 +19,8 @@ liveliness token and every state. Measured:
 - with ``--kill ID``: robot ID is SIGKILLed (``kill_agent.sh``) half-way through the window;
   from the report: when the supervisor saw it lost (ms after the kill) and whether its
   followers repaired around it (``repair`` events naming it as the old leader);
-- from the report (``stop_fleet.sh`` writes it): LOST events (and whether each names a robot
-  that was not killed), halts, the rate the fleet held, the final formation error against the
+- from the report (``stop_fleet.sh`` writes it): LOST events before the stop (and whether
+  each names a robot that was not killed), halts, the rate the fleet held, the final formation error against the
   reference simulator;
 - CPU over the window: the machine's busy share, the agents' (share of all cores), the
   router's and the supervisor's (share of one core);
@@ -133,6 +133,7 @@ def run_one(n: int, args: argparse.Namespace) -> dict[str, Any]:
         res["robots_heard"] = len(heard_all & set(range(1, n + 1)))
     finally:
         obs.close()
+        stopped_at = time.time()
         stop = subprocess.run([str(REPO / "launch_scripts/stop_fleet.sh")], capture_output=True,
                               text=True, env=env, cwd=REPO, check=False)
         res["stop_rc"] = stop.returncode
@@ -150,7 +151,7 @@ def run_one(n: int, args: argparse.Namespace) -> dict[str, Any]:
     res["below_0.8_median"] = sum(r < 0.8 * res["rate_median_hz"] for r in rates)
     res["delivered_pct"] = (100.0 * sum(v[0] for v in live.values())
                             / max(1, sum(v[1] for v in live.values())))
-    res.update(_from_report(run_dir, args.kill, killed_at))
+    res.update(_from_report(run_dir, args.kill, killed_at, stopped_at))
     return res
 
 
@@ -164,13 +165,15 @@ def _heard(samples: list[tuple[float, bytes]]) -> set[int]:
     return out
 
 
-def _from_report(run_dir: Path, killed: int | None, killed_at: float | None) -> dict[str, Any]:
+def _from_report(run_dir: Path, killed: int | None, killed_at: float | None,
+                 stopped_at: float) -> dict[str, Any]:
     path = run_dir / "report.json"
     if not path.is_file():
         return {"report": "missing"}
     rep = json.loads(path.read_text())
     ev = rep.get("events", [])
-    lost = [e for e in ev if e["kind"] == "lost"]
+    # (stop_fleet.sh stops the agents before the supervisor: their losses then are no fault)
+    lost = [e for e in ev if e["kind"] == "lost" and rep["t0"] + e["t"] < stopped_at]
     res: dict[str, Any] = {
         "lost_events": len(lost),
         "lost_alive_robots": sorted({e["robot"] for e in lost if e["robot"] != killed}),
