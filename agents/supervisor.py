@@ -25,7 +25,7 @@ from agents.core.probes import ProbeBook
 from agents.core.service import run_service
 from agents.runs.recorder import Recorder
 from agents.runs.report import write_report
-from agents.runs.rundir import recording_path
+from agents.runs.rundir import mark_ready, recording_path
 from agents.runs.topics import (
     LIVELINESS_SCHEMA,
     LIVELINESS_TOPIC,
@@ -58,6 +58,10 @@ _log = logging.getLogger(__name__)
 #: receive time): one period of a 20 Hz stream, so the loop is not woken per state
 #: (BENCHMARKS.md has what a wake-up per state costs a recorded chain's hops).
 STATE_BATCH = 0.05
+
+#: The GIL's switch interval in the supervisor (s; Python's default is 0.005). Its Zenoh
+#: thread takes every state and needs the GIL for each one, while the loop records.
+SWITCH_INTERVAL = 0.0005
 
 #: How many of the latest events the supervisor remembers, to record an event sent again
 #: after a partition only once.
@@ -126,6 +130,7 @@ class Supervisor(FleetService):
         #: the latest events recorded, by (key, sender's time, what): one sent again is not
         #: recorded twice
         self._events_seen: dict[tuple[str, float, str], None] = {}
+        self._channels: set[tuple[str, str]] = set()  # (topic, schema) registered
         # the fleet as the supervisor sees it (its roster: each robot's newest state and
         # liveness), and the recording's Foxglove channels made from it (agents/views/scene.py)
         self.watch = FleetWatch(scenario)
@@ -133,14 +138,13 @@ class Supervisor(FleetService):
         self._scene = SceneWriter(self.watch, self._record_scene)
 
     # ------------------------------------------------------------------------- recording
-    def _topic_for(self, key: str) -> str:
-        return key
-
     def _record(self, topic: str, schema: str, js: dict[str, Any], obj: dict[str, Any],
                 log_time: float, publish_time: float | None = None) -> None:
         if self.recorder is None:
             return
-        self.recorder.add_channel(topic, schema, js)
+        if (topic, schema) not in self._channels:  # (a schema is dumped once, not per message)
+            self.recorder.add_channel(topic, schema, js)
+            self._channels.add((topic, schema))
         self.recorder.write(topic, obj, log_time=log_time, publish_time=publish_time)
 
     def _record_scene(self, topic: str, obj: dict[str, Any], t: float) -> None:
@@ -166,9 +170,9 @@ class Supervisor(FleetService):
             return
         try:
             # an event is its key's sender's: its robot field must be the key's (rejected and
-            # counted if not), and a pong counts only once per ping it answers
+            # counted if not), a pong counts once per ping it answers; a state key only states
             msg = (decode_event(self.keys, key, payload)[0] if key.endswith("/events")
-                   else decode(payload))
+                   else decode_state(payload) if key.endswith("/state") else decode(payload))
             if isinstance(msg, Event) and msg.what == "pong":
                 why = self.probes.answer(key, msg.detail.get("t1"), t_recv)
                 if why:
@@ -181,10 +185,10 @@ class Supervisor(FleetService):
             return
         if isinstance(msg, Event) and not self._first_time(key, msg):
             return  # sent again after a partition, and it got through the first time too
-        kind = type(msg)
-        pub = getattr(msg, "t", None)
-        self._record(key, f"clusterspace.{kind.__name__}", json_schema(kind), to_jsonable(msg),
-                     t_recv, pub if isinstance(pub, float) else None)
+        kind, pub = type(msg), getattr(msg, "t", None)
+        name = f"clusterspace.{kind.__name__}"
+        self._record(key, name, {} if (key, name) in self._channels else json_schema(kind),
+                     to_jsonable(msg), t_recv, pub if isinstance(pub, float) else None)
         if isinstance(msg, Event):
             self.watch.take_event(msg)
             if msg.what == "stats":
@@ -347,7 +351,8 @@ class Supervisor(FleetService):
                 self.probes.sent(t1, t1)  # (pongs are taken on this loop too)
                 self.node.publish(self.keys.clock, encode(
                     Event(t=t1, what="ping", robot=None, detail={"t1": t1})))
-            with self._locked():  # (the roster takes states on Zenoh's thread)
+            # (the roster takes states on Zenoh's thread, holding the node's lock)
+            with contextlib.nullcontext() if self.node is None else self.node.lock:
                 err, rate = self.formation_error(), self.watch.rate_text(time.time())
             t = None if self.track.t0 is None else time.time() - self.track.t0
             self._say(f"alive {len(self.watch.roster.alive)}/{self.sc.n}  formation error max "
@@ -368,25 +373,19 @@ class Supervisor(FleetService):
     def events_key(self) -> str:
         return self.keys.supervisor_events
 
-    def _locked(self) -> contextlib.AbstractContextManager[object]:
-        """The node's lock, or nothing to hold when there is no node."""
-        return contextlib.nullcontext() if self.node is None else self.node.lock
-
     def setup(self, node: Node) -> None:
-        # states: every one into the roster on Zenoh's thread (the ordering rule sees each
-        # before any is dropped, as a robot's does); and every 20 Hz stream of the fleet
-        # recorded, not on any control path: in batches (no wake-up of the loop per state,
-        # which would come at the moment the state's follower needs the machine), at most
-        # BATCH_DEPTH per key and batch, so a flood on one key costs bounded work;
-        # commands: the newest per key, as the agents take them; everything else in order
-        node.subscribe(self.keys.all_states, self._on_state, direct=True)
-        node.subscribe(self.keys.all_states, self._on_any, batch=STATE_BATCH)
+        # states: each into the roster on Zenoh's thread first (the ordering rule sees each
+        # before any is dropped, as a robot's does), then recorded in batches off any
+        # control path, at most BATCH_DEPTH per key and batch (a flood costs bounded work);
+        # commands: the newest per key, as the agents take them; the rest in order
+        node.subscribe(self.keys.all_states, self._on_any, batch=STATE_BATCH, first=self._on_state)
         node.subscribe(self.keys.all_cmds, self._on_any, latest_only=True)
         for key in (self.keys.trajectory, self.keys.shape, *self.keys.event_keys,
                     self.keys.clock, self.keys.inject):
             node.subscribe(key, self._on_any)
         node.watch_liveliness(self.keys.all_alive, self._on_alive)
         node.watch_liveliness(self.keys.controller_alive, self._on_alive)
+        mark_ready(self.run_dir)  # a large fleet's agents start now (agents.fleet.launch)
 
     def tasks(self) -> list[tuple[str, Coroutine[Any, Any, None]]]:
         return [("ticker", self._ticker()),
@@ -444,6 +443,7 @@ def run(ns: argparse.Namespace) -> int:
     """Run the supervisor of a fleet until its duration ends or it is stopped."""
     sc = resolve_scenario(ns.scenario)
     settings = own_settings(ns, "supervisor", sc)
+    sys.setswitchinterval(SWITCH_INTERVAL)
     return run_service(Supervisor(sc, settings, ns.run_dir, duration=ns.duration,
                                   start_timeout=ns.start_timeout, adopt_wait=ns.adopt_wait,
                                   lead_in=ns.lead_in, write_report=not ns.no_report,

@@ -150,3 +150,34 @@ async def test_batch_and_direct_exclude_each_other() -> None:
     async with Node(SessionSettings(), name="local") as node:
         with pytest.raises(ConfigError, match="batch and direct"):
             node.subscribe("x/y", lambda k, p, t: None, batch=0.1, direct=True)
+
+
+async def test_first_sees_every_sample_on_zenohs_thread_before_its_batch() -> None:
+    """``first``: one Zenoh callback runs a direct handler on every sample (even those a flood
+    drops from the batch), then the sample waits for its batch as without it. (A sample this
+    session publishes itself is handed over on the publishing thread.)"""
+    keys = FleetKeys("batchfirst")
+    n = 3 * BATCH_DEPTH
+    async with Node(SessionSettings(), name="local") as node:
+        calls, firsts = _Calls(node), _Calls(node)
+        node.subscribe(keys.state(1), calls, batch=BATCH, first=firsts)
+        for seq in range(n):
+            node.publish(keys.state(1), _state(1, seq))
+        await until_async(lambda: len(firsts.rows) == n and calls.rows, TIMEOUT,
+                          "every sample seen first, and a batch delivered")
+        await until_async(lambda: node.stats.coalesced + len(calls.rows) == n, TIMEOUT,
+                          "every sample delivered or coalesced")
+        assert firsts.seqs(keys.state(1)) == list(range(n))  # every one, in order
+        assert all(r[5] for r in firsts.rows)  # holding the node's lock
+        assert all(r[4] == threading.get_ident() for r in calls.rows)  # the batch: on the loop
+        assert calls.seqs(keys.state(1)) == sorted(calls.seqs(keys.state(1)))
+        # each first call came before its sample's batch delivery
+        first_at = {r[1]: r[3] for r in firsts.rows}
+        assert all(first_at[r[1]] <= r[3] for r in calls.rows)
+        assert node.stats.received == n  # counted once
+
+
+async def test_first_needs_a_batch() -> None:
+    async with Node(SessionSettings(), name="local") as node:
+        with pytest.raises(ConfigError, match="first needs batch"):
+            node.subscribe("x/y", lambda k, p, t: None, first=lambda k, p, t: None)

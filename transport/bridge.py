@@ -47,6 +47,7 @@ from transport.callbacks import (
     LivelinessHandler,
     batch_callback,
     direct_callback,
+    direct_handler,
     fifo_callback,
     latest_callback,
     liveliness_callback,
@@ -92,7 +93,6 @@ class Node(Session):
     stats : NodeStats
         Counters.
     """
-
 
     # --- publishing ---
 
@@ -155,19 +155,17 @@ class Node(Session):
         if self._closed:
             self.stats.dropped += 1
             return
-        session = self._require_open("publish")
+        self._require_open("publish")
         publisher = self._publishers.get(key)
         if publisher is None:
             try:
-                publisher = session.declare_publisher(key, congestion_control=self._congestion)
-            except Exception as exc:
+                self.declare_publisher(key)
+            except TransportError:
                 if self._closed:
                     self.stats.dropped += 1
                     return
-                raise TransportError(
-                    f"node {self.name!r}: cannot declare a publisher on {key!r}: {exc}"
-                ) from exc
-            self._publishers[key] = publisher
+                raise
+            publisher = self._publishers[key]
         try:
             if attachment is None:
                 publisher.put(payload)
@@ -182,7 +180,8 @@ class Node(Session):
     # --- subscribing ---
 
     def subscribe(self, key_expr: str, handler: DataHandler, *, latest_only: bool = False,
-                  direct: bool = False, batch: float | None = None) -> None:
+                  direct: bool = False, batch: float | None = None,
+                  first: DataHandler | None = None) -> None:
         """Subscribe ``handler`` to ``key_expr``.
 
         Parameters
@@ -210,11 +209,13 @@ class Node(Session):
             sample; on a machine whose caches go cold between wake-ups each of those costs
             more than the handling (BENCHMARKS.md). For subscribers of many streams that are
             not on a control path. Samples still waiting at :meth:`close` are dropped.
+        first : callable, optional
+            With ``batch``: run on the Zenoh thread for every sample first, as ``direct`` does.
 
         Raises
         ------
         ConfigError
-            If ``batch`` is not a number in range, or is given with ``direct``.
+            If ``batch`` is out of range or given with ``direct``, or ``first`` without it.
         TransportError
             If the node is not open or Zenoh refuses the key expression.
         """
@@ -225,12 +226,14 @@ class Node(Session):
                                   f"within 0.001..10, got {batch!r}")
             if direct:
                 raise ConfigError(f"subscribe {key_expr!r}: batch and direct exclude each other")
+        elif first is not None:
+            raise ConfigError(f"subscribe {key_expr!r}: first needs batch")
         session = self._require_open("subscribe")
         loop = self._require_loop("subscribe")
         callback: Any
         if batch is not None:
             self._subscribe_batched(session, loop, key_expr, handler, float(batch),
-                                    1 if latest_only else BATCH_DEPTH)
+                                    1 if latest_only else BATCH_DEPTH, first)
             return
         if direct:
             # on Zenoh's own receiving thread: no hand-over to a thread of zenoh-python's
@@ -325,12 +328,15 @@ class Node(Session):
                                  fifo_callback(loop, self.stats, self._deliver, attached=handler))
 
     def _subscribe_batched(self, session: Any, loop: asyncio.AbstractEventLoop, key_expr: str,
-                           handler: DataHandler, period: float, depth: int) -> None:
+                           handler: DataHandler, period: float, depth: int,
+                           first: DataHandler | None) -> None:
         """``subscribe(..., batch=period)``: samples wait on the Zenoh thread, and a timer of
         the loop delivers them every ``period`` s while the subscription lasts."""
         pending: dict[str, list[tuple[bytes, float]]] = {}
         lock = threading.Lock()
-        on_sample = batch_callback(self.stats, pending, lock, depth)
+        on_sample = batch_callback(self.stats, pending, lock, depth, None if first is None else
+                                   direct_handler(first, self.stats, self.lock,
+                                                  lambda: self._closed, self._log_error))
 
         def drain() -> bool:  # on the loop: deliver what waits; False once it has ended
             if self._closed or subscriber not in self._subscribers:

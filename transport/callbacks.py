@@ -24,7 +24,7 @@ from transport.stats import NodeStats
 
 __all__ = [
     "BATCH_DEPTH", "AttachedHandler", "DataHandler", "Deliver", "LivelinessHandler",
-    "batch_callback", "direct_callback", "fifo_callback", "latest_callback",
+    "batch_callback", "direct_callback", "direct_handler", "fifo_callback", "latest_callback",
     "liveliness_callback",
 ]
 
@@ -93,12 +93,24 @@ def direct_callback(
 ) -> Callable[[Any], None]:
     """The callback of a ``direct`` subscription: run ``handler`` on the Zenoh thread that
     received the sample, holding the node's ``lock``, unless the node closed."""
+    handle = direct_handler(handler, stats, lock, is_closed, log_error)
 
     def on_sample(sample: Any) -> None:  # on a zenoh thread: handle it here
         got = copy_out_direct(sample)
-        if got is None:
-            return
-        key, payload, now = got
+        if got is not None:
+            handle(*got)
+
+    return on_sample
+
+
+def direct_handler(
+    handler: DataHandler, stats: NodeStats, lock: threading.RLock,
+    is_closed: Callable[[], bool], log_error: Callable[..., None],
+) -> DataHandler:
+    """``handler`` wrapped to run on a Zenoh thread: holding the node's ``lock``, unless the
+    node closed, counted, its exceptions logged and contained."""
+
+    def handle(key: str, payload: bytes, now: float) -> None:
         with lock:
             if is_closed():
                 return
@@ -110,7 +122,7 @@ def direct_callback(
                 stats.handler_errors += 1
                 log_error("direct handler for %r raised", key, exc_info=True)
 
-    return on_sample
+    return handle
 
 
 def latest_callback(
@@ -157,18 +169,21 @@ def latest_callback(
 
 def batch_callback(
     stats: NodeStats, pending: dict[str, list[tuple[bytes, float]]], lock: threading.Lock,
-    depth: int,
+    depth: int, first: DataHandler | None = None,
 ) -> Callable[[Any], None]:
     """The callback of a ``batch`` subscription: store the sample in ``pending`` (each key's
-    newest ``depth``, in order), under ``lock``, for the loop's timer to deliver."""
+    newest ``depth``, in order), under ``lock``, for the loop's timer to deliver; with
+    ``first`` (from :func:`direct_handler`), hand it to that on the Zenoh thread before."""
 
     def on_sample(sample: Any) -> None:  # on Zenoh's receiving thread: store, return
         got = copy_out_direct(sample)
         if got is None:
             return
         key, payload, now = got
+        if first is not None:
+            first(key, payload, now)  # (it counts the sample as received)
         with lock:
-            stats.received += 1
+            stats.received += first is None
             waiting = pending.get(key)
             if waiting is None:
                 pending[key] = [(payload, now)]
