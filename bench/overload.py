@@ -20,8 +20,8 @@ liveliness token and every state. Measured:
   from the report: when the supervisor saw it lost (ms after the kill) and whether its
   followers repaired around it (``repair`` events naming it as the old leader);
 - from the report (``stop_fleet.sh`` writes it): LOST events before the stop (and whether
-  each names a robot that was not killed), halts, the rate the fleet held, the final formation error against the
-  reference simulator;
+  each names a robot that was not killed), halts, the rate the fleet held, the final
+  formation error against the reference simulator;
 - CPU over the window: the machine's busy share, the agents' (share of all cores), the
   router's and the supervisor's (share of one core);
 - after ``stop_fleet.sh``: processes of the fleet still running (must be none).
