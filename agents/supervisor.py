@@ -23,9 +23,10 @@ from agents.core.flags import own_settings, scenario_arg
 from agents.core.fleetservice import FleetService
 from agents.core.probes import ProbeBook
 from agents.core.service import run_service
+from agents.runs.markers import mark_ready
 from agents.runs.recorder import Recorder
 from agents.runs.report import write_report
-from agents.runs.rundir import mark_ready, recording_path
+from agents.runs.rundir import recording_path
 from agents.runs.topics import (
     LIVELINESS_SCHEMA,
     LIVELINESS_TOPIC,
@@ -59,8 +60,7 @@ _log = logging.getLogger(__name__)
 #: (BENCHMARKS.md has what a wake-up per state costs a recorded chain's hops).
 STATE_BATCH = 0.05
 
-#: The GIL's switch interval in the supervisor (s; Python's default is 0.005). Its Zenoh
-#: thread takes every state and needs the GIL for each one, while the loop records.
+#: The supervisor's GIL switch interval (s; Python's is 0.005): Zenoh's thread needs it per state.
 SWITCH_INTERVAL = 0.0005
 
 #: How many of the latest events the supervisor remembers, to record an event sent again

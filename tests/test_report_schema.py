@@ -14,6 +14,7 @@ from typing import Any
 import pytest
 
 from agents.runs.markdown import render_markdown
+from agents.runs.markers import STOPPING
 from agents.runs.recorder import Recorder
 from agents.runs.report import build_report, write_report
 from agents.runs.runrecord import load_run
@@ -285,3 +286,18 @@ def test_metrics_do_no_file_io() -> None:
     src = Path(metrics.__file__).read_text(encoding="utf-8")
     for word in ("open(", "Path", "read_text", "write_text", "import os", "recording"):
         assert word not in src.split('"""', 2)[2], word
+
+
+def test_the_report_ends_where_the_fleet_was_asked_to_stop(tmp_path: Path) -> None:
+    """A fleet stopped by stop_fleet.sh stops robot by robot; what they do then is not the
+    formation. The report's window ends at the stop request (``stop.requested``)."""
+    sc = _scenario(40.0)
+    _record(tmp_path, sc, {1: 0.0, 2: 0.0, 3: 0.0})
+    whole = build_report(load_run(tmp_path, sc), with_reference=False)
+    (tmp_path / STOPPING).write_text(f"{EPOCH + 30.0:.3f}\n")
+    cut = build_report(load_run(tmp_path, sc), with_reference=False)
+    assert whole["recorded_s"] > 35.0
+    assert cut["recorded_s"] == pytest.approx(30.0, abs=0.1)
+    (tmp_path / STOPPING).write_text("soon\n")
+    with pytest.raises(ValueError, match=r"stop\.requested: not a time"):
+        build_report(load_run(tmp_path, sc), with_reference=False)

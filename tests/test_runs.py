@@ -14,7 +14,8 @@ import pytest
 
 from agents.core import procs
 from agents.fleet.plan import ROUTER_THRESHOLD, plan_fleet
-from agents.runs.rundir import READY, read_faults, read_pids
+from agents.runs.markers import READY
+from agents.runs.rundir import read_faults, read_pids
 from agents.scenario.catalog import scenario_names
 from tests.fleet import REPO, RunFleet
 from tests.report_schema import check_report_file

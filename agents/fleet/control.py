@@ -129,7 +129,8 @@ def stop_background(run_dir: Path, timeout: float = procs.STOP_GRACE) -> dict[st
         If ``pids.json`` is missing or malformed.
     """
     record = read_pids(run_dir)
-    return stop_fleet({name: e.pid for name, e in record.procs.items()}, grace=timeout)
+    return stop_fleet({name: e.pid for name, e in record.procs.items()}, grace=timeout,
+                      run_dir=run_dir)
 
 
 def add_parser(sub: Any) -> None:

@@ -109,7 +109,7 @@ class _Fleet:
 
     def stop(self) -> dict[str, procs.Exit]:
         """Agents first, then the supervisor (it writes the report), the routers last."""
-        return stop_fleet(self.children, grace=3.0)
+        return stop_fleet(self.children, grace=3.0, run_dir=self.run_dir)
 
 
 def _router_args(host: str, one_router: bool, lease_ms: int) -> list[str]:

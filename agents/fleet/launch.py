@@ -31,8 +31,8 @@ from agents.fleet.plan import (
     plan_fleet,
 )
 from agents.fleet.spawner import FORK_THRESHOLD, Spawner, SpawnError
+from agents.runs.markers import READY, mark_stopping
 from agents.runs.rundir import (
-    READY,
     FleetRecord,
     ProcEntry,
     RunDirError,
@@ -298,7 +298,8 @@ def _secure_plan(sc: Scenario, run_dir: Path, plan: Plan) -> None:
 
 
 def stop_fleet(handles: Mapping[str, procs.Handle], *, grace: float = procs.STOP_GRACE,
-               tick: Callable[[], None] | None = None) -> dict[str, procs.Exit]:
+               tick: Callable[[], None] | None = None,
+               run_dir: Path | None = None) -> dict[str, procs.Exit]:
     """Stop a fleet in order: agents and controller, then the supervisor (which closes the
     recording and writes the report, so it gets :data:`SUPERVISOR_GRACE`), the routers last
     (``router``, or one per host: ``routerA``, ...).
@@ -311,12 +312,17 @@ def stop_fleet(handles: Mapping[str, procs.Handle], *, grace: float = procs.STOP
         Grace of the agents, the controller and the router.
     tick : callable, optional
         Called while waiting (see :func:`agents.core.procs.stop`).
+    run_dir : Path, optional
+        The fleet's run folder: the stop is marked there first
+        (:func:`agents.runs.markers.mark_stopping`), so the report ends where it began.
 
     Returns
     -------
     dict of str to Exit
         How each process ended.
     """
+    if run_dir is not None:
+        mark_stopping(run_dir)
     routers = {k: h for k, h in handles.items() if k.startswith("router")}
     rest = {k: h for k, h in handles.items() if k not in routers and k != "supervisor"}
     out = procs.stop(rest, grace, tick=tick)

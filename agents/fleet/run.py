@@ -400,7 +400,7 @@ def run_fleet(ref: str, sc: Scenario, runs_dir: Path, *, duration: float | None 
             f.say("interrupted: stopping the fleet" if interrupted else "stopping the fleet",
                   always=interrupted)
             try:
-                exits = stop_fleet(fleet.handles(), tick=f.relay)
+                exits = stop_fleet(fleet.handles(), tick=f.relay, run_dir=fleet.run_dir)
             except KeyboardInterrupt:  # a second Ctrl-C: no more patience
                 interrupted = True
                 exits = procs.stop(fleet.handles(), grace=0.0)

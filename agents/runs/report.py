@@ -29,6 +29,7 @@ from agents.runs.budget import add_reference, lag_budgets
 from agents.runs.faulttable import drill_timeline
 from agents.runs.lag import LagEstimate, motion_lag
 from agents.runs.markdown import render_markdown
+from agents.runs.markers import stop_requested
 from agents.runs.metrics import (
     GRID_HZ,
     ClockOffset,
@@ -52,7 +53,7 @@ from cluster.simulator import SimResult, simulate
 from cluster.trajectory import SineTrajectory
 from transport.security import ACCESS_FILE
 
-__all__ = ["REFERENCE_TOLERANCE", "RunData", "build_report", "load_run", "write_report"]
+__all__ = ["REFERENCE_TOLERANCE", "build_report", "load_run", "write_report"]
 
 #: Final formation errors of run and reference may differ by at most this (m).
 REFERENCE_TOLERANCE = 0.05
@@ -64,18 +65,17 @@ _LAG_MIN_S = 5.0
 
 FloatArray = NDArray[np.float64]
 
-#: The run record's earlier name.
-RunData = RunRecord
-
 
 def _grid(data: RunRecord, clocks: Mapping[int, ClockOffset]) -> FloatArray:
-    """The report's time grid (s, supervisor clock): from t0 to the last state, at GRID_HZ."""
+    """The report's time grid (s, supervisor clock), at GRID_HZ: from t0 to the last state,
+    or to the fleet's stop request (agents.runs.markers) if that came first."""
     t0 = data.t0 if data.t0 is not None else min(
         (s[0]["t"] - clock_shift(clocks, rid) for rid, s in data.states.items() if s),
         default=0.0)
     end = max((s[-1]["t"] - clock_shift(clocks, rid) for rid, s in data.states.items() if s),
               default=t0)
-    return time_grid(t0, end, GRID_HZ)
+    stop = stop_requested(data.files[0].parent if data.files else None)
+    return time_grid(t0, end if stop is None or stop <= t0 else min(end, stop), GRID_HZ)
 
 
 def _resample_rows(rows: list[StateRow], grid: FloatArray,

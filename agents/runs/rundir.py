@@ -38,7 +38,6 @@ __all__ = [
     "LOGS",
     "PIDS",
     "PIDS_FORMAT",
-    "READY",
     "REPORT_JSON",
     "REPORT_MD",
     "Fault",
@@ -49,7 +48,6 @@ __all__ = [
     "Topology",
     "append_fault",
     "log_path",
-    "mark_ready",
     "new_run_dir",
     "point_current",
     "process_name",
@@ -75,8 +73,6 @@ REPORT_MD = "report.md"
 CURRENT = "current"
 #: Version of the ``pids.json`` format written by :func:`write_pids`.
 PIDS_FORMAT = 1
-#: Name of the file the supervisor writes once it listens (:func:`mark_ready`).
-READY = "supervisor.ready"
 
 
 #: How a fleet's processes reach each other: ``"peer"`` (a mesh seeded by the supervisor) or
@@ -137,12 +133,6 @@ def point_current(runs_dir: Path, run_dir: Path) -> Path:
 def log_path(run_dir: Path, name: str) -> Path:
     """The log file of process ``name`` (``logs/<name>.log``)."""
     return Path(run_dir) / LOGS / f"{name}.log"
-
-
-def mark_ready(run_dir: Path) -> None:
-    """Say that the supervisor listens: its token and subscriptions are declared. The file
-    ``supervisor.ready`` holds the time (Unix s); a large fleet's agents start after it."""
-    (Path(run_dir) / READY).write_text(f"{time.time():.3f}\n", encoding="utf-8")
 
 
 def recording_path(run_dir: Path) -> Path:
