@@ -18,7 +18,7 @@ from agents.robot.timing import CAP_TOLERANCE, RateCap
 from agents.scenario.catalog import resolve_scenario
 from tests.fakes import FakeNode
 from tests.waiting import until
-from transport.codec import decode_state, encode_state
+from transport.codec import encode_state
 from transport.config import SessionSettings
 from transport.messages import State
 
@@ -107,50 +107,3 @@ def test_a_follower_behind_a_late_leader_publishes_at_most_2_percent_over_the_ra
     assert a.idle_steps > 0  # (late states did make it step without them)
     assert steps <= 1.02 * asked, (steps, asked, dict(a.loop.ticks))
     assert steps >= 0.75 * asked, (steps, asked)  # (and it did keep stepping)
-
-
-def test_a_capped_follower_gets_its_phase_lock_back(follower):
-    """The leader's phase runs early (20 states 0.9 periods apart: its own leader caught up,
-    say), then it sends every period again, half a period off its old phase. The cap holds
-    the follower's steps once the tolerance is spent, and a held step kept the cap's phase:
-    the follower then stepped that much after each of its leader's states for good (26 ms
-    here; up to 145 ms a hop in chain:200, BENCHMARKS.md). It passes a state over instead,
-    and steps on the next ones as they arrive."""
-    a = follower
-    stop = threading.Event()
-    box = a.mailboxes[1]
-    key = a.keys.state(a.sc.ids[1])
-    t0 = time.monotonic() + 0.1
-    offsets = ([float(k) for k in range(10)] + [10.0 + 0.9 * k for k in range(20)]
-               + [28.5 + k for k in range(50)])  # (periods after t0: half a period off)
-    arrived: dict[int, float] = {}  # leader seq -> wall time it was put in the mailbox
-
-    def leader() -> None:
-        for k, off in enumerate(offsets, start=1):
-            if stop.wait(max(0.0, t0 + off * PERIOD - time.monotonic())):
-                return
-            arrived[k] = time.time()
-            box.keep(key, encode_state(State(a.sc.ids[1], k, time.time(), (0.0, 0.0, 0.0),
-                                             (0.0, 0.0, 0.0), role="follower")), time.time())
-
-    threads = [threading.Thread(target=leader, daemon=True),
-               threading.Thread(target=a.loop.run, daemon=True)]
-    for t in threads:
-        t.start()
-    node: FakeNode = a.node  # type: ignore[assignment]
-    last = len(offsets)
-    try:
-        until(lambda: last in arrived and time.time() > arrived[last] + 2 * PERIOD, 20,
-              "the leader's last state")
-    finally:
-        stop.set()
-        a.stop("test")
-        for t in threads:
-            t.join(5)
-    lags = []  # the follower's step after the leader state it used, over the last 40
-    for _, payload in node.published:
-        s = decode_state(payload)
-        if s.src is not None and s.src.leader_seq > last - 40:
-            lags.append(s.t - arrived[s.src.leader_seq])
-    assert len(lags) >= 30, lags
-    assert sorted(lags)[len(lags) // 2] < 0.1 * PERIOD, (sorted(lags), a.loop.relocks)

@@ -272,7 +272,7 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         return {
             "dropped_link": self.link.dropped, "stale": self.stale,
             "idle_steps": self.idle_steps, "merged_states": self.merged_states,
-            "ticks": dict(self.loop.ticks), "relocks": self.loop.relocks,
+            "ticks": dict(self.loop.ticks),
             "superseded": self.node.stats.coalesced if self.node else 0,
             "role": self.role.name, "leader": None if lead is None else self.sc.ids[lead],
             "traj_rev": self.track.rev, "traj_t0": self.track.t0, "shape_rev": self.shape.rev,

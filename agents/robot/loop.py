@@ -12,7 +12,7 @@ import time
 from typing import Literal, Protocol
 
 from agents.core.memory import TRIM_AFTER, trim
-from agents.robot.timing import RELOCK_HOLD, RateCap, Ticker, Timing, late_wait
+from agents.robot.timing import RateCap, Ticker, Timing, late_wait
 from agents.scenario.spec import ControlMode
 from transport.bridge import Node
 from transport.mailbox import Mailbox
@@ -92,8 +92,6 @@ class ControlLoop:
         self.heap_trimmed = False
         #: the cap on the step rate of the running loop (set by :meth:`run`)
         self.cap: RateCap | None = None
-        #: leader states passed over to get the phase lock back (:data:`RELOCK_HOLD`)
-        self.relocks = 0
 
     def _event_paced(self) -> bool:
         """An event-mode follower that stepped within two periods: its leader paces it."""
@@ -144,14 +142,6 @@ class ControlLoop:
                 # phase-locked: step on the leader's next state as it arrives, at the latest
                 # when the lock would be lost (agents.robot.timing.LATE_SHARE)
                 got = self.await_leader(box, now + h.period / 2, due + late)
-                if got == "arrival" and cap.hold(time.monotonic(), h.period) > RELOCK_HOLD:
-                    # the cap would hold this step past the state's arrival: the loop runs
-                    # late of its leader's phase, and would stay so (a held step keeps the
-                    # cap's phase); step on the leader's next state instead, which the cap
-                    # lets through on time: the lock is back, and there is still no surplus
-                    self.relocks += 1
-                    got = self.await_leader(box, time.monotonic(),
-                                            time.monotonic() + h.period + late, after=h.news)
                 if got == "stop":
                     return
                 self.ticks[got] += 1
@@ -162,13 +152,13 @@ class ControlLoop:
             elif h.mode == "periodic":
                 self.ticks["schedule"] += 1
 
-    def await_leader(self, box: Mailbox, earliest: float, deadline: float, *,
-                     after: int = 0) -> Literal["arrival", "deadline", "repair", "stop"]:
+    def await_leader(self, box: Mailbox, earliest: float,
+                      deadline: float) -> Literal["arrival", "deadline", "repair", "stop"]:
         """Sleep until the leader's next state is in ``box``, woken by its arrival (one wake
         per step, and no margin on the hop), but not before ``earliest`` (never two ticks
         within half a period) and not after ``deadline`` (monotonic s). Returns whether a
-        state came (more than ``after`` since the last step), the deadline passed, the robot
-        lost its leader (it leads now: step at once), or the service is stopping.
+        state came, the deadline passed, the robot lost its leader (it leads now: step at
+        once), or the service is stopping.
 
         What arrives is checked at once (:meth:`LoopHost.collect`, holding the node's lock): only a
         state of the leader that is accepted ends the wait, so a malformed, forged-id or
@@ -190,7 +180,7 @@ class ControlLoop:
                     return "stop"
                 with node.lock:
                     h.collect()
-                    came = h.news > after
+                    came = h.news > 0
                 if came:
                     return "stop" if h.pause(earliest - time.monotonic()) else "arrival"
                 continue  # rejected or stale (counted): wait on

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-__all__ = ["CAP_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN", "RELOCK_HOLD", "TIMINGS", "RateCap",
-           "Ticker", "Timing", "late_wait"]
+__all__ = ["CAP_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN", "TIMINGS", "RateCap", "Ticker", "Timing",
+           "late_wait"]
 
 #: How a periodic follower places its ticks.
 Timing = Literal["locked", "free"]
@@ -43,14 +43,6 @@ LATE_SHARE = 1.0
 #: a follower behind a leader that stalls and catches up fell 5% under the rate; with one, it
 #: kept it exactly (tests/test_rate_cap.py's leader).
 CAP_TOLERANCE = 1.0
-
-#: How long (s) :class:`RateCap` may hold a phase-locked follower's step on a leader state
-#: that has arrived before the follower passes that state over and steps on the next one.
-#: A held step keeps the cap's phase, and with every later step a period after it the
-#: follower stayed that far behind its leader's states for good: a third of the followers of
-#: chain:150 to chain:250, up to 145 ms a hop, and in chain:10 too (issue 27, BENCHMARKS.md).
-#: The next state comes a period later, when the cap lets it through on time.
-RELOCK_HOLD = 0.002
 
 
 def late_wait(period: float, timing: Timing, locked: bool) -> float:
