@@ -492,7 +492,7 @@ async def test_client_without_router_fails(tmp_path: Path) -> None:
 
 
 _THREADS_OF_A_SESSION = """
-import os, sys, time, zenoh
+import os, sys, threading, zenoh
 from transport.config import SessionSettings, build_config, free_port, use_small_runtime
 if sys.argv[1] == "small":
     print(use_small_runtime())
@@ -502,10 +502,13 @@ print(os.environ.get("ZENOH_RUNTIME", "-").replace(" ", ""))
 end = f"tcp/127.0.0.1:{free_port()}"
 s = zenoh.open(build_config(SessionSettings(listen=(end,))))
 c = zenoh.open(build_config(SessionSettings(connect=(end,), listen=())))
-deadline = time.monotonic() + 10.0
-while not list(c.info.peers_zid()) and time.monotonic() < deadline:
-    time.sleep(0.01)
-assert list(c.info.peers_zid()), "the peers did not connect"
+linked = threading.Event()  # the listener's token reaches the other peer over the link
+token = s.liveliness().declare_token("threads/linked")
+watch = c.liveliness().declare_subscriber("threads/linked", lambda _: linked.set(),
+                                          history=True)
+assert linked.wait(10.0) and list(c.info.peers_zid()), "the peers did not connect"
+watch.undeclare()  # (its callback's thread is not the session's)
+token.undeclare()
 print(len(os.listdir("/proc/self/task")))
 c.close()
 s.close()
