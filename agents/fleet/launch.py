@@ -146,7 +146,7 @@ def _wait_listening(endpoint: str, proc: procs.Child, timeout: float) -> bool:
 
 
 def _wait_supervisor(run_dir: Path, proc: procs.Child, timeout: float) -> None:
-    """Wait until the supervisor listens (:func:`agents.runs.rundir.mark_ready`), exits or
+    """Wait until the supervisor listens (:func:`agents.runs.markers.mark_ready`), exits or
     ``timeout`` s pass; say so on stderr in the last two cases."""
     deadline = time.monotonic() + timeout
     while not (run_dir / READY).exists():
