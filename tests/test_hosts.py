@@ -108,6 +108,8 @@ def _logged_halts(log: Path, start: float, end: float) -> list[tuple[str, float]
 def test_chain_across_three_hosts_holds_its_formation(chain: tuple[Path, dict[str, Any]]):
     run_dir, d = chain
     assert d["hosts"] == {"A": [1, 4], "B": [2, 5], "C": [3, 6]}
+    # the harness's TCP settings, read back from each host's kernel
+    assert d["tcp"] == {h: {"rto_min": "10ms", "thin_linear_timeouts": True} for h in "ABC"}, d
     before = _fault(d, "none")
     assert before["peak_error_m"] is not None and before["peak_error_m"] < 0.10, before
     # every agent and the supervisor ran to the end and stopped cleanly
@@ -230,6 +232,7 @@ def test_potential_field_rewires_around_a_lost_robot(tmp_path: Path):
     graph is back. One router on host A, the kernel's default TCP settings."""
     run_dir, d = _drill(tmp_path / "runs", "potential_star", ["partition:B@3+3"], 14.0,
                         flags=("--one-router", "--default-tcp"))
+    assert d["tcp"] == {h: {"rto_min": None, "thin_linear_timeouts": False} for h in "ABC"}, d
     f = _fault(d, "partition")
     t0, t1 = f["t_start"], f["t_end"]
     # one router on A, every process its client across the bridge, the kernel's default TCP

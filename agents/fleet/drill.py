@@ -271,7 +271,7 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
         One router on host A instead of one per host.
     default_tcp : bool
         Leave the kernel's TCP settings as they are (no 10 ms ``rto_min`` on the hosts'
-        routes), as on a LAN nobody tuned.
+        routes, no linear retransmission timeouts), as on a LAN nobody tuned.
     quiet : bool
         No progress lines.
 
@@ -308,15 +308,17 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, interrupt)
-    hosts = Hosts(rto_min=None if default_tcp else RTO_MIN)
+    hosts = Hosts(rto_min=None if default_tcp else RTO_MIN, thin_linear_timeouts=not default_tcp)
     fleet = _Fleet(hosts, run_dir, record, clock=clock)
     code = 0
     result: dict[str, Any] = {}
     exits: dict[str, procs.Exit] = {}
     namespaces: list[str] = []
+    tcp: dict[str, Any] = {}
     try:
         hosts.up()
         namespaces = list(hosts.namespaces())
+        tcp = {h: hosts.tcp_settings(h) for h in HOSTS}
         for h, off in clock.items():
             _log_fault(fleet, "CLOCK", h, f"clock {off:+.3f} s", _robots_on(sc, h))
         for h in (["A"] if one_router else list(HOSTS)):
@@ -347,6 +349,7 @@ def run_drill(ref: str, sc: Scenario, runs_dir: Path, *, duration: float,
     result["exits"] = {n: {"outcome": e.outcome, "code": e.code} for n, e in exits.items()}
     result["hosts"] = {h: _robots_on(sc, h) for h in HOSTS}
     result["namespaces"] = namespaces
+    result["tcp"] = tcp
     result["clock"] = clock
     if "applied" in result and (run_dir / "recording.mcap").exists():
         result["faults"] = measure(run_dir, result["applied"], result["t_end"])
@@ -372,7 +375,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--one-router", action="store_true",
                    help="one router on host A that every process is a client of")
     p.add_argument("--default-tcp", action="store_true",
-                   help="leave the kernel's TCP settings (no 10 ms rto_min on the routes)")
+                   help="leave the kernel's TCP settings (no 10 ms rto_min on the routes, "
+                        "no thin-stream linear timeouts)")
     p.add_argument("--runs-dir", type=Path, default=Path("runs"))
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(run=run)

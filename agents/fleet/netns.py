@@ -164,12 +164,20 @@ class Hosts:
         Minimum TCP retransmission timeout set on the hosts' routes (iproute2 syntax, for
         example ``"10ms"``), or None to leave the kernel's default (200 ms) as a LAN whose
         settings nobody tuned has it.
+    thin_linear_timeouts : bool, default True
+        Set ``net.ipv4.tcp_thin_linear_timeouts`` on every host: a stream with fewer than 4
+        segments in flight (a fleet's 20 Hz states) retransmits a lost segment up to 6 times
+        at the same timeout instead of doubling it each time, so a few losses in a row stall
+        it for tens of milliseconds, not for longer than a lease (``bench/lossy_link.py``).
+        False leaves the kernel's default (off).
     """
 
-    def __init__(self, hosts: Sequence[str] = HOSTS, *, rto_min: str | None = RTO_MIN) -> None:
+    def __init__(self, hosts: Sequence[str] = HOSTS, *, rto_min: str | None = RTO_MIN,
+                 thin_linear_timeouts: bool = True) -> None:
         if rto_min is not None and not re.fullmatch(r"[0-9]+(ms|s|us)?", rto_min):
             raise NetnsError(f"rto_min must be a time such as '10ms', got {rto_min!r}")
         self.rto_min = rto_min
+        self.thin_linear_timeouts = thin_linear_timeouts
         tag = f"{_PREFIX}-{os.getpid()}-{secrets.token_hex(2)}"
         self.hosts = tuple(hosts)
         self.names = {h: f"{tag}-{h}" for h in self.hosts}
@@ -217,9 +225,31 @@ class Hosts:
                     _run(["ip", "-n", ns, "route", "replace", f"{SUBNET}.0/24", "dev",
                           "eth0", "proto", "kernel", "scope", "link", "src",
                           host_address(h), "rto_min", self.rto_min])
+                if self.thin_linear_timeouts:
+                    self.set_thin_linear_timeouts(h, True)
         except BaseException:
             self.down()
             raise
+
+    def set_thin_linear_timeouts(self, host: str, on: bool) -> None:
+        """Turn ``net.ipv4.tcp_thin_linear_timeouts`` on or off in ``host``'s namespace."""
+        _run([*self.exec_prefix(host), "sh", "-c",
+              f"echo {int(on)} > /proc/sys/net/ipv4/tcp_thin_linear_timeouts"])
+
+    def tcp_settings(self, host: str) -> dict[str, str | bool | None]:
+        """What ``host``'s namespace has now, read back from the kernel.
+
+        Returns
+        -------
+        dict
+            ``rto_min``: the route's minimum retransmission timeout as ``ip route`` prints it
+            (None: the kernel's default); ``thin_linear_timeouts``: the sysctl's value.
+        """
+        route = _run(["ip", "-n", self.names[host], "route", "show", f"{SUBNET}.0/24"]).stdout
+        m = re.search(r"rto_min (?:lock )?(\S+)", route)
+        lto = _run([*self.exec_prefix(host), "cat",
+                    "/proc/sys/net/ipv4/tcp_thin_linear_timeouts"]).stdout.strip()
+        return {"rto_min": m[1] if m else None, "thin_linear_timeouts": lto == "1"}
 
     def _add(self, ns: str) -> None:
         _run(["ip", "netns", "add", ns])
