@@ -21,7 +21,8 @@ liveliness token and every state. Measured:
   followers repaired around it (``repair`` events naming it as the old leader);
 - from the report (``stop_fleet.sh`` writes it): LOST events before the stop (and whether
   each names a robot that was not killed), halts, the rate the fleet held, the final
-  formation error against the reference simulator;
+  formation error against the reference simulator; the followers' receive-to-step times (the
+  lag budget's compute part: median, largest, and how many exceed half a period);
 - CPU over the window: the machine's busy share, the agents' (share of all cores), the
   router's and the supervisor's (share of one core);
 - after ``stop_fleet.sh``: processes of the fleet still running (must be none).
@@ -185,6 +186,15 @@ def _from_report(run_dir: Path, killed: int | None, killed_at: float | None,
         "rate_held_hz": rep.get("rate_held_hz"),
         "report_rate_hz": rep.get("rate_hz"),
     }
+    # receive to step (the lag budget's compute part): a follower whose phase lock sits late
+    # steps more than half a period after its leader's state arrives
+    comp = sorted(1000.0 * b["compute_s"] for r in rep.get("robots", [])
+                  if (b := r.get("lag_budget")) and b.get("compute_s") is not None)
+    rate = rep.get("rate_held_hz") or rep.get("rate_hz")
+    if comp and rate:
+        res["compute_median_ms"] = statistics.median(comp)
+        res["compute_max_ms"] = comp[-1]
+        res["compute_over_half_period"] = f"{sum(c > 500.0 / rate for c in comp)}/{len(comp)}"
     if killed is not None:
         det = [e["detection_ms"] for e in lost if e["robot"] == killed and e["detection_ms"]]
         res["kill_detect_ms"] = min(det) if det else None

@@ -5,6 +5,7 @@ come late: over its window it publishes at most 2% more states than the rate ask
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -14,11 +15,11 @@ from hypothesis import strategies as st
 
 from agents.robot import loop
 from agents.robot.agent import RobotAgent
-from agents.robot.timing import CAP_TOLERANCE, RateCap
+from agents.robot.timing import CAP_ALLOWANCE, CAP_TOLERANCE, RateCap
 from agents.scenario.catalog import resolve_scenario
 from tests.fakes import FakeNode
 from tests.waiting import until
-from transport.codec import encode_state
+from transport.codec import decode_state, encode_state
 from transport.config import SessionSettings
 from transport.messages import State
 
@@ -38,7 +39,7 @@ def test_the_cap_allows_no_more_steps_in_any_window_than_the_rate_and_its_tolera
         assert cap.hold(now) == 0.0
         cap.took(now)
         steps.append(now)
-    bound = window / PERIOD + 1 + CAP_TOLERANCE + 1e-9
+    bound = window / ((1 - CAP_ALLOWANCE) * PERIOD) + 1 + CAP_TOLERANCE + 1e-9
     for i, t0 in enumerate(steps):
         assert sum(1 for t in steps[i:] if t <= t0 + window) <= bound
 
@@ -48,9 +49,27 @@ def test_a_late_step_does_not_make_the_next_wait():
     cap.took(0.0)
     assert cap.hold(10 * PERIOD) == 0.0  # (long after its slot)
     cap.took(10 * PERIOD)
-    cap.took(10.1 * PERIOD)  # (within the tolerance: the slot is 12 periods in)
-    assert cap.hold(11.0 * PERIOD) == 0.0  # one period before its slot
-    assert cap.hold(10.5 * PERIOD) == pytest.approx(0.5 * PERIOD)
+    cap.took(10.1 * PERIOD)  # (within the tolerance: the slot is 12 periods in, less the
+    slot = 10 * PERIOD + 2 * (1 - CAP_ALLOWANCE) * PERIOD  # allowance of two steps)
+    assert cap.hold(slot - PERIOD) == pytest.approx(0.0, abs=1e-12)  # a period before it
+    assert cap.hold(10.5 * PERIOD) == pytest.approx(slot - PERIOD - 10.5 * PERIOD)
+
+
+def test_a_held_schedule_comes_back_to_steps_a_period_apart():
+    """Steps a period apart that the cap holds (its tolerance spent) are held less at each
+    step, by the allowance's share of a period, until they are held no more."""
+    cap = RateCap(PERIOD)
+    for _ in range(3):  # three steps at once spend the tolerance
+        cap.took(0.0)
+    holds = []
+    for k in range(1, 400):
+        now = k * PERIOD
+        holds.append(cap.hold(now))
+        cap.took(now + holds[-1])
+    assert holds[0] > 0.5 * PERIOD
+    assert all(b <= a - CAP_ALLOWANCE * PERIOD + 1e-12 or b == 0.0
+               for a, b in itertools.pairwise(holds))
+    assert holds[-1] == 0.0
 
 
 @pytest.fixture
@@ -107,3 +126,55 @@ def test_a_follower_behind_a_late_leader_publishes_at_most_2_percent_over_the_ra
     assert a.idle_steps > 0  # (late states did make it step without them)
     assert steps <= 1.02 * asked, (steps, asked, dict(a.loop.ticks))
     assert steps >= 0.75 * asked, (steps, asked)  # (and it did keep stepping)
+
+
+def test_a_capped_follower_gets_its_phase_lock_back(follower):
+    """The leader's phase runs early (20 states 0.9 periods apart: its own leader caught up,
+    say), then it sends every period again, half a period off its old phase. The cap holds
+    the follower's steps once its tolerance is spent; a held step kept the cap's phase, and
+    the follower then stepped about 26 ms after each of its leader's states for good (up to
+    145 ms a hop in chain:200, BENCHMARKS.md). With the cap's allowance the hold shrinks by
+    1% of a period a step, and the follower is back on its leader's states (every state still
+    used: none is passed over)."""
+    a = follower
+    stop = threading.Event()
+    box = a.mailboxes[1]
+    key = a.keys.state(a.sc.ids[1])
+    t0 = time.monotonic() + 0.1
+    offsets = ([float(k) for k in range(10)] + [10.0 + 0.9 * k for k in range(20)]
+               + [28.5 + k for k in range(120)])  # (periods after t0: half a period off)
+    arrived: dict[int, float] = {}  # leader seq -> wall time it was put in the mailbox
+
+    def leader() -> None:
+        for k, off in enumerate(offsets, start=1):
+            if stop.wait(max(0.0, t0 + off * PERIOD - time.monotonic())):
+                return
+            arrived[k] = time.time()
+            box.keep(key, encode_state(State(a.sc.ids[1], k, time.time(), (0.0, 0.0, 0.0),
+                                             (0.0, 0.0, 0.0), role="follower")), time.time())
+
+    threads = [threading.Thread(target=leader, daemon=True),
+               threading.Thread(target=a.loop.run, daemon=True)]
+    for t in threads:
+        t.start()
+    node: FakeNode = a.node  # type: ignore[assignment]
+    last = len(offsets)
+    try:
+        until(lambda: last in arrived and time.time() > arrived[last] + 2 * PERIOD, 30,
+              "the leader's last state")
+    finally:
+        stop.set()
+        a.stop("test")
+        for t in threads:
+            t.join(5)
+    used, lags = set(), []  # the follower's step after the leader state it used
+    for _, payload in node.published:
+        s = decode_state(payload)
+        if s.src is not None:
+            used.add(s.src.leader_seq)
+            if s.src.leader_seq > last - 40:
+                lags.append(s.t - arrived[s.src.leader_seq])
+    assert len(lags) >= 30, lags
+    assert sorted(lags)[len(lags) // 2] < 0.1 * PERIOD, sorted(lags)
+    # no state of the steady part was passed over (the reverted relock lost such steps)
+    assert len(set(range(31, last + 1)) - used) <= 2, sorted(set(range(31, last + 1)) - used)

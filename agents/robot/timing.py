@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-__all__ = ["CAP_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN", "TIMINGS", "RateCap", "Ticker", "Timing",
-           "late_wait"]
+__all__ = ["CAP_ALLOWANCE", "CAP_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN", "TIMINGS", "RateCap",
+           "Ticker", "Timing", "late_wait"]
 
 #: How a periodic follower places its ticks.
 Timing = Literal["locked", "free"]
@@ -43,6 +43,13 @@ LATE_SHARE = 1.0
 #: a follower behind a leader that stalls and catches up fell 5% under the rate; with one, it
 #: kept it exactly (tests/test_rate_cap.py's leader).
 CAP_TOLERANCE = 1.0
+
+#: The long-run share :class:`RateCap` lets a robot step above the rate: each slot comes
+#: ``(1 - CAP_ALLOWANCE)`` periods after the last. A follower the cap holds past its leader's
+#: states (its tolerance spent when the leader's phase ran early) so drifts back to them by
+#: this share of a period a step, instead of staying that late for good; over a long window it
+#: steps at most this share more often than asked.
+CAP_ALLOWANCE = 0.01
 
 
 def late_wait(period: float, timing: Timing, locked: bool) -> float:
@@ -106,15 +113,17 @@ class Ticker:
 
 class RateCap:
     """At most the asked rate, whatever wakes the loop: a virtual schedule (the generic cell
-    rate algorithm) that gives every step a slot one period after the previous slot, or after
-    the step itself when it came late. A step may come :data:`CAP_TOLERANCE` periods before
-    its slot, no earlier, so over any window of W s there are at most ``W / period + 1 +
-    CAP_TOLERANCE`` steps.
+    rate algorithm) that gives every step a slot ``(1 - CAP_ALLOWANCE)`` periods after the
+    previous slot, or after the step itself when it came late. A step may come
+    :data:`CAP_TOLERANCE` periods before its slot, no earlier, so over any window of W s there
+    are at most ``W / ((1 - CAP_ALLOWANCE) period) + 1 + CAP_TOLERANCE`` steps.
 
     A phase-locked follower steps on its leader's states and, when one is late, once more at
     its deadline without it: without a cap the late state then makes a step of its own, and a
     chain adds its followers' extra steps up (robots published 23.9 Hz at 20 Hz asked, issue
     27). Capped, such a follower waits for its slot instead, and that step takes both states.
+    A step held past its leader's state is held a little less at each step after it
+    (:data:`CAP_ALLOWANCE`), so the follower comes back to stepping on its leader's states.
 
     Parameters
     ----------
@@ -135,7 +144,9 @@ class RateCap:
         return max(0.0, self.slot - CAP_TOLERANCE * p - now)
 
     def took(self, now: float, period: float | None = None) -> None:
-        """A step ran at ``now``: the next slot is a period after this one's."""
+        """A step ran at ``now``: the next slot is ``(1 - CAP_ALLOWANCE)`` periods after this
+        one's."""
         if period is not None:
             self.period = period
-        self.slot = max(self.slot if self.slot is not None else now, now) + self.period
+        self.slot = (max(self.slot if self.slot is not None else now, now)
+                     + (1.0 - CAP_ALLOWANCE) * self.period)
