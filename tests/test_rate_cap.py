@@ -8,6 +8,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
+from collections.abc import Callable, Sequence
 
 import pytest
 from hypothesis import given, settings
@@ -84,24 +85,22 @@ def follower(monkeypatch: pytest.MonkeyPatch) -> RobotAgent:
     return a
 
 
-def test_a_follower_behind_a_late_leader_publishes_at_most_2_percent_over_the_rate(follower):
-    """Every ten periods the leader's states stop for three periods, then the late ones come
-    0.6 periods apart (a leader that stalled and catches up): the follower steps on its own
-    schedule while they are missing, and uncapped it then stepped on each late state too
-    (10% over the rate, measured). Capped, it keeps the rate."""
-    a = follower
+def _behind_leader(a: RobotAgent, offsets: Sequence[float],
+                   wait: Callable[[dict[int, float], FakeNode], None]) -> dict[int, float]:
+    """Run follower ``a``'s loop while its leader's states 1, 2, ... land in its mailbox
+    ``offsets`` periods after a common start, until ``wait`` returns; returns when each state
+    was put there (seq -> wall time)."""
     stop = threading.Event()
     box = a.mailboxes[1]
     key = a.keys.state(a.sc.ids[1])
     t0 = time.monotonic() + 0.1
-    offsets = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 8.0, 8.6, 9.2, 9.8)  # (periods into a cycle)
-    arrivals = [(t0 + PERIOD * (10 * (k // 10) + offsets[k % 10]), k)
-                for k in range(1, int(30 / PERIOD))]  # (far longer than the test runs)
+    arrived: dict[int, float] = {}
 
     def leader() -> None:
-        for at, k in arrivals:
-            if stop.wait(max(0.0, at - time.monotonic())):
+        for k, off in enumerate(offsets, start=1):
+            if stop.wait(max(0.0, t0 + off * PERIOD - time.monotonic())):
                 return
+            arrived[k] = time.time()
             box.keep(key, encode_state(State(a.sc.ids[1], k, time.time(), (0.0, 0.0, 0.0),
                                              (0.0, 0.0, 0.0), role="follower")), time.time())
 
@@ -109,18 +108,36 @@ def test_a_follower_behind_a_late_leader_publishes_at_most_2_percent_over_the_ra
                threading.Thread(target=a.loop.run, daemon=True)]
     for t in threads:
         t.start()
-    node: FakeNode = a.node  # type: ignore[assignment]
     try:
-        until(lambda: len(node.published) >= 10, 10, "the follower to step")
-        w0, n0 = time.monotonic(), len(node.published)
-        window = 5.0
-        until(lambda: time.monotonic() >= w0 + window, window + 5, "the window")
-        w1, n1 = time.monotonic(), len(node.published)
+        wait(arrived, a.node)  # type: ignore[arg-type]
     finally:
         stop.set()
         a.stop("test")
         for t in threads:
             t.join(5)
+    return arrived
+
+
+def test_a_follower_behind_a_late_leader_publishes_at_most_2_percent_over_the_rate(follower):
+    """Every ten periods the leader's states stop for three periods, then the late ones come
+    0.6 periods apart (a leader that stalled and catches up): the follower steps on its own
+    schedule while they are missing, and uncapped it then stepped on each late state too
+    (10% over the rate, measured). Capped, it keeps the rate."""
+    cycle = (0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 8.0, 8.6, 9.2, 9.8)  # (periods into a cycle)
+    offsets = [10 * (k // 10) + cycle[k % 10]
+               for k in range(1, int(30 / PERIOD))]  # (far longer than the test runs)
+    counts: list[tuple[float, int]] = []
+
+    def window(_: dict[int, float], node: FakeNode) -> None:
+        until(lambda: len(node.published) >= 10, 10, "the follower to step")
+        w0 = time.monotonic()
+        counts.append((w0, len(node.published)))
+        until(lambda: time.monotonic() >= w0 + 5.0, 10, "the window")
+        counts.append((time.monotonic(), len(node.published)))
+
+    a = follower
+    _behind_leader(a, offsets, window)
+    (w0, n0), (w1, n1) = counts
     steps = n1 - n0
     asked = (w1 - w0) / PERIOD
     assert a.idle_steps > 0  # (late states did make it step without them)
@@ -137,36 +154,13 @@ def test_a_capped_follower_gets_its_phase_lock_back(follower):
     1% of a period a step, and the follower is back on its leader's states (every state still
     used: none is passed over)."""
     a = follower
-    stop = threading.Event()
-    box = a.mailboxes[1]
-    key = a.keys.state(a.sc.ids[1])
-    t0 = time.monotonic() + 0.1
     offsets = ([float(k) for k in range(10)] + [10.0 + 0.9 * k for k in range(20)]
                + [28.5 + k for k in range(120)])  # (periods after t0: half a period off)
-    arrived: dict[int, float] = {}  # leader seq -> wall time it was put in the mailbox
-
-    def leader() -> None:
-        for k, off in enumerate(offsets, start=1):
-            if stop.wait(max(0.0, t0 + off * PERIOD - time.monotonic())):
-                return
-            arrived[k] = time.time()
-            box.keep(key, encode_state(State(a.sc.ids[1], k, time.time(), (0.0, 0.0, 0.0),
-                                             (0.0, 0.0, 0.0), role="follower")), time.time())
-
-    threads = [threading.Thread(target=leader, daemon=True),
-               threading.Thread(target=a.loop.run, daemon=True)]
-    for t in threads:
-        t.start()
-    node: FakeNode = a.node  # type: ignore[assignment]
     last = len(offsets)
-    try:
-        until(lambda: last in arrived and time.time() > arrived[last] + 2 * PERIOD, 30,
-              "the leader's last state")
-    finally:
-        stop.set()
-        a.stop("test")
-        for t in threads:
-            t.join(5)
+    arrived = _behind_leader(a, offsets, lambda arrived, _: until(
+        lambda: last in arrived and time.time() > arrived[last] + 2 * PERIOD, 30,
+        "the leader's last state"))
+    node: FakeNode = a.node  # type: ignore[assignment]
     used, lags = set(), []  # the follower's step after the leader state it used
     for _, payload in node.published:
         s = decode_state(payload)
