@@ -5,7 +5,6 @@ come late: over its window it publishes at most 2% more states than the rate ask
 
 from __future__ import annotations
 
-import itertools
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -16,7 +15,7 @@ from hypothesis import strategies as st
 
 from agents.robot import loop
 from agents.robot.agent import RobotAgent
-from agents.robot.timing import CAP_ALLOWANCE, CAP_TOLERANCE, RateCap
+from agents.robot.timing import CAP_TOLERANCE, RateCap
 from agents.scenario.catalog import resolve_scenario
 from tests.fakes import FakeNode
 from tests.waiting import until
@@ -40,7 +39,7 @@ def test_the_cap_allows_no_more_steps_in_any_window_than_the_rate_and_its_tolera
         assert cap.hold(now) == 0.0
         cap.took(now)
         steps.append(now)
-    bound = window / ((1 - CAP_ALLOWANCE) * PERIOD) + 1 + CAP_TOLERANCE + 1e-9
+    bound = window / PERIOD + 1 + CAP_TOLERANCE + 1e-9
     for i, t0 in enumerate(steps):
         assert sum(1 for t in steps[i:] if t <= t0 + window) <= bound
 
@@ -50,27 +49,9 @@ def test_a_late_step_does_not_make_the_next_wait():
     cap.took(0.0)
     assert cap.hold(10 * PERIOD) == 0.0  # (long after its slot)
     cap.took(10 * PERIOD)
-    cap.took(10.1 * PERIOD)  # (within the tolerance: the slot is 12 periods in, less the
-    slot = 10 * PERIOD + 2 * (1 - CAP_ALLOWANCE) * PERIOD  # allowance of two steps)
-    assert cap.hold(slot - PERIOD) == pytest.approx(0.0, abs=1e-12)  # a period before it
-    assert cap.hold(10.5 * PERIOD) == pytest.approx(slot - PERIOD - 10.5 * PERIOD)
-
-
-def test_a_held_schedule_comes_back_to_steps_a_period_apart():
-    """Steps a period apart that the cap holds (its tolerance spent) are held less at each
-    step, by the allowance's share of a period, until they are held no more."""
-    cap = RateCap(PERIOD)
-    for _ in range(3):  # three steps at once spend the tolerance
-        cap.took(0.0)
-    holds = []
-    for k in range(1, 400):
-        now = k * PERIOD
-        holds.append(cap.hold(now))
-        cap.took(now + holds[-1])
-    assert holds[0] > 0.5 * PERIOD
-    assert all(b <= a - CAP_ALLOWANCE * PERIOD + 1e-12 or b == 0.0
-               for a, b in itertools.pairwise(holds))
-    assert holds[-1] == 0.0
+    cap.took(10.1 * PERIOD)  # (within the tolerance: the slot is 12 periods in)
+    assert cap.hold(11.0 * PERIOD) == 0.0  # one period before its slot
+    assert cap.hold(10.5 * PERIOD) == pytest.approx(0.5 * PERIOD)
 
 
 @pytest.fixture
@@ -145,14 +126,14 @@ def test_a_follower_behind_a_late_leader_publishes_at_most_2_percent_over_the_ra
     assert steps >= 0.75 * asked, (steps, asked)  # (and it did keep stepping)
 
 
-def test_a_capped_follower_gets_its_phase_lock_back(follower):
+def test_a_capped_follower_keeps_its_phase_lock(follower):
     """The leader's phase runs early (20 states 0.9 periods apart: its own leader caught up,
-    say), then it sends every period again, half a period off its old phase. The cap holds
-    the follower's steps once its tolerance is spent; a held step kept the cap's phase, and
-    the follower then stepped about 26 ms after each of its leader's states for good (up to
-    145 ms a hop in chain:200, BENCHMARKS.md). With the cap's allowance the hold shrinks by
-    1% of a period a step, and the follower is back on its leader's states (every state still
-    used: none is passed over)."""
+    say), then it sends every period again, half a period off its old phase. When the cap
+    held every early step, a held step kept the cap's phase once its tolerance was spent,
+    and the follower then stepped about 26 ms after each of its leader's states for good (up
+    to 145 ms a hop in chain:200, BENCHMARKS.md). A step on a new leader state is not held:
+    the follower steps on its leader's states as they arrive, and uses every one (none is
+    passed over, as the reverted relock did)."""
     a = follower
     offsets = ([float(k) for k in range(10)] + [10.0 + 0.9 * k for k in range(20)]
                + [28.5 + k for k in range(120)])  # (periods after t0: half a period off)

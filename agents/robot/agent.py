@@ -36,7 +36,7 @@ from agents.robot.loop import ControlLoop
 from agents.robot.potential import PotentialMember
 from agents.robot.repair import Membership, Rejoin
 from agents.robot.roles import Follower, Leader, Member, Role
-from agents.robot.timing import TIMINGS, Timing
+from agents.robot.timing import TIMINGS, LeadBalance, Timing
 from agents.robot.tree import TreeRepair
 from agents.scenario.errors import ScenarioError
 from agents.scenario.spec import CONTROL_MODES, ControlMode, Scenario
@@ -149,6 +149,9 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         #: free-running schedule), and leader states taken beyond the first by one step
         self.idle_steps = self.merged_states = 0
         self.news = 0  # the current leader's states accepted since the last step
+        #: a phase-locked follower's states out against its leader's in (and whose they are)
+        self.balance = LeadBalance()
+        self.balance_leader: int | None = None
         self.hops = HopTiming()  # the age of the leader states acted on (stats: hop_timing)
         self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
         self.last_step = time.time()
@@ -197,18 +200,25 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
 
     # ---------------------------------------------------------------------------- control
     def step(self) -> None:
-        """Integrate the robot to now, compute the next command and publish the state."""
+        """Integrate the robot to now, compute the next command and publish the state (a
+        phase-locked follower: unless an earlier step stood in for it, :class:`LeadBalance`)."""
         now = time.time()
         dt = min(max(now - self.last_step, 0.0), 30.0)
         self.last_step = now
         if self.held is not None:
             self.announce_repair()  # (one lease at the latest after it was held)
+        publish = True
         if self.role is self.follower_role:
             news, self.news = self.news, 0
             if news == 0:
                 self.idle_steps += 1
             elif news > 1:
                 self.merged_states += news - 1
+            if self.current_leader != self.balance_leader:
+                self.balance.reset()
+                self.balance_leader = self.current_leader
+            if self.mode == "periodic" and self.timing == "locked" and self.following():
+                publish = self.balance.publish(news)  # (one state out for one in)
         if self.base.advance(dt):
             self.event("resumed", {"gap_s": dt})
             if self.membership is not None and self.track.running(now):
@@ -227,14 +237,14 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         # do not depend on that command, only its provenance (the leader state the command
         # is computed from) does, so the law's work stays off a chain's critical path.
         # t is when pose and velocity are valid (a stall after this must not skew it)
-        self.seq += 1
         src = self.role.source(now)
         self.hops.step(now, src)
-        state = State(id=self.id, seq=self.seq, t=now, pose=pose, vel=vel, src=src,
-                      role="rejoining" if self.rejoin.rejoining else self.role.name)
         node = self.node
         try:
-            if node is not None:
+            if node is not None and publish:
+                self.seq += 1
+                state = State(id=self.id, seq=self.seq, t=now, pose=pose, vel=vel, src=src,
+                              role="rejoining" if self.rejoin.rejoining else self.role.name)
                 node.publish(self.state_key, encode_state(state))
                 self.sent += 1
         finally:  # a state that cannot be sent must not leave the base on an old command
@@ -272,6 +282,7 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         return {
             "dropped_link": self.link.dropped, "stale": self.stale,
             "idle_steps": self.idle_steps, "merged_states": self.merged_states,
+            "unpublished_steps": self.balance.unpublished,
             "ticks": dict(self.loop.ticks),
             "superseded": self.node.stats.coalesced if self.node else 0,
             "role": self.role.name, "leader": None if lead is None else self.sc.ids[lead],

@@ -123,8 +123,8 @@ class ControlLoop:
                     return
                 continue
             # never faster than the rate asked, whatever woke the loop (RateCap): a step that
-            # comes before its slot waits for it, and then takes what arrived meanwhile
-            if h.pause(cap.hold(time.monotonic(), h.period)):
+            # takes no new leader state and comes before its slot waits for it
+            if self._wait_for_slot(cap):
                 return
             with node.lock:
                 if h.threads_stopping:
@@ -151,6 +151,26 @@ class ControlLoop:
                 return
             elif h.mode == "periodic":
                 self.ticks["schedule"] += 1
+
+    def _wait_for_slot(self, cap: RateCap) -> bool:
+        """Hold a step that takes no new leader state (a deadline or a free-running tick)
+        until its slot in ``cap``; True when the service is stopping.
+
+        A step on a new leader state is never held: a held one kept the cap's phase, and the
+        follower then stepped that late after each of its leader's states for good. Such
+        steps come no more often than the leader's states, which its own cap bounds; the
+        steps without one are what a chain would otherwise add up (a deadline step, then the
+        late state). A held step still takes a leader state that arrives meanwhile, at once.
+        """
+        h = self.host
+        hold = cap.hold(time.monotonic(), h.period)
+        if hold <= 0.0 or h.news > 0:
+            return False
+        box = h.leader_mailbox() if h.following() and h.mode == "periodic" else None
+        if box is None:
+            return h.pause(hold)
+        now = time.monotonic()
+        return self.await_leader(box, now, now + hold) == "stop"
 
     def await_leader(self, box: Mailbox, earliest: float,
                       deadline: float) -> Literal["arrival", "deadline", "repair", "stop"]:

@@ -14,8 +14,8 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-__all__ = ["CAP_ALLOWANCE", "CAP_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN", "TIMINGS", "RateCap",
-           "Ticker", "Timing", "late_wait"]
+__all__ = ["BALANCE_BOUND", "CAP_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN", "TIMINGS",
+           "LeadBalance", "RateCap", "Ticker", "Timing", "late_wait"]
 
 #: How a periodic follower places its ticks.
 Timing = Literal["locked", "free"]
@@ -44,12 +44,10 @@ LATE_SHARE = 1.0
 #: kept it exactly (tests/test_rate_cap.py's leader).
 CAP_TOLERANCE = 1.0
 
-#: The long-run share :class:`RateCap` lets a robot step above the rate: each slot comes
-#: ``(1 - CAP_ALLOWANCE)`` periods after the last. A follower the cap holds past its leader's
-#: states (its tolerance spent when the leader's phase ran early) so drifts back to them by
-#: this share of a period a step, instead of staying that late for good; over a long window it
-#: steps at most this share more often than asked.
-CAP_ALLOWANCE = 0.01
+
+#: How many states :class:`LeadBalance` lets a follower be ahead of (or behind) its leader
+#: before it forgets the difference (a leader silent for longer, or a burst of merges).
+BALANCE_BOUND = 4
 
 
 def late_wait(period: float, timing: Timing, locked: bool) -> float:
@@ -113,17 +111,17 @@ class Ticker:
 
 class RateCap:
     """At most the asked rate, whatever wakes the loop: a virtual schedule (the generic cell
-    rate algorithm) that gives every step a slot ``(1 - CAP_ALLOWANCE)`` periods after the
-    previous slot, or after the step itself when it came late. A step may come
-    :data:`CAP_TOLERANCE` periods before its slot, no earlier, so over any window of W s there
-    are at most ``W / ((1 - CAP_ALLOWANCE) period) + 1 + CAP_TOLERANCE`` steps.
+    rate algorithm) that gives every step a slot one period after the previous slot, or after
+    the step itself when it came late. A step may come :data:`CAP_TOLERANCE` periods before
+    its slot, no earlier, so over any window of W s there are at most ``W / period + 1 +
+    CAP_TOLERANCE`` steps.
 
     A phase-locked follower steps on its leader's states and, when one is late, once more at
     its deadline without it: without a cap the late state then makes a step of its own, and a
     chain adds its followers' extra steps up (robots published 23.9 Hz at 20 Hz asked, issue
-    27). Capped, such a follower waits for its slot instead, and that step takes both states.
-    A step held past its leader's state is held a little less at each step after it
-    (:data:`CAP_ALLOWANCE`), so the follower comes back to stepping on its leader's states.
+    27). The loop holds only the steps that take no new leader state
+    (``ControlLoop._wait_for_slot``): a step on one keeps the follower on its leader's phase.
+    What keeps such steps from adding up down a chain is :class:`LeadBalance`.
 
     Parameters
     ----------
@@ -144,9 +142,39 @@ class RateCap:
         return max(0.0, self.slot - CAP_TOLERANCE * p - now)
 
     def took(self, now: float, period: float | None = None) -> None:
-        """A step ran at ``now``: the next slot is ``(1 - CAP_ALLOWANCE)`` periods after this
-        one's."""
+        """A step ran at ``now``: the next slot is a period after this one's."""
         if period is not None:
             self.period = period
-        self.slot = (max(self.slot if self.slot is not None else now, now)
-                     + (1.0 - CAP_ALLOWANCE) * self.period)
+        self.slot = max(self.slot if self.slot is not None else now, now) + self.period
+
+
+class LeadBalance:
+    """States a follower published against the leader states it took: one out for one in.
+
+    A step without a new leader state (the leader is late: a deadline step) publishes and
+    stands in for the state that did not come. When that state then arrives, the step on it
+    moves the robot but publishes nothing, so down a chain the followers do not pass the
+    extra state on and add their own to it. A step that takes two states (merged) publishes
+    one, and a later deadline step makes it up. The balance is kept within
+    :data:`BALANCE_BOUND` states either way. The root has no leader and no balance; its
+    steps are capped in time (:class:`RateCap`).
+    """
+
+    def __init__(self) -> None:
+        self.balance = 0  # states published minus leader states taken
+        self.unpublished = 0  # steps that published nothing (counted for the stats)
+
+    def publish(self, news: int) -> bool:
+        """Whether a step that takes ``news`` new leader states publishes a state."""
+        if news < 0:
+            raise ValueError(f"news must be >= 0, got {news}")
+        if news > 0 and self.balance + 1 - news > 0:
+            self.balance = max(-BALANCE_BOUND, self.balance - news)
+            self.unpublished += 1
+            return False
+        self.balance = max(-BALANCE_BOUND, min(BALANCE_BOUND, self.balance + 1 - news))
+        return True
+
+    def reset(self) -> None:
+        """A new leader: nothing is owed to it."""
+        self.balance = 0
