@@ -153,19 +153,22 @@ class ControlLoop:
                 self.ticks["schedule"] += 1
 
     def _wait_for_slot(self, cap: RateCap) -> bool:
-        """Hold a step that takes no new leader state (a deadline or a free-running tick)
-        until its slot in ``cap``; True when the service is stopping.
+        """Hold a step until its slot in ``cap``; True when the service is stopping.
 
-        A step on a new leader state is never held: a held one kept the cap's phase, and the
-        follower then stepped that late after each of its leader's states for good. Such
-        steps come no more often than the leader's states, which its own cap bounds; the
-        steps without one are what a chain would otherwise add up (a deadline step, then the
-        late state). A held step still takes a leader state that arrives meanwhile, at once.
+        A step on a new leader state is held only when it comes more than
+        :data:`~agents.robot.timing.FRESH_TOLERANCE` periods early: one held within the
+        cap's own tolerance kept the cap's phase, and the follower then stepped that late
+        after each of its leader's states for good. A step without one (a deadline or a
+        free-running tick) is held to the cap's tolerance, and still takes a leader state
+        that arrives meanwhile, at once.
         """
         h = self.host
-        hold = cap.hold(time.monotonic(), h.period)
-        if hold <= 0.0 or h.news > 0:
+        fresh = h.news > 0
+        hold = cap.hold(time.monotonic(), h.period, fresh=fresh)
+        if hold <= 0.0:
             return False
+        if fresh:
+            return h.pause(hold)
         box = h.leader_mailbox() if h.following() and h.mode == "periodic" else None
         if box is None:
             return h.pause(hold)

@@ -14,7 +14,8 @@ from __future__ import annotations
 
 from typing import Literal, get_args
 
-__all__ = ["BALANCE_BOUND", "CAP_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN", "TIMINGS",
+__all__ = ["BALANCE_BOUND", "CAP_TOLERANCE", "FRESH_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN",
+           "TIMINGS",
            "LeadBalance", "RateCap", "Ticker", "Timing", "late_wait"]
 
 #: How a periodic follower places its ticks.
@@ -43,6 +44,12 @@ LATE_SHARE = 1.0
 #: a follower behind a leader that stalls and catches up fell 5% under the rate; with one, it
 #: kept it exactly (tests/test_rate_cap.py's leader).
 CAP_TOLERANCE = 1.0
+
+#: How far (periods) a step that takes a new leader state may come before its slot in
+#: :class:`RateCap`'s schedule. Such a step is held only past this, which a follower whose
+#: leader keeps the rate never reaches, so the hold does not set its phase; a leader's burst
+#: (a starved leader catching up) is still capped.
+FRESH_TOLERANCE = 3.0
 
 
 #: How many states :class:`LeadBalance` lets a follower be ahead of (or behind) its leader
@@ -119,8 +126,9 @@ class RateCap:
     A phase-locked follower steps on its leader's states and, when one is late, once more at
     its deadline without it: without a cap the late state then makes a step of its own, and a
     chain adds its followers' extra steps up (robots published 23.9 Hz at 20 Hz asked, issue
-    27). The loop holds only the steps that take no new leader state
-    (``ControlLoop._wait_for_slot``): a step on one keeps the follower on its leader's phase.
+    27). The loop holds a step that takes a new leader state only past
+    :data:`FRESH_TOLERANCE` (``ControlLoop._wait_for_slot``), so it keeps the follower on its
+    leader's phase.
     What keeps such steps from adding up down a chain is :class:`LeadBalance`.
 
     Parameters
@@ -134,12 +142,14 @@ class RateCap:
         self.period = period
         self.slot: float | None = None  # when the next step's slot is (monotonic s)
 
-    def hold(self, now: float, period: float | None = None) -> float:
-        """How long (s) a step at ``now`` must wait for its slot (0: it may step now)."""
+    def hold(self, now: float, period: float | None = None, fresh: bool = False) -> float:
+        """How long (s) a step at ``now`` must wait for its slot (0: it may step now);
+        ``fresh``: the step takes a new leader state, which may come :data:`FRESH_TOLERANCE`
+        periods before its slot."""
         if self.slot is None:
             return 0.0
         p = self.period if period is None else period
-        return max(0.0, self.slot - CAP_TOLERANCE * p - now)
+        return max(0.0, self.slot - (FRESH_TOLERANCE if fresh else CAP_TOLERANCE) * p - now)
 
     def took(self, now: float, period: float | None = None) -> None:
         """A step ran at ``now``: the next slot is a period after this one's."""
