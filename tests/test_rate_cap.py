@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from agents.robot import loop
 from agents.robot.agent import RobotAgent
-from agents.robot.timing import CAP_TOLERANCE, RateCap
+from agents.robot.timing import CAP_TOLERANCE, FRESH_TOLERANCE, RateCap
 from agents.scenario.catalog import resolve_scenario
 from tests.fakes import FakeNode
 from tests.waiting import until
@@ -52,6 +52,34 @@ def test_a_late_step_does_not_make_the_next_wait():
     cap.took(10.1 * PERIOD)  # (within the tolerance: the slot is 12 periods in)
     assert cap.hold(11.0 * PERIOD) == 0.0  # one period before its slot
     assert cap.hold(10.5 * PERIOD) == pytest.approx(0.5 * PERIOD)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(st.floats(0.0, 2 * PERIOD), st.booleans()), min_size=2,
+                max_size=300), st.floats(PERIOD, 40 * PERIOD))
+def test_steps_on_leader_states_are_capped_too_with_their_own_tolerance(wakes, window):
+    """Steps that take a leader state (fresh) may come FRESH_TOLERANCE periods early, the
+    others CAP_TOLERANCE: over any window there are at most W / period + 1 + the larger."""
+    cap = RateCap(PERIOD)
+    now, steps = 0.0, []
+    for gap, fresh in wakes:
+        now += gap
+        now += cap.hold(now, fresh=fresh)
+        assert cap.hold(now, fresh=fresh) < 1e-12  # (floating point)
+        cap.took(now)
+        steps.append(now)
+    bound = window / PERIOD + 1 + max(CAP_TOLERANCE, FRESH_TOLERANCE) + 1e-9
+    for i, t0 in enumerate(steps):
+        assert sum(1 for t in steps[i:] if t <= t0 + window) <= bound
+
+
+def test_a_step_on_a_leader_state_is_held_only_past_its_tolerance():
+    cap = RateCap(PERIOD)
+    for _ in range(int(FRESH_TOLERANCE) + 2):  # a burst at one instant
+        cap.took(0.0)
+    ahead = (int(FRESH_TOLERANCE) + 2) * PERIOD  # the next slot
+    assert cap.hold(0.0) == pytest.approx(ahead - CAP_TOLERANCE * PERIOD)
+    assert cap.hold(0.0, fresh=True) == pytest.approx(ahead - FRESH_TOLERANCE * PERIOD)
 
 
 @pytest.fixture
