@@ -149,9 +149,8 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
         #: free-running schedule), and leader states taken beyond the first by one step
         self.idle_steps = self.merged_states = 0
         self.news = 0  # the current leader's states accepted since the last step
-        #: a phase-locked follower's states out against its leader's in (and whose they are)
+        #: a phase-locked follower's states out against its current leader's in
         self.balance = LeadBalance()
-        self.balance_leader: int | None = None
         self.hops = HopTiming()  # the age of the leader states acted on (stats: hop_timing)
         self.state_key = self.keys.state(self.id)  # (built once: the step publishes on it)
         self.last_step = time.time()
@@ -214,10 +213,8 @@ class RobotAgent(Inbox, TreeRepair, FleetService):
                 self.idle_steps += 1
             elif news > 1:
                 self.merged_states += news - 1
-            if self.current_leader != self.balance_leader:
-                self.balance.reset()
-                self.balance_leader = self.current_leader
-            if self.mode == "periodic" and self.timing == "locked" and self.following():
+            if (self.current_leader is not None and self.mode == "periodic"
+                    and self.timing == "locked"):
                 publish = self.balance.publish(news)  # (one state out for one in)
         if self.base.advance(dt):
             self.event("resumed", {"gap_s": dt})

@@ -15,8 +15,7 @@ from __future__ import annotations
 from typing import Literal, get_args
 
 __all__ = ["BALANCE_BOUND", "CAP_TOLERANCE", "FRESH_TOLERANCE", "LATE_SHARE", "LOCK_MARGIN",
-           "TIMINGS",
-           "LeadBalance", "RateCap", "Ticker", "Timing", "late_wait"]
+           "TIMINGS", "LeadBalance", "RateCap", "Ticker", "Timing", "late_wait"]
 
 #: How a periodic follower places its ticks.
 Timing = Literal["locked", "free"]
@@ -50,7 +49,6 @@ CAP_TOLERANCE = 1.0
 #: leader keeps the rate never reaches, so the hold does not set its phase; a leader's burst
 #: (a starved leader catching up) is still capped.
 FRESH_TOLERANCE = 3.0
-
 
 #: How many states :class:`LeadBalance` lets a follower be ahead of (or behind) its leader
 #: before it forgets the difference (a leader silent for longer, or a burst of merges).
@@ -120,16 +118,14 @@ class RateCap:
     """At most the asked rate, whatever wakes the loop: a virtual schedule (the generic cell
     rate algorithm) that gives every step a slot one period after the previous slot, or after
     the step itself when it came late. A step may come :data:`CAP_TOLERANCE` periods before
-    its slot, no earlier, so over any window of W s there are at most ``W / period + 1 +
-    CAP_TOLERANCE`` steps.
+    its slot (:data:`FRESH_TOLERANCE` if it takes a new leader state), no earlier, so over
+    any window of W s there are at most ``W / period + 1 + FRESH_TOLERANCE`` steps.
 
     A phase-locked follower steps on its leader's states and, when one is late, once more at
     its deadline without it: without a cap the late state then makes a step of its own, and a
     chain adds its followers' extra steps up (robots published 23.9 Hz at 20 Hz asked, issue
-    27). The loop holds a step that takes a new leader state only past
-    :data:`FRESH_TOLERANCE` (``ControlLoop._wait_for_slot``), so it keeps the follower on its
-    leader's phase.
-    What keeps such steps from adding up down a chain is :class:`LeadBalance`.
+    27). Such a step's longer tolerance (``ControlLoop._wait_for_slot``) keeps the follower on
+    its leader's phase; :class:`LeadBalance` keeps the late state from being one too many.
 
     Parameters
     ----------

@@ -17,6 +17,7 @@ from agents.core.tracking import TrajectoryState
 from agents.robot.potential import PotentialMember
 from agents.robot.repair import Membership, Rejoin
 from agents.robot.roles import Follower, Leader, Role
+from agents.robot.timing import LeadBalance
 from agents.scenario.spec import Scenario
 from transport.bridge import Node
 from transport.keys import FleetKeys
@@ -53,6 +54,7 @@ class TreeHost(Protocol):
     mailboxes: dict[int, Mailbox]
     tree_known: bool
     news: int
+    balance: LeadBalance
     stale_after: float
     lease_s: float
     held: tuple[int | None, Role, float, float] | None
@@ -99,6 +101,8 @@ class TreeRepair:
         Why the robot is braked to rest, if it is.
     news : int
         The current leader's states accepted since the last step.
+    balance : LeadBalance
+        The states published against the current leader's taken (reset with the leader).
     """
 
     role: Role
@@ -108,6 +112,7 @@ class TreeRepair:
     tree_known: bool
     halted: str | None
     news: int
+    balance: LeadBalance
     #: a repair not announced yet: the leader and role before it, when it was detected, and
     #: the latest it may wait (the view had robots back whose states were not heard yet)
     held: tuple[int | None, Role, float, float] | None = None
@@ -202,6 +207,7 @@ class TreeRepair:
             self.listen(lead)  # (its mailbox first: the control thread looks for it)
         self.current_leader = lead
         self.news = 0  # (counted against the leader followed)
+        self.balance.reset()  # (nothing is owed to a new leader)
         self.prune()
         self.role = role
         if old_box is not None:
